@@ -1,0 +1,150 @@
+"""Compiled dynamics and RK4 prediction kernels (numba).
+
+Every model's state starts with position p (3, m) and velocity v (3, m/s), in the heading frame
+of the filter (ENU axes rotated by the vehicle's yaw, eq. 4.6). A dynamics kernel has the
+signature ``f(x, u, params, dx_out)`` and writes dx/dt into ``dx_out``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# Indices of the AR.Drone parameter vector.
+ARDRONE_KDRAG, ARDRONE_KP1, ARDRONE_KP2, ARDRONE_KD, ARDRONE_KP3, ARDRONE_G, ARDRONE_TILT = range(7)
+
+
+@njit(cache=True, fastmath=False)
+def ardrone_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) -> None:
+    """Eq. 4.1-4.4 with the thrust held against gravity: x = (p, v, r, w), u = (vz, roll, pitch)."""
+    kdrag = prm[0]
+    kp1 = prm[1]
+    kp2 = prm[2]
+    kd = prm[3]
+    kp3 = prm[4]
+    g = prm[5]
+    rx = x[6]
+    ry = x[7]
+    rz = x[8]
+    th2 = rx * rx + ry * ry + rz * rz
+    # Rodrigues: third column of exp([r]); a = sin(th)/th, b = (1-cos(th))/th^2
+    if th2 < 1e-8:
+        a = 1.0 - th2 / 6.0
+        b = 0.5 - th2 / 24.0
+    else:
+        th = math.sqrt(th2)
+        a = math.sin(th) / th
+        b = (1.0 - math.cos(th)) / th2
+    c0 = a * ry + b * rz * rx
+    c1 = -a * rx + b * rz * ry
+    c2 = 1.0 - b * (rx * rx + ry * ry)
+    # eq. 4.2 with thrust g + k_p1 (u1 - vz) (the printed form lacks the gravity term); with
+    # tilt compensation (prm[6] = 1) it is divided by cos(tilt), as the AR.Drone holds height
+    thrust = g + kp1 * (u[0] - x[5])
+    if prm[6] > 0.0:
+        thrust /= max(c2, 0.5)
+    dx[0] = x[3]
+    dx[1] = x[4]
+    dx[2] = x[5]
+    dx[3] = -kdrag * x[3] + thrust * c0
+    dx[4] = -kdrag * x[4] + thrust * c1
+    dx[5] = -kdrag * x[5] + thrust * c2 - g
+    dx[6] = x[9]  # eq. 4.3
+    dx[7] = x[10]
+    dx[8] = x[11]
+    dx[9] = kp2 * (u[1] - rx) - kd * x[9]  # eq. 4.4
+    dx[10] = kp2 * (u[2] - ry) - kd * x[10]
+    dx[11] = -kp3 * x[11]
+
+
+@njit(cache=True, fastmath=False)
+def velocity_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) -> None:
+    """First-order velocity tracking: dv/dt = (u - v)/T, its norm clipped to a_max."""
+    inv_t = 1.0 / prm[0]
+    amax = prm[1]
+    a0 = (u[0] - x[3]) * inv_t
+    a1 = (u[1] - x[4]) * inv_t
+    a2 = (u[2] - x[5]) * inv_t
+    n = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    if n > amax:
+        s = amax / n
+        a0 *= s
+        a1 *= s
+        a2 *= s
+    dx[0] = x[3]
+    dx[1] = x[4]
+    dx[2] = x[5]
+    dx[3] = a0
+    dx[4] = a1
+    dx[5] = a2
+
+
+@njit(cache=True)
+def _rk4_into(f, x0, u, prm, dt, n_steps, pos, vel):  # type: ignore[no-untyped-def]
+    """Integrate with RK4 and write p, v at every step into pos/vel (n_steps+1, 3)."""
+    n = x0.shape[0]
+    x = x0.copy()
+    k1 = np.empty(n)
+    k2 = np.empty(n)
+    k3 = np.empty(n)
+    k4 = np.empty(n)
+    xt = np.empty(n)
+    for j in range(3):
+        pos[0, j] = x[j]
+        vel[0, j] = x[3 + j]
+    for s in range(n_steps):
+        f(x, u, prm, k1)
+        for i in range(n):
+            xt[i] = x[i] + 0.5 * dt * k1[i]
+        f(xt, u, prm, k2)
+        for i in range(n):
+            xt[i] = x[i] + 0.5 * dt * k2[i]
+        f(xt, u, prm, k3)
+        for i in range(n):
+            xt[i] = x[i] + dt * k3[i]
+        f(xt, u, prm, k4)
+        for i in range(n):
+            x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        for j in range(3):
+            pos[s + 1, j] = x[j]
+            vel[s + 1, j] = x[3 + j]
+    return x
+
+
+@njit(cache=True)
+def rk4_sensitivity(f, x0, u, prm, dt, n_steps, h):  # type: ignore[no-untyped-def]
+    """Nominal path and forward-difference sensitivities of p and v to each input.
+
+    Returns pos (K+1,3), vel (K+1,3), gp (K+1,3,m), gv (K+1,3,m), x_end (n,), with K = n_steps,
+    gp[k] = d p(t_k) / d u and gv[k] = d v(t_k) / d u (eq. 3.7, by numerical differentiation).
+    """
+    m = u.shape[0]
+    pos = np.empty((n_steps + 1, 3))
+    vel = np.empty((n_steps + 1, 3))
+    x_end = _rk4_into(f, x0, u, prm, dt, n_steps, pos, vel)
+    gp = np.empty((n_steps + 1, 3, m))
+    gv = np.empty((n_steps + 1, 3, m))
+    pp = np.empty((n_steps + 1, 3))
+    vp = np.empty((n_steps + 1, 3))
+    up = u.copy()
+    for j in range(m):
+        up[j] = u[j] + h[j]
+        _rk4_into(f, x0, up, prm, dt, n_steps, pp, vp)
+        up[j] = u[j]
+        inv = 1.0 / h[j]
+        for k in range(n_steps + 1):
+            for i in range(3):
+                gp[k, i, j] = (pp[k, i] - pos[k, i]) * inv
+                gv[k, i, j] = (vp[k, i] - vel[k, i]) * inv
+    return pos, vel, gp, gv, x_end
+
+
+@njit(cache=True)
+def rk4_path(f, x0, u, prm, dt, n_steps):  # type: ignore[no-untyped-def]
+    """Nominal path only: pos (K+1,3), vel (K+1,3), x_end (n,)."""
+    pos = np.empty((n_steps + 1, 3))
+    vel = np.empty((n_steps + 1, 3))
+    x_end = _rk4_into(f, x0, u, prm, dt, n_steps, pos, vel)
+    return pos, vel, x_end

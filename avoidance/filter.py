@@ -1,0 +1,430 @@
+"""The safety filter: predict, detect, constrain, solve, repeat (sections 3.3 and 4.8).
+
+Each call takes the vehicle's state, the operator's input and the heading, and returns a
+Decision: the input to send, and everything that led to it (constraints, predicted paths).
+It never sends the vehicle somewhere it predicts a collision when an input exists that avoids
+one; when none does, it returns the input with the smallest worst violation and says so.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from avoidance.errors import InvalidInputError
+from avoidance.models import Prediction, VehicleModel
+from avoidance.qp import MinNormSolver, box_constraints
+from avoidance.world import Contact, World
+
+FloatArray = np.ndarray
+TOUCH_TOLERANCE_M = 1e-6  # a path this close to the offset surface counts as clear
+# Each halfspace is pushed this much further out than the clearance: the linearization of a
+# nonlinear model then lands its iterate just outside instead of just inside (section 4.3
+# offsets the thesis's halfspaces "slightly" for the same reason).
+CONSTRAINT_SLACK_M = 1e-3
+
+
+class FilterStatus(enum.Enum):
+    """How a decision came about."""
+
+    FREE = "free"  # the operator's own path is clear: the input goes out unchanged
+    CONSTRAINED = "constrained"  # the input was changed and the new path is clear
+    INFEASIBLE = "infeasible"  # no bounded input meets every constraint: least violation
+    UNRESOLVED = "unresolved"  # the iteration limit came with a contact still on the path
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Parameters of the filter, SI units.
+
+    tau_s: the horizon; dt_s: the RK4 step (the path has round(tau/dt) segments);
+    radius_m: the vehicle's enclosing sphere; margin_m: the safety margin added to it;
+    max_iterations: the thesis's limit of 10 (section 4.8);
+    velocity_constraints: also bound the velocity at tau toward each obstacle by the gap left
+    at tau over velocity_horizon_s (the thesis's future work; removes the overshoot of
+    section 4.7 without the over-damping of a hard "no approach at tau");
+    deepest_point: constrain the position at the time of deepest penetration of each
+    obstacle's plane along the current path rather than always at tau (the same as the thesis
+    when the path approaches monotonically);
+    bounds_in_solve: solve with the input limits as hard constraints (against Fig. 4.9's
+    saturation); without them the result is clipped afterwards, as the thesis did;
+    velocity_horizon_s: T_v of the velocity constraint;
+    path_segments: how many straight segments of the predicted path the collision test uses
+    (None: one per RK4 step; the thesis used 1, the first and last point, section 4.3);
+    collision: "swept" (the exact swept sphere) or "offset" (the thesis's offset faces);
+    fallback_grid: when the halfspaces leave no input (their linearization is conservative in
+    non-convex corners) or the iteration limit comes first, try this many evenly spaced values
+    per input axis over the bounds, nearest to the operator's input first (in the R-metric),
+    and take the first whose predicted path is clear; 0 turns the search off;
+    weight: R of eq. 3.4, or None for the model's default.
+    """
+
+    tau_s: float = 1.25
+    dt_s: float = 0.02
+    radius_m: float = 0.3
+    margin_m: float = 0.1
+    max_iterations: int = 10
+    velocity_constraints: bool = True
+    deepest_point: bool = True
+    bounds_in_solve: bool = True
+    velocity_horizon_s: float = 0.5
+    path_segments: int | None = None
+    collision: str = "swept"
+    fallback_grid: int = 5
+    weight: FloatArray | None = field(default=None, compare=False)
+
+    def __post_init__(self) -> None:
+        for name in ("tau_s", "dt_s", "radius_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise InvalidInputError(f"filter config: {name} must be > 0, got {v!r}")
+        if not (math.isfinite(self.margin_m) and self.margin_m >= 0):
+            raise InvalidInputError(f"filter config: margin_m must be >= 0, got {self.margin_m}")
+        if self.max_iterations < 1:
+            raise InvalidInputError("filter config: max_iterations must be at least 1")
+        if self.dt_s > self.tau_s:
+            raise InvalidInputError("filter config: dt_s must not exceed tau_s")
+        if self.path_segments is not None and self.path_segments < 1:
+            raise InvalidInputError("filter config: path_segments must be at least 1")
+        if self.fallback_grid < 0 or self.fallback_grid == 1:
+            raise InvalidInputError("filter config: fallback_grid must be 0 or at least 2")
+        if self.collision not in ("swept", "offset"):
+            raise InvalidInputError(
+                f"filter config: collision must be 'swept' or 'offset', got {self.collision!r}"
+            )
+
+    @classmethod
+    def thesis(cls, **overrides: object) -> FilterConfig:
+        """The thesis's own options: position constraints at tau only, the path's first and
+        last points, offset faces, the bounds applied after the solve."""
+        base: dict[str, object] = {
+            "velocity_constraints": False,
+            "deepest_point": False,
+            "bounds_in_solve": False,
+            "path_segments": 1,
+            "collision": "offset",
+            "fallback_grid": 0,
+        }
+        base.update(overrides)
+        return cls(**base)  # type: ignore[arg-type]
+
+    @property
+    def clearance_m(self) -> float:
+        """rho = radius + margin: the distance kept between the centre and every triangle."""
+        return self.radius_m + self.margin_m
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """One halfspace a^T du >= b on the change of input (eq. 3.10), and where it came from.
+
+    kind: "position" (eq. 3.9: n^T p(t_eval) >= c) or "velocity" (n^T v(tau) >= 0);
+    point: the touched point on the obstacle (3,) m; normal: unit (3,) into free space;
+    offset_m: c, the plane n^T p = c at the clearance; contact_time_s: when the path touched;
+    eval_time_s: the time the constraint applies to; a (m,), b: the halfspace.
+    """
+
+    kind: str
+    point: FloatArray
+    normal: FloatArray
+    offset_m: float
+    contact_time_s: float
+    eval_time_s: float
+    a: FloatArray
+    b: float
+
+
+@dataclass(frozen=True)
+class Decision:
+    """The filter's answer for one tick.
+
+    u_operator: the input as given; u_safe: the input to send; changed: u_safe differs;
+    clipped: the operator's input was outside the bounds; status: see FilterStatus;
+    constraints: every halfspace used; times (K+1,); nominal_path, safe_path (K+1, 3): the
+    predicted positions for the operator's input and for u_safe, world frame (p(t, 0) and
+    p(t, du), Fig. 4.5); iterations: solves made; max_violation_m: the largest violation left
+    (0 unless INFEASIBLE).
+    """
+
+    u_operator: FloatArray
+    u_safe: FloatArray
+    changed: bool
+    clipped: bool
+    status: FilterStatus
+    constraints: tuple[Constraint, ...]
+    times: FloatArray
+    nominal_path: FloatArray
+    safe_path: FloatArray
+    iterations: int
+    max_violation_m: float
+    searched: bool = False
+
+    @property
+    def delta_u(self) -> FloatArray:
+        return np.asarray(self.u_safe - self.u_operator)
+
+
+@dataclass(frozen=True)
+class WorldPrediction:
+    """A prediction turned into the world frame.
+
+    times (K+1,); positions, velocities (K+1, 3) world ENU; the input sensitivities are kept in
+    the heading frame and turned on demand by gp(k) and gv(k) (3, m), which the filter needs
+    at one or two steps only.
+    """
+
+    times: FloatArray
+    positions: FloatArray
+    velocities: FloatArray
+    rotation: FloatArray
+    heading_gp: FloatArray
+    heading_gv: FloatArray
+
+    def gp(self, k: int) -> FloatArray:
+        """d p(t_k) / d u in the world frame (G(t_k) of eq. 3.7), (3, m)."""
+        return np.asarray(self.rotation @ self.heading_gp[k])
+
+    def gv(self, k: int) -> FloatArray:
+        """d v(t_k) / d u in the world frame, (3, m)."""
+        return np.asarray(self.rotation @ self.heading_gv[k])
+
+
+def _rot_z(psi: float) -> FloatArray:
+    c, s = math.cos(psi), math.sin(psi)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+class SafetyFilter:
+    """The collision-avoidance filter for one model, one world and one configuration."""
+
+    def __init__(self, model: VehicleModel, world: World, config: FilterConfig | None = None):
+        self.model = model
+        self.world = world
+        self.config = config or FilterConfig()
+        weight = self.config.weight if self.config.weight is not None else model.default_weight()
+        self.solver = MinNormSolver(weight)
+
+    # ---- prediction in the world frame ----------------------------------------------------
+
+    def predict(self, x: FloatArray, u: FloatArray, heading_rad: float = 0.0) -> WorldPrediction:
+        """The path for constant input u from state x (p, v in world ENU), at yaw heading_rad.
+
+        The model runs in the heading frame (eq. 4.6): p and v are turned by -psi about z, the
+        path is predicted, and turned back.
+        """
+        rot = _rot_z(heading_rad)
+        xh = np.array(x, dtype=float)
+        p0 = xh[0:3].copy()
+        xh[0:3] = 0.0
+        xh[3:6] = rot.T @ xh[3:6]
+        tau, dt = self.config.tau_s, self.config.dt_s
+        pr: Prediction = self.model.predict(xh, u, tau, dt)
+        times, pos, vel, gp, gv = pr.times, pr.positions, pr.velocities, pr.gp, pr.gv
+        if heading_rad == 0.0:
+            return WorldPrediction(times, p0 + pos, vel, rot, gp, gv)
+        return WorldPrediction(times, p0 + pos @ rot.T, vel @ rot.T, rot, gp, gv)
+
+    # ---- the filter ------------------------------------------------------------------------
+
+    def __call__(self, x: object, u: object, heading_rad: float = 0.0) -> Decision:
+        """Filter the operator's input u at state x; see Decision. Raises InvalidInputError for
+        a non-finite or misshapen state, input or heading (the caller must then hover)."""
+        model, cfg = self.model, self.config
+        xa = model.check_state(x)
+        u_op = model.check_input(u)
+        if not math.isfinite(heading_rad):
+            raise InvalidInputError(f"heading is not finite: {heading_rad}")
+        u0 = np.clip(u_op, model.u_min, model.u_max)
+        clipped = bool(np.any(u0 != u_op))
+        rho = cfg.clearance_m
+
+        nominal = self.predict(xa, u0, heading_rad)
+        a_rows: list[FloatArray] = []
+        b_rows: list[float] = []
+        soft: list[float] = []
+        if cfg.bounds_in_solve:
+            ab, bb = box_constraints(model.u_min - u0, model.u_max - u0)
+            a_rows.extend(ab)
+            b_rows.extend(bb)
+            soft.extend([0.0] * len(bb))
+        constraints: list[Constraint] = []
+        du = np.zeros(model.n_u)
+        pred = nominal
+        n_steps = len(nominal.times) - 1
+        segs = n_steps if cfg.path_segments is None else min(cfg.path_segments, n_steps)
+        sample = np.round(np.linspace(0, n_steps, segs + 1)).astype(np.int64)
+        pending = [] if cfg.collision == "offset" else self._initial_planes(xa[0:3], rho)
+        iterations = 0
+        feasible = True
+        violation = 0.0
+        contact: Contact | None = None
+        while True:
+            if not pending:
+                contact = self.world.first_contact(
+                    pred.positions[sample], rho - TOUCH_TOLERANCE_M, cfg.collision
+                )
+                if contact is None or iterations >= cfg.max_iterations:
+                    break
+                t0, t1 = pred.times[sample[contact.segment : contact.segment + 2]]
+                t_c = float(t0 + contact.fraction * (t1 - t0))
+                pending = [(contact.point, contact.normal, t_c)]
+            progress = False
+            for point, normal, t_c in pending:
+                for con in self._constraints_for(point, normal, t_c, rho, pred, du):
+                    constraints.append(con)
+                    a_rows.append(con.a)
+                    b_rows.append(con.b)
+                    soft.append(1.0)
+                    # a constraint that the current input already meets as well as the last
+                    # solve could meet any (its violation within the worst one left) adds
+                    # nothing: solving again would return the same input
+                    if con.b - float(con.a @ du) > violation + 1e-9:
+                        progress = True
+            pending = []
+            if not progress:
+                break
+            res = self.solver.solve(np.array(a_rows), np.array(b_rows), np.array(soft))
+            du, feasible, violation = res.du, res.feasible, res.max_violation
+            if not cfg.bounds_in_solve:
+                du = np.clip(u0 + du, model.u_min, model.u_max) - u0
+            iterations += 1
+            pred = self.predict(xa, u0 + du, heading_rad)
+
+        if iterations == 0:
+            status = FilterStatus.FREE
+        elif not feasible:
+            status = FilterStatus.INFEASIBLE
+        elif contact is not None:
+            status = FilterStatus.UNRESOLVED
+        else:
+            status = FilterStatus.CONSTRAINED
+        searched = False
+        if status in (FilterStatus.INFEASIBLE, FilterStatus.UNRESOLVED) and cfg.fallback_grid:
+            found = self._search(xa, u0, heading_rad, rho, sample)
+            if found is not None:
+                du, pred = found[0] - u0, found[1]
+                status, violation, searched = FilterStatus.CONSTRAINED, 0.0, True
+        u_safe = u0 + du
+        if not np.all(np.isfinite(u_safe)):  # cannot happen by construction; never send NaN
+            u_safe = model.hover_input()
+            status = FilterStatus.INFEASIBLE
+        return Decision(
+            u_operator=u_op,
+            u_safe=u_safe,
+            changed=bool(np.any(u_safe != u_op)),
+            clipped=clipped,
+            status=status,
+            constraints=tuple(constraints),
+            times=nominal.times,
+            nominal_path=nominal.positions,
+            safe_path=pred.positions,
+            iterations=iterations,
+            max_violation_m=violation,
+            searched=searched,
+        )
+
+    def _candidates(self) -> FloatArray:
+        grid = getattr(self, "_grid_cache", None)
+        if grid is None:
+            m = self.model
+            axes = [np.linspace(lo, hi, self.config.fallback_grid)
+                    for lo, hi in zip(m.u_min, m.u_max, strict=True)]
+            grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, m.n_u)
+            self._grid_cache = grid
+        return np.asarray(grid)
+
+    def _search(
+        self, x: FloatArray, u0: FloatArray, heading_rad: float, rho: float, sample: FloatArray
+    ) -> tuple[FloatArray, WorldPrediction] | None:
+        """The bounded grid input nearest u0 (R-metric) whose predicted path is clear."""
+        grid = self._candidates()
+        d = grid - u0
+        order = np.argsort(np.einsum("ij,jk,ik->i", d, self.solver.weight, d), kind="stable")
+        for i in order:
+            pred = self.predict(x, grid[i], heading_rad)
+            hit = self.world.first_contact(
+                pred.positions[sample], rho - TOUCH_TOLERANCE_M, self.config.collision
+            )
+            if hit is None:
+                return grid[i].copy(), pred
+        return None
+
+    def _initial_planes(
+        self, p0: FloatArray, rho: float
+    ) -> list[tuple[FloatArray, FloatArray, float]]:
+        """Obstacles already inside the clearance at t = 0 (section 4.4.2, eq. 4.15).
+
+        Each gives the plane to be pushed back behind. The normal points from the touched point
+        to the vehicle; for a world with trusted normals, a vehicle that is behind a face (it
+        has crossed the surface) is pushed back to the face's free side instead, unless another
+        obstacle stands between it and that face.
+        """
+        world = self.world
+        idx, dist, pts = world.near(p0, rho - TOUCH_TOLERANCE_M, 32)
+        planes: list[tuple[FloatArray, FloatArray, float]] = []
+        for t, d, q in zip(idx, dist, pts, strict=True):
+            n = world.normals[t]
+            if not world.two_sided and world.has_face[t]:
+                signed = float(n @ (p0 - q))
+                foot = p0 - float(n @ (p0 - world.triangles[t, 0])) * n
+                if signed < 0 and np.linalg.norm(foot - q) < 1e-9:
+                    if not world.segment_crosses(p0, q, skip=int(t)):
+                        planes.append((q, n.copy(), 0.0))
+                        continue
+            if d > 1e-12:
+                normal = (p0 - q) / d
+            elif world.has_face[t]:
+                normal = n.copy()
+            else:
+                continue
+            planes.append((q, normal, 0.0))
+        # one plane per distinct direction, the most demanding one
+        unique: list[tuple[FloatArray, FloatArray, float]] = []
+        for q, n, t_c in planes:
+            c = float(n @ q)
+            for j, (q2, n2, _) in enumerate(unique):
+                if float(n @ n2) > 0.9999:
+                    if c > float(n2 @ q2):
+                        unique[j] = (q, n, t_c)
+                    break
+            else:
+                unique.append((q, n, t_c))
+        return unique[:6]
+
+    def _constraints_for(
+        self,
+        point: FloatArray,
+        normal: FloatArray,
+        t_contact: float,
+        rho: float,
+        pred: WorldPrediction,
+        du: FloatArray,
+    ) -> list[Constraint]:
+        """The halfspaces of eq. 3.9-3.10 for the plane through point + rho normal, linearized
+        about the current iterate du (so that the iteration converges for nonlinear models)."""
+        cfg = self.config
+        c = float(normal @ point) + rho + CONSTRAINT_SLACK_M
+        k = len(pred.times) - 1
+        if cfg.deepest_point:
+            depth = c - pred.positions[1:] @ normal
+            kd = int(np.argmax(depth)) + 1
+            if depth[kd - 1] > 0:
+                k = kd
+        a = pred.gp(k).T @ normal
+        b = c - float(normal @ pred.positions[k]) + float(a @ du)
+        out = [Constraint("position", point, normal, c, t_contact, float(pred.times[k]), a, b)]
+        if cfg.velocity_constraints:
+            # n^T (p(tau) + T_v v(tau)) >= c: at tau the vehicle may still approach the plane,
+            # but no faster than the gap left divided by T_v, so it arrives with zero speed
+            tv = cfg.velocity_horizon_s
+            kt = len(pred.times) - 1
+            av = (pred.gp(kt) + tv * pred.gv(kt)).T @ normal
+            bv = c - float(normal @ (pred.positions[-1] + tv * pred.velocities[-1]))
+            bv += float(av @ du)
+            out.append(
+                Constraint("velocity", point, normal, c, t_contact, float(pred.times[-1]), av, bv)
+            )
+        return out

@@ -1,0 +1,373 @@
+"""Vehicle models: state x, input u, dynamics f(x, u), position p = c(x), input bounds.
+
+Every state starts with position p (3,) and velocity v (3,) in the filter's heading frame: the
+world's ENU axes turned about z by the vehicle's yaw psi, so that the operator's roll/pitch or
+velocity sticks act along the body's forward/left axes at any heading (eq. 4.6; the filter turns
+the predicted path instead of the world, which is the same thing and cheaper).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from scipy.linalg import expm
+
+from avoidance import dynamics
+from avoidance.errors import InvalidInputError
+
+FloatArray = np.ndarray
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """A predicted path over the horizon, in the heading frame, for one constant input.
+
+    times (K+1,) s; positions, velocities (K+1, 3); gp, gv (K+1, 3, m): the derivatives of
+    p(t_k) and v(t_k) with respect to the input (G(t) of eq. 3.7, and its velocity analogue).
+    """
+
+    times: FloatArray
+    positions: FloatArray
+    velocities: FloatArray
+    gp: FloatArray
+    gv: FloatArray
+
+
+class VehicleModel(ABC):
+    """The contract every model keeps; shapes are (n_x,) for states and (n_u,) for inputs."""
+
+    name: str
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    u_min: FloatArray
+    u_max: FloatArray
+
+    @property
+    def n_x(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def n_u(self) -> int:
+        return len(self.input_names)
+
+    @abstractmethod
+    def f(self, x: FloatArray, u: FloatArray) -> FloatArray:
+        """dx/dt at state x (n_x,) under input u (n_u,)."""
+
+    def position(self, x: FloatArray) -> FloatArray:
+        """p = c(x) (eq. 3.5): the first three states, metres."""
+        return np.asarray(x[:3], dtype=float)
+
+    def velocity(self, x: FloatArray) -> FloatArray:
+        """The velocity states x[3:6], m/s."""
+        return np.asarray(x[3:6], dtype=float)
+
+    def hover_input(self) -> FloatArray:
+        """The input that holds the vehicle still at hover."""
+        return np.zeros(self.n_u)
+
+    def default_weight(self) -> FloatArray:
+        """R of eq. 3.4: each input weighted by the inverse square of its half range, so that a
+        change is measured as a fraction of full stick whatever its unit."""
+        half = 0.5 * (self.u_max - self.u_min)
+        return np.diag(1.0 / half**2)
+
+    @abstractmethod
+    def predict(self, x: FloatArray, u: FloatArray, tau: float, dt: float) -> Prediction:
+        """The path p(t), v(t) for t in [0, tau] at steps dt, with its input sensitivities."""
+
+    def predict_path(
+        self, x: FloatArray, u: FloatArray, tau: float, dt: float
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """times (K+1,), positions and velocities (K+1, 3) only, without sensitivities."""
+        pr = self.predict(x, u, tau, dt)
+        return pr.times, pr.positions, pr.velocities
+
+    def check_state(self, x: object) -> FloatArray:
+        arr = np.asarray(x, dtype=float)
+        if arr.shape != (self.n_x,):
+            raise InvalidInputError(
+                f"{self.name}: state must have shape ({self.n_x},), got {arr.shape}"
+            )
+        if not np.all(np.isfinite(arr)):
+            raise InvalidInputError(f"{self.name}: state is not finite: {arr.tolist()}")
+        return arr
+
+    def check_input(self, u: object) -> FloatArray:
+        arr = np.asarray(u, dtype=float)
+        if arr.shape != (self.n_u,):
+            raise InvalidInputError(
+                f"{self.name}: input must have shape ({self.n_u},), got {arr.shape}"
+            )
+        if not np.all(np.isfinite(arr)):
+            raise InvalidInputError(f"{self.name}: input is not finite: {arr.tolist()}")
+        return arr
+
+
+def _steps(tau: float, dt: float) -> tuple[int, float]:
+    """Number of integration steps and the step that divides tau exactly."""
+    if not (np.isfinite(tau) and tau > 0):
+        raise InvalidInputError(f"horizon tau must be a positive number of seconds, got {tau}")
+    if not (np.isfinite(dt) and dt > 0):
+        raise InvalidInputError(f"step dt must be a positive number of seconds, got {dt}")
+    n = max(1, round(tau / dt))
+    return n, tau / n
+
+
+class _RK4Model(VehicleModel):
+    """A nonlinear model integrated by RK4; G(t) by forward differences (section 4.3)."""
+
+    _params: FloatArray
+    _kernel: Callable[..., None]  # a numba kernel f(x, u, params, dx_out), set by each subclass
+
+    def f(self, x: FloatArray, u: FloatArray) -> FloatArray:
+        dx = np.empty(self.n_x)
+        type(self)._kernel(
+            np.ascontiguousarray(x, dtype=float),
+            np.ascontiguousarray(u, dtype=float),
+            self._params,
+            dx,
+        )
+        return dx
+
+    def predict(self, x: FloatArray, u: FloatArray, tau: float, dt: float) -> Prediction:
+        n, step = _steps(tau, dt)
+        h = 1e-7 * (self.u_max - self.u_min)
+        pos, vel, gp, gv, _ = dynamics.rk4_sensitivity(
+            type(self)._kernel,
+            np.ascontiguousarray(x, dtype=float),
+            np.ascontiguousarray(u, dtype=float),
+            self._params,
+            step,
+            n,
+            h,
+        )
+        return Prediction(np.arange(n + 1) * step, pos, vel, gp, gv)
+
+    def predict_path(
+        self, x: FloatArray, u: FloatArray, tau: float, dt: float
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        n, step = _steps(tau, dt)
+        pos, vel, _ = dynamics.rk4_path(
+            type(self)._kernel,
+            np.ascontiguousarray(x, dtype=float),
+            np.ascontiguousarray(u, dtype=float),
+            self._params,
+            step,
+            n,
+        )
+        return np.arange(n + 1) * step, pos, vel
+
+
+@dataclass(frozen=True)
+class ArDroneParams:
+    """Gains of eq. 4.1-4.4 and the input limits, SI units.
+
+    The attitude loop r'' = k_p2 (u - r) - k_d r' is a second-order system with
+    omega_n = sqrt(k_p2) = 14.1 rad/s and zeta = k_d / (2 omega_n) = 0.85: it settles (2 %) in
+    4 / (zeta omega_n) = 0.33 s with 1 % overshoot, the few tenths of a second the AR.Drone's own
+    attitude controller takes. k_p1 = 4 1/s gives the vertical-speed loop a 0.25 s time constant;
+    k_drag = 0.5 1/s puts the top speed at 12 degrees of tilt at g tan(0.21)/0.5 = 4.2 m/s, the
+    order of an AR.Drone 2.0 indoors (the limit here is 0.35 rad; the drone allows up to 0.52).
+    These are engineering choices, not an identification: fit
+    them to flight logs before trusting a tau chosen with them.
+    """
+
+    k_drag: float = 0.5
+    k_p1: float = 4.0
+    k_p2: float = 200.0
+    k_d: float = 24.0
+    k_p3: float = 5.0
+    g: float = 9.81
+    max_tilt_rad: float = 0.35
+    max_vz_m_s: float = 0.7
+    tilt_compensation: bool = True
+
+    def vector(self) -> FloatArray:
+        return np.array([self.k_drag, self.k_p1, self.k_p2, self.k_d, self.k_p3, self.g,
+                         1.0 if self.tilt_compensation else 0.0])
+
+
+class ArDroneModel(_RK4Model):
+    """The thesis AR.Drone model (eq. 4.1-4.4), nonlinear, integrated by RK4.
+
+    x = (p (m), v (m/s), r (rotation vector, rad), w (rad/s)), 12 states; r is the attitude
+    relative to the heading frame, so r_z stays near zero (the thesis's yaw hold).
+    u = (desired vertical speed m/s, desired roll rad about body x, desired pitch rad about body
+    y). Positive roll banks right (accelerates toward -y, body right); positive pitch noses
+    down (accelerates toward +x, body forward): the right-hand rule about FLU axes.
+
+    Eq. 4.2 as printed has no gravity term and no thrust at hover (k_p1 (u1 - vz) = 0); here
+    the thrust per unit mass is g + k_p1 (u1 - vz) along body z, against gravity g. With
+    tilt_compensation (the default) it is divided by the cosine of the tilt, as the AR.Drone's
+    own height loop does: without it the vehicle sinks about 0.13 m/s at 20 degrees of tilt.
+    The linearization about hover is the same either way.
+    """
+
+    name = "ardrone"
+    state_names = ("px", "py", "pz", "vx", "vy", "vz", "rx", "ry", "rz", "wx", "wy", "wz")
+    input_names = ("vz_cmd_m_s", "roll_rad", "pitch_rad")
+    _kernel = staticmethod(dynamics.ardrone_f)
+
+    def __init__(self, params: ArDroneParams | None = None) -> None:
+        self.params = params or ArDroneParams()
+        p = self.params
+        self._params = p.vector()
+        self.u_min = np.array([-p.max_vz_m_s, -p.max_tilt_rad, -p.max_tilt_rad])
+        self.u_max = -self.u_min
+
+    def linear_matrices(self) -> tuple[FloatArray, FloatArray]:
+        """A (12,12), B (12,3) of the model linearized about hover (eq. 4.7)."""
+        p = self.params
+        a = np.zeros((12, 12))
+        b = np.zeros((12, 3))
+        a[0:3, 3:6] = np.eye(3)
+        a[3, 3] = a[4, 4] = -p.k_drag
+        a[5, 5] = -p.k_drag - p.k_p1
+        a[3, 7] = p.g  # tilt by pitch r_y accelerates +x
+        a[4, 6] = -p.g  # tilt by roll r_x accelerates -y
+        a[6:9, 9:12] = np.eye(3)
+        a[9, 6] = a[10, 7] = -p.k_p2
+        a[9, 9] = a[10, 10] = -p.k_d
+        a[11, 11] = -p.k_p3
+        b[5, 0] = p.k_p1
+        b[9, 1] = p.k_p2
+        b[10, 2] = p.k_p2
+        return a, b
+
+
+@lru_cache(maxsize=32)
+def _linear_tables(
+    a_bytes: bytes, b_bytes: bytes, n_x: int, n_u: int, n: int, step: float
+) -> tuple[FloatArray, FloatArray]:
+    """F(t_k), G(t_k) for t_k = k step, k = 0..n, from one exact exponential (eq. 4.8)."""
+    a = np.frombuffer(a_bytes).reshape(n_x, n_x)
+    b = np.frombuffer(b_bytes).reshape(n_x, n_u)
+    aug = np.zeros((n_x + n_u, n_x + n_u))
+    aug[:n_x, :n_x] = a
+    aug[:n_x, n_x:] = b
+    e = expm(aug * step)  # [[F(step), G(step)], [0, I]]
+    phi, gam = e[:n_x, :n_x], e[:n_x, n_x:]
+    f_all = np.empty((n + 1, n_x, n_x))
+    g_all = np.empty((n + 1, n_x, n_u))
+    f_all[0] = np.eye(n_x)
+    g_all[0] = 0.0
+    for k in range(n):
+        f_all[k + 1] = phi @ f_all[k]
+        g_all[k + 1] = phi @ g_all[k] + gam
+    f_all.setflags(write=False)
+    g_all.setflags(write=False)
+    return f_all, g_all
+
+
+class LinearModel(VehicleModel):
+    """x' = A x + B u (eq. 4.7), solved exactly: x(t) = F(t) x0 + G(t) u (eq. 4.8)."""
+
+    def __init__(
+        self,
+        name: str,
+        a: FloatArray,
+        b: FloatArray,
+        state_names: tuple[str, ...],
+        input_names: tuple[str, ...],
+        u_min: FloatArray,
+        u_max: FloatArray,
+    ) -> None:
+        self.name = name
+        self.a = np.ascontiguousarray(a, dtype=float)
+        self.b = np.ascontiguousarray(b, dtype=float)
+        self.state_names = state_names
+        self.input_names = input_names
+        self.u_min = np.asarray(u_min, dtype=float)
+        self.u_max = np.asarray(u_max, dtype=float)
+
+    def f(self, x: FloatArray, u: FloatArray) -> FloatArray:
+        return self.a @ np.asarray(x, dtype=float) + self.b @ np.asarray(u, dtype=float)
+
+    def transition(self, t: float) -> tuple[FloatArray, FloatArray]:
+        """F(t) = e^(At) and G(t) = (integral_0^t e^(A s) ds) B, from the augmented exponential."""
+        n_x, n_u = self.b.shape
+        aug = np.zeros((n_x + n_u, n_x + n_u))
+        aug[:n_x, :n_x] = self.a
+        aug[:n_x, n_x:] = self.b
+        e = expm(aug * t)
+        return e[:n_x, :n_x], e[:n_x, n_x:]
+
+    def tables(self, tau: float, dt: float) -> tuple[FloatArray, FloatArray, float]:
+        n, step = _steps(tau, dt)
+        f_all, g_all = _linear_tables(
+            self.a.tobytes(), self.b.tobytes(), self.n_x, self.n_u, n, step
+        )
+        return f_all, g_all, step
+
+    def predict(self, x: FloatArray, u: FloatArray, tau: float, dt: float) -> Prediction:
+        f_all, g_all, step = self.tables(tau, dt)
+        xs = f_all @ np.asarray(x, dtype=float) + g_all @ np.asarray(u, dtype=float)
+        n = f_all.shape[0]
+        return Prediction(
+            np.arange(n) * step, xs[:, 0:3], xs[:, 3:6], g_all[:, 0:3, :], g_all[:, 3:6, :]
+        )
+
+
+def linear_ardrone_model(params: ArDroneParams | None = None) -> LinearModel:
+    """The AR.Drone model linearized about hover (eq. 4.7-4.8), as the thesis flew it."""
+    nl = ArDroneModel(params)
+    a, b = nl.linear_matrices()
+    return LinearModel(
+        "ardrone-linear", a, b, nl.state_names, nl.input_names, nl.u_min, nl.u_max
+    )
+
+
+@dataclass(frozen=True)
+class VelocityParams:
+    """A vehicle flown by velocity setpoints, as a MAVLink GUIDED copter is.
+
+    time_constant_s: how fast the autopilot's velocity loop follows the setpoint;
+    max_accel_m_s2: the autopilot's acceleration limit (ArduCopter's default is 2.5 m/s^2
+    horizontally); the setpoint limits are the bounds of the filter's input.
+    """
+
+    time_constant_s: float = 0.4
+    max_accel_m_s2: float = 2.5
+    max_speed_xy_m_s: float = 2.0
+    max_speed_z_m_s: float = 1.0
+
+    def vector(self) -> FloatArray:
+        return np.array([self.time_constant_s, self.max_accel_m_s2])
+
+
+class VelocityModel(_RK4Model):
+    """x = (p, v), u = velocity setpoint in the heading frame (forward, left, up), m/s.
+
+    dv/dt = (u - v) / T with its norm clipped to the acceleration limit: nonlinear once the
+    limit is reached, so G(t) comes from forward differences like the AR.Drone model.
+    """
+
+    name = "velocity"
+    state_names = ("px", "py", "pz", "vx", "vy", "vz")
+    input_names = ("vx_cmd_m_s", "vy_cmd_m_s", "vz_cmd_m_s")
+    _kernel = staticmethod(dynamics.velocity_f)
+
+    def __init__(self, params: VelocityParams | None = None) -> None:
+        self.params = params or VelocityParams()
+        p = self.params
+        if p.time_constant_s <= 0 or p.max_accel_m_s2 <= 0:
+            raise InvalidInputError("velocity model: time constant and acceleration must be > 0")
+        self._params = p.vector()
+        self.u_max = np.array([p.max_speed_xy_m_s, p.max_speed_xy_m_s, p.max_speed_z_m_s])
+        self.u_min = -self.u_max
+
+
+def make_model(name: str) -> VehicleModel:
+    """A model by name: ardrone, ardrone-linear, velocity."""
+    if name == "ardrone":
+        return ArDroneModel()
+    if name == "ardrone-linear":
+        return linear_ardrone_model()
+    if name == "velocity":
+        return VelocityModel()
+    raise InvalidInputError(f"unknown model {name!r}; known: ardrone, ardrone-linear, velocity")

@@ -1,0 +1,243 @@
+"""The small exact QP of eq. 3.12: minimize du^T R du subject to A du >= b.
+
+An incremental LP-type algorithm (section 3.3.2; the shape of RVO2-3D's linearProgram3, here for
+the minimum-norm point): constraints are taken one at a time; while the current optimum
+satisfies the next one it stays, otherwise the new optimum lies on that constraint's plane, and
+the same problem one dimension lower is solved there over the earlier constraints. In the
+R-metric (z = L^T du with R = L L^T) the objective is |z|^2, so the recursion is exact.
+
+When no input satisfies every constraint, the solver returns the input that minimizes the largest
+violation of the soft constraints (those with a positive weight) while the hard ones (the input
+bounds, weight 0) still hold exactly, found by bisection on the violation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from avoidance.errors import InvalidInputError
+
+FloatArray = np.ndarray
+EPS = 1e-10
+
+
+@njit(cache=True)
+def _solve1(a, b, n):  # type: ignore[no-untyped-def]
+    """min y^2 subject to a[j] y >= b[j], j < n; a is (k, 1)."""
+    lo = -np.inf
+    hi = np.inf
+    for j in range(n):
+        aj = a[j, 0]
+        bj = b[j]
+        if abs(aj) < 1e-13:
+            if bj > EPS:
+                return np.zeros(1), False
+        elif aj > 0.0:
+            v = bj / aj
+            if v > lo:
+                lo = v
+        else:
+            v = bj / aj
+            if v < hi:
+                hi = v
+    if lo > hi:
+        if lo - hi > 1e-9:
+            return np.zeros(1), False
+        y = 0.5 * (lo + hi)
+    elif lo > 0.0:
+        y = lo
+    elif hi < 0.0:
+        y = hi
+    else:
+        y = 0.0
+    out = np.empty(1)
+    out[0] = y
+    return out, True
+
+
+def _make_level(lower):  # type: ignore[no-untyped-def]
+    """The solver one dimension above `lower`."""
+
+    @njit(cache=True)
+    def solve(a, b, n):  # type: ignore[no-untyped-def]
+        d = a.shape[1]
+        z = np.zeros(d)
+        e = np.empty((d, d - 1))
+        ap = np.empty((n, d - 1))
+        bp = np.empty(n)
+        for i in range(n):
+            ai = a[i]
+            s = 0.0
+            for c in range(d):
+                s += ai[c] * z[c]
+            if s >= b[i] - EPS:
+                continue
+            nn = 0.0
+            for c in range(d):
+                nn += ai[c] * ai[c]
+            if nn < 1e-26:
+                return z, False
+            # the closest point of plane i to the origin, and an orthonormal basis of the plane
+            # from the Householder reflection that maps the plane's normal onto an axis
+            inv_norm = 1.0 / math.sqrt(nn)
+            jmax = 0
+            for c in range(d):
+                if abs(ai[c]) > abs(ai[jmax]):
+                    jmax = c
+            sg = 1.0 if ai[jmax] >= 0.0 else -1.0
+            w = ai * inv_norm
+            w[jmax] += sg
+            ww = 0.0
+            for c in range(d):
+                ww += w[c] * w[c]
+            col = 0
+            for c in range(d):
+                if c == jmax:
+                    continue
+                for r in range(d):
+                    e[r, col] = (1.0 if r == c else 0.0) - 2.0 * w[r] * w[c] / ww
+                col += 1
+            z0 = ai * (b[i] / nn)
+            for j in range(i):
+                for c in range(d - 1):
+                    acc = 0.0
+                    for r in range(d):
+                        acc += a[j, r] * e[r, c]
+                    ap[j, c] = acc
+                acc = 0.0
+                for r in range(d):
+                    acc += a[j, r] * z0[r]
+                bp[j] = b[j] - acc
+            y, ok = lower(ap, bp, i)
+            if not ok:
+                return z, False
+            for r in range(d):
+                acc = z0[r]
+                for c in range(d - 1):
+                    acc += e[r, c] * y[c]
+                z[r] = acc
+        return z, True
+
+    return solve
+
+
+_solve2 = _make_level(_solve1)
+_solve3 = _make_level(_solve2)
+_solve4 = _make_level(_solve3)
+MAX_DIM = 4
+
+
+@njit(cache=True)
+def _solve_any(a, b, n):  # type: ignore[no-untyped-def]
+    d = a.shape[1]
+    if d == 1:
+        return _solve1(a, b, n)
+    if d == 2:
+        return _solve2(a, b, n)
+    if d == 3:
+        return _solve3(a, b, n)
+    return _solve4(a, b, n)
+
+
+@njit(cache=True)
+def solve_z(a, b, soft):  # type: ignore[no-untyped-def]
+    """min |z|^2 s.t. a z >= b (rows normalized here). Returns (z, feasible, max_violation).
+
+    soft[i] > 0 marks a constraint that may be relaxed by t soft[i] (violation t in the units of
+    b) when the problem is infeasible; soft[i] = 0 marks a hard one.
+    """
+    k, d = a.shape
+    an = np.empty((k, d))
+    bn = np.empty(k)
+    wn = np.empty(k)
+    for i in range(k):
+        nn = 0.0
+        for c in range(d):
+            nn += a[i, c] * a[i, c]
+        nn = math.sqrt(nn)
+        if nn < 1e-13:
+            an[i] = 0.0
+            bn[i] = b[i]
+            wn[i] = soft[i]
+        else:
+            an[i] = a[i] / nn
+            bn[i] = b[i] / nn
+            wn[i] = soft[i] / nn
+    z, ok = _solve_any(an, bn, k)
+    if ok:
+        return z, True, 0.0
+    # bisection on the largest violation t: the hard constraints alone are assumed feasible
+    # with z = 0 inside them, so t_hi = max soft violation at z = 0 is always feasible
+    t_hi = 0.0
+    for i in range(k):
+        if soft[i] > 0.0 and b[i] / soft[i] > t_hi:
+            t_hi = b[i] / soft[i]
+    t_lo = 0.0
+    bt = np.empty(k)
+    for i in range(k):
+        bt[i] = bn[i] - t_hi * wn[i]
+    z, ok = _solve_any(an, bt, k)
+    if not ok:  # the hard constraints themselves exclude z = 0
+        return np.zeros(d), False, np.inf
+    for _ in range(80):
+        if t_hi - t_lo <= 1e-8 * max(1.0, t_hi):
+            break
+        t = 0.5 * (t_lo + t_hi)
+        for i in range(k):
+            bt[i] = bn[i] - t * wn[i]
+        zt, okt = _solve_any(an, bt, k)
+        if okt:
+            t_hi = t
+            z = zt
+        else:
+            t_lo = t
+    return z, False, t_hi
+
+
+@dataclass(frozen=True)
+class QPResult:
+    """du (m,): the solution; feasible: whether it meets every constraint (to 1e-9);
+    max_violation: the largest violation of a soft constraint, in the units of b (0 if feasible).
+    """
+
+    du: FloatArray
+    feasible: bool
+    max_violation: float
+
+
+class MinNormSolver:
+    """Solves min du^T R du s.t. A du >= b for one fixed positive-definite R (m, m), m <= 4."""
+
+    def __init__(self, weight: FloatArray) -> None:
+        r = np.asarray(weight, dtype=float)
+        if r.ndim != 2 or r.shape[0] != r.shape[1] or not 1 <= r.shape[0] <= MAX_DIM:
+            raise InvalidInputError(f"weight R must be square, 1..{MAX_DIM} wide, got {r.shape}")
+        try:
+            chol = np.linalg.cholesky(r)
+        except np.linalg.LinAlgError as exc:
+            raise InvalidInputError("weight R must be symmetric positive definite") from exc
+        self.weight = r
+        # du = T z with T = L^-T, so that du^T R du = |z|^2 and a^T du = (T^T a)^T z
+        self._t = np.linalg.inv(chol).T.copy()
+
+    def solve(self, a: FloatArray, b: FloatArray, soft: FloatArray | None = None) -> QPResult:
+        a_arr = np.asarray(a, dtype=float).reshape(-1, self._t.shape[0])
+        b_arr = np.asarray(b, dtype=float).reshape(-1)
+        if len(b_arr) != len(a_arr):
+            raise InvalidInputError(f"A has {len(a_arr)} rows but b has {len(b_arr)}")
+        if not (np.all(np.isfinite(a_arr)) and np.all(np.isfinite(b_arr))):
+            raise InvalidInputError("constraints are not finite")
+        s = np.zeros(len(b_arr)) if soft is None else np.asarray(soft, dtype=float).reshape(-1)
+        z, feasible, violation = solve_z(np.ascontiguousarray(a_arr @ self._t), b_arr, s)
+        return QPResult(self._t @ z, bool(feasible), float(violation))
+
+
+def box_constraints(lower: FloatArray, upper: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """lower <= du <= upper as rows of A du >= b: (2m, m), (2m,)."""
+    m = len(lower)
+    eye = np.eye(m)
+    return np.vstack([eye, -eye]), np.concatenate([lower, -np.asarray(upper)])

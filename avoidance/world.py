@@ -1,0 +1,288 @@
+"""The world: obstacles as triangles (N, 3, 3) with unit normals, and a uniform grid index.
+
+A triangle (k0, k1, k2) has the normal (k1 - k0) x (k2 - k0), normalized; builders wind their
+triangles so that it points into free space. A world built from a mesh whose winding cannot be
+trusted is marked two_sided: its normals are then not used to decide which side is free.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from avoidance import geometry
+from avoidance.errors import WorldError
+
+FloatArray = np.ndarray
+
+
+@dataclass(frozen=True)
+class Contact:
+    """Where a sphere moving along a path first touches an obstacle.
+
+    segment: index k of the path segment p_k -> p_k+1; fraction: s in [0, 1] along it;
+    triangle: index into World.triangles; center: sphere centre at contact (3,) m;
+    point: the touched point on the triangle (3,) m; normal: unit (3,), from point to center.
+    """
+
+    segment: int
+    fraction: float
+    triangle: int
+    center: FloatArray
+    point: FloatArray
+    normal: FloatArray
+
+
+def _unit_normals(tris: FloatArray) -> tuple[FloatArray, FloatArray]:
+    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    length = np.linalg.norm(n, axis=1)
+    scale = np.max(np.abs(tris), axis=(1, 2)) if len(tris) else np.zeros(0)
+    has_face = length > 1e-12 * np.maximum(1.0, scale) ** 2
+    out = np.zeros_like(n)
+    out[has_face] = n[has_face] / length[has_face, None]
+    return out, has_face
+
+
+class World:
+    """Triangles with normals, and a grid for queries near a point or a path."""
+
+    def __init__(
+        self,
+        triangles: object,
+        *,
+        two_sided: bool = False,
+        cell_size: float | None = None,
+        name: str = "world",
+    ) -> None:
+        tris = np.asarray(triangles, dtype=float)
+        if tris.size == 0:
+            tris = np.zeros((0, 3, 3))
+        if tris.ndim != 3 or tris.shape[1:] != (3, 3):
+            raise WorldError(f"{name}: triangles must have shape (N, 3, 3), got {tris.shape}")
+        if not np.all(np.isfinite(tris)):
+            bad = int(np.flatnonzero(~np.all(np.isfinite(tris), axis=(1, 2)))[0])
+            raise WorldError(f"{name}: triangle {bad} has non-finite coordinates")
+        self.name = name
+        self.triangles = np.ascontiguousarray(tris)
+        self.normals, self.has_face = _unit_normals(self.triangles)
+        self.two_sided = two_sided
+        self.degenerate_count = int(np.count_nonzero(~self.has_face))
+        self._marks = np.zeros(len(tris), dtype=np.int64)
+        self._stamp = np.zeros(1, dtype=np.int64)
+        self._build_grid(cell_size)
+        for a in (self.triangles, self.normals, self.has_face):
+            a.setflags(write=False)
+
+    def __len__(self) -> int:
+        return len(self.triangles)
+
+    def __repr__(self) -> str:
+        return f"World({self.name!r}, {len(self)} triangles, cell {self.cell_size:.2f} m)"
+
+    @classmethod
+    def union(cls, *parts: FloatArray, name: str = "world", two_sided: bool = False) -> World:
+        arrays = [np.asarray(p, dtype=float).reshape(-1, 3, 3) for p in parts]
+        return cls(np.concatenate(arrays) if arrays else np.zeros((0, 3, 3)), name=name,
+                   two_sided=two_sided)
+
+    def _build_grid(self, cell_size: float | None) -> None:
+        tris = self.triangles
+        if len(tris) == 0:
+            self.origin = np.zeros(3)
+            self.cell_size = 1.0
+            self.dims = np.ones(3, dtype=np.int64)
+            self.cell_start = np.zeros(2, dtype=np.int64)
+            self.cell_tris = np.zeros(0, dtype=np.int64)
+            return
+        lo = tris.min(axis=(0, 1))
+        hi = tris.max(axis=(0, 1))
+        extent = np.maximum(hi - lo, 1e-6)
+        h = float(cell_size) if cell_size else 0.5
+        if not h > 0:
+            raise WorldError(f"{self.name}: cell size must be positive, got {cell_size}")
+        # keep the grid under about four million cells whatever the extent
+        while np.prod(np.floor(extent / h) + 1) > 4_000_000:
+            h *= 1.5
+        dims = (np.floor(extent / h) + 1).astype(np.int64)
+        tmin = np.clip(np.floor((tris.min(axis=1) - lo) / h).astype(np.int64), 0, dims - 1)
+        tmax = np.clip(np.floor((tris.max(axis=1) - lo) / h).astype(np.int64), 0, dims - 1)
+        span = tmax - tmin + 1
+        counts = span.prod(axis=1)
+        owner = np.repeat(np.arange(len(tris)), counts)
+        # position of each (triangle, cell) pair inside its triangle's box of cells
+        local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+        sy = span[owner, 1]
+        sz = span[owner, 2]
+        ci = tmin[owner, 0] + local // (sy * sz)
+        cj = tmin[owner, 1] + (local // sz) % sy
+        ck = tmin[owner, 2] + local % sz
+        cell = (ci * dims[1] + cj) * dims[2] + ck
+        order = np.argsort(cell, kind="stable")
+        n_cells = int(dims.prod())
+        self.origin = lo
+        self.cell_size = h
+        self.dims = dims
+        self.cell_tris = np.ascontiguousarray(owner[order].astype(np.int64))
+        self.cell_start = np.zeros(n_cells + 1, dtype=np.int64)
+        np.cumsum(np.bincount(cell, minlength=n_cells), out=self.cell_start[1:])
+
+    # ---- queries -------------------------------------------------------------------------
+
+    def _grid(self) -> tuple[FloatArray, float, FloatArray, FloatArray, FloatArray]:
+        return self.origin, self.cell_size, self.dims, self.cell_start, self.cell_tris
+
+    def first_contact(
+        self, path: FloatArray, radius: float, method: str = "swept"
+    ) -> Contact | None:
+        """The first contact of a sphere of `radius` moving along path (K+1, 3), or None.
+
+        method "swept": the exact swept sphere against faces, edges and vertices (two-sided);
+        "offset": the thesis's faces offset along their normals, visible faces only.
+        """
+        pts = np.ascontiguousarray(path, dtype=float)
+        if len(self) == 0 or len(pts) < 2:
+            return None
+        if method == "offset":
+            k, s, t, q, n = geometry.first_contact_offset(
+                pts, self.triangles, self.normals, self.has_face, self.two_sided, *self._grid(),
+                self._marks, self._stamp, float(radius),
+            )
+            if k < 0:
+                return None
+            center = pts[k] + s * (pts[k + 1] - pts[k])
+            return Contact(int(k), float(s), int(t), center, q.copy(), n.copy())
+        if method != "swept":
+            raise ValueError(f"unknown collision method {method!r}; known: swept, offset")
+        k, s, t, q = geometry.first_contact(
+            pts, self.triangles, self.normals, self.has_face, *self._grid(), self._marks,
+            self._stamp, float(radius),
+        )
+        if k < 0:
+            return None
+        center = pts[k] + s * (pts[k + 1] - pts[k])
+        return Contact(int(k), float(s), int(t), center, q.copy(), _unit(center - q, center))
+
+    def near(
+        self, p: FloatArray, radius: float, max_count: int = 32
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Triangles closer than radius to p, nearest first: (indices, distances, points)."""
+        if len(self) == 0:
+            return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((0, 3))
+        return geometry.near_triangles(
+            np.ascontiguousarray(p, dtype=float), float(radius), self.triangles, *self._grid(),
+            self._marks, self._stamp, int(max_count),
+        )
+
+    def distance(self, p: FloatArray, max_distance: float = 5.0) -> float:
+        """Distance from p to the nearest obstacle, or max_distance if none is nearer."""
+        _, dist, _ = self.near(p, max_distance, 1)
+        return float(dist[0]) if len(dist) else float(max_distance)
+
+    def segment_crosses(self, p0: FloatArray, p1: FloatArray, skip: int = -1) -> bool:
+        """Whether the segment p0-p1 passes through a triangle other than `skip`."""
+        if len(self) == 0:
+            return False
+        return bool(geometry.segment_crosses(
+            np.ascontiguousarray(p0, dtype=float), np.ascontiguousarray(p1, dtype=float),
+            self.triangles, int(skip), *self._grid(), self._marks, self._stamp,
+        ))
+
+    def visible(self, p0: FloatArray) -> FloatArray:
+        """Eq. 4.5: (p0 - k) . n > 0 for each triangle, as a bool mask (N,)."""
+        k = self.triangles[:, 0]
+        return np.asarray(((np.asarray(p0, dtype=float) - k) * self.normals).sum(axis=1) > 0)
+
+    def bounds(self) -> tuple[FloatArray, FloatArray]:
+        """Lower and upper corners of all triangles' bounding box (zeros when empty)."""
+        if len(self) == 0:
+            return np.zeros(3), np.zeros(3)
+        return self.triangles.min(axis=(0, 1)), self.triangles.max(axis=(0, 1))
+
+
+def _unit(v: FloatArray, fallback_from: FloatArray) -> FloatArray:
+    n = float(np.linalg.norm(v))
+    if n > 1e-12:
+        return v / n
+    return np.array([0.0, 0.0, 1.0])
+
+
+# ---- builders ------------------------------------------------------------------------------
+
+# The 12 triangles of the unit cube [0,1]^3, wound so that normals point outward.
+_CUBE_V = np.array(
+    [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]],
+    dtype=float,
+)
+_CUBE_F = np.array(
+    [
+        [0, 2, 1], [0, 3, 2],  # z = 0, normal -z
+        [4, 5, 6], [4, 6, 7],  # z = 1, normal +z
+        [0, 1, 5], [0, 5, 4],  # y = 0, normal -y
+        [3, 7, 6], [3, 6, 2],  # y = 1, normal +y
+        [0, 4, 7], [0, 7, 3],  # x = 0, normal -x
+        [1, 2, 6], [1, 6, 5],  # x = 1, normal +x
+    ]
+)
+
+
+def box(lo: object, hi: object) -> FloatArray:
+    """A solid box between corners lo and hi: 12 triangles (12, 3, 3), normals outward."""
+    lo_a = np.asarray(lo, dtype=float)
+    hi_a = np.asarray(hi, dtype=float)
+    if lo_a.shape != (3,) or hi_a.shape != (3,) or np.any(hi_a <= lo_a):
+        raise WorldError(f"box needs lo < hi in every axis, got lo={lo_a}, hi={hi_a}")
+    return lo_a + _CUBE_V[_CUBE_F] * (hi_a - lo_a)
+
+
+def room(lo: object, hi: object) -> FloatArray:
+    """The inside of a box (floor, ceiling, four walls): 12 triangles, normals inward."""
+    return box(lo, hi)[:, ::-1, :].copy()
+
+
+def rectangle(corner: object, edge1: object, edge2: object) -> FloatArray:
+    """A planar rectangle corner + a edge1 + b edge2, a, b in [0, 1]: 2 triangles (2, 3, 3).
+
+    Its normal is edge1 x edge2 (normalized): the side it faces is free space.
+    """
+    c = np.asarray(corner, dtype=float)
+    e1 = np.asarray(edge1, dtype=float)
+    e2 = np.asarray(edge2, dtype=float)
+    return np.array([[c, c + e1, c + e1 + e2], [c, c + e1 + e2, c + e2]])
+
+
+def plane(point: object, normal: object, half_size: float = 50.0) -> FloatArray:
+    """A square of side 2 half_size centred at point, facing normal: 2 triangles."""
+    p = np.asarray(point, dtype=float)
+    n = np.asarray(normal, dtype=float)
+    n = n / np.linalg.norm(n)
+    t = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    t /= np.linalg.norm(t)
+    b = np.cross(n, t)
+    return rectangle(p - half_size * (t + b), 2 * half_size * t, 2 * half_size * b)
+
+
+@dataclass(frozen=True)
+class LabLayout:
+    """The thesis arena (section 4.8.2), metres: a room, a speed bump, a protruding obstacle."""
+
+    room_lo: tuple[float, float, float] = (-3.0, -2.0, 0.0)
+    room_hi: tuple[float, float, float] = (3.0, 2.0, 2.5)
+    # the "speed bump" of Fig. 4.11: a low box across the floor, wall to wall
+    # (boxes reach into the walls and floor, so that no hidden face lies on a wall's plane)
+    bump_lo: tuple[float, float, float] = (1.0, -2.5, -0.5)
+    bump_hi: tuple[float, float, float] = (1.4, 2.5, 0.3)
+    # the protruding obstacle of Fig. 4.13: a pillar standing out of the +y wall
+    protrusion_lo: tuple[float, float, float] = (-1.0, 1.3, -0.5)
+    protrusion_hi: tuple[float, float, float] = (-0.6, 2.5, 3.0)
+
+
+def lab(layout: LabLayout | None = None, *, bump: bool = True, protrusion: bool = True) -> World:
+    """The thesis lab: four walls, floor and ceiling, the speed bump and the protrusion."""
+    lay = layout or LabLayout()
+    parts = [room(lay.room_lo, lay.room_hi)]
+    if bump:
+        parts.append(box(lay.bump_lo, lay.bump_hi))
+    if protrusion:
+        parts.append(box(lay.protrusion_lo, lay.protrusion_hi))
+    return World.union(*parts, name="lab")

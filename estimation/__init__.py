@@ -1,0 +1,1 @@
+"""Pure state estimation: Kalman filters, frame conversions, time alignment (later issues)."""

@@ -1,0 +1,1 @@
+"""The MCAP recorder and reader, summaries, plots and replay (later issues)."""

@@ -1,0 +1,163 @@
+"""The world and the swept-sphere query: exact first contact against faces, edges, vertices."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from avoidance import World, WorldError, box, lab, rectangle, room
+from avoidance.geometry import closest_point_triangle, min_distance_brute
+
+RHO = 0.4
+
+
+def _dist(p: np.ndarray, tri: np.ndarray) -> float:
+    return float(np.linalg.norm(p - closest_point_triangle(p, tri[0], tri[1], tri[2])))
+
+
+def test_closest_point_matches_dense_sampling(rng: np.random.Generator) -> None:
+    for _ in range(50):
+        tri = rng.normal(size=(3, 3))
+        p = rng.normal(size=3) * 2
+        q = closest_point_triangle(p, tri[0], tri[1], tri[2])
+        w = rng.dirichlet(np.ones(3), size=20000)
+        samples = w @ tri
+        assert np.linalg.norm(p - q) <= np.min(np.linalg.norm(samples - p, axis=1)) + 1e-9
+
+
+def test_face_contact_time_is_exact() -> None:
+    w = World(rectangle([2.0, -5.0, -5.0], [0.0, 10.0, 0.0], [0.0, 0.0, 10.0]))
+    path = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0]])
+    c = w.first_contact(path, RHO)
+    assert c is not None
+    assert c.fraction == pytest.approx((2.0 - RHO) / 3.0, abs=1e-12)
+    np.testing.assert_allclose(c.normal, [-1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(c.point, [2.0, 0.0, 0.0], atol=1e-12)
+
+
+def test_edge_and_vertex_contacts_are_rounded() -> None:
+    # a sphere passing above a box's top edge at height 0.3 touches the edge, not the face plane
+    w = World(box([0, -1, -1], [1, 1, 0]))
+    path = np.array([[-1.0, 0.0, 0.3], [2.0, 0.0, 0.3]])
+    c = w.first_contact(path, RHO)
+    assert c is not None
+    x_contact = -np.sqrt(RHO**2 - 0.3**2)
+    np.testing.assert_allclose(c.center, [x_contact, 0.0, 0.3], atol=1e-9)
+    np.testing.assert_allclose(c.point, [0.0, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(c.normal, [x_contact / RHO, 0.0, 0.3 / RHO], atol=1e-9)
+    # toward a corner along the diagonal: the vertex is touched first
+    path = np.array([[-1.0, -2.0, 1.0], [0.0, -1.0, 0.0]])
+    c = w.first_contact(path, RHO)
+    assert c is not None
+    np.testing.assert_allclose(c.point, [0.0, -1.0, 0.0], atol=1e-9)
+    assert np.linalg.norm(c.center - c.point) == pytest.approx(RHO, abs=1e-9)
+
+
+def test_no_slip_through_a_seam_where_offset_faces_leave_a_gap() -> None:
+    # A path that comes round a box's edge from the side, 0.25 m from the -y face (inside the
+    # clearance, even inside the vehicle's radius of 0.3): it never crosses an offset face over
+    # its own triangle, so the thesis's test misses it; the swept sphere touches the edge.
+    w = World(box([0, 0, -1], [1, 1, 1]))
+    path = np.array([[1.5, -0.25, 0.0], [-0.5, -0.25, 0.0]])
+    c_swept = w.first_contact(path, RHO)
+    assert c_swept is not None
+    np.testing.assert_allclose(c_swept.point[:2], [1.0, 0.0], atol=1e-9)  # the edge
+    expected_x = 1.0 + np.sqrt(RHO**2 - 0.25**2)
+    assert c_swept.center[0] == pytest.approx(expected_x, abs=1e-9)
+    assert w.first_contact(path, RHO, method="offset") is None
+
+
+def _sampled_first_touch(path: np.ndarray, tris: np.ndarray, rho: float, n: int) -> float:
+    s = np.linspace(0, 1, n)
+    for si in s:
+        p = path[0] + si * (path[1] - path[0])
+        if min(_dist(p, t) for t in tris) <= rho:
+            return float(si)
+    return 2.0
+
+
+@given(st.integers(min_value=0, max_value=2**31 - 1))
+def test_first_contact_is_the_first_touch(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    tris = rng.uniform(-1, 1, size=(3, 3, 3))
+    path = rng.uniform(-2, 2, size=(2, 3))
+    if min(_dist(path[0], t) for t in tris) <= RHO:
+        return  # starts inside: that is the filter's initial-contact case, tested there
+    w = World(tris, two_sided=True, cell_size=0.3)
+    c = w.first_contact(path, RHO)
+    sampled = _sampled_first_touch(path, tris, RHO, 400)
+    if c is None:
+        assert sampled > 1.0 or sampled >= 1.0 - 1.0 / 400
+        return
+    at = path[0] + c.fraction * (path[1] - path[0])
+    assert min(_dist(at, t) for t in tris) == pytest.approx(RHO, abs=1e-7)
+    # nothing touched before it (up to the sampling step)
+    assert sampled >= c.fraction - 1.0 / 399 - 1e-9
+    assert np.linalg.norm(c.normal) == pytest.approx(1.0)
+
+
+def test_grid_query_equals_brute_force(rng: np.random.Generator) -> None:
+    tris = rng.uniform(-5, 5, size=(400, 1, 3)) + rng.normal(scale=0.3, size=(400, 3, 3))
+    w_grid = World(tris, two_sided=True, cell_size=0.5)
+    w_one = World(tris, two_sided=True, cell_size=100.0)  # one cell: every triangle tested
+    for _ in range(100):
+        path = np.cumsum(rng.normal(scale=0.2, size=(20, 3)), axis=0) + rng.uniform(-5, 5, 3)
+        a = w_grid.first_contact(path, RHO)
+        b = w_one.first_contact(path, RHO)
+        assert (a is None) == (b is None)
+        if a is not None and b is not None:
+            assert (a.segment, a.fraction) == pytest.approx((b.segment, b.fraction), abs=1e-12)
+        p = rng.uniform(-5, 5, 3)
+        assert w_grid.distance(p, 50.0) == pytest.approx(min_distance_brute(p, w_grid.triangles))
+
+
+def test_visibility_eq_4_5() -> None:
+    w = lab(bump=False, protrusion=False)
+    vis = w.visible(np.array([0.0, 0.0, 1.0]))
+    assert vis.all()  # every wall of the room faces its inside
+    outside = w.visible(np.array([5.0, 0.0, 1.0]))
+    assert outside.sum() == 10  # only the +x wall's two triangles face away
+
+
+def test_lab_has_its_obstacles() -> None:
+    w = lab()
+    assert len(w) == 36
+    assert w.distance(np.array([1.2, 0.0, 0.6])) == pytest.approx(0.3)  # over the speed bump
+    assert w.distance(np.array([-0.8, 0.9, 1.0])) == pytest.approx(0.4)  # beside the protrusion
+
+
+def test_room_normals_face_inward_box_outward() -> None:
+    r = World(room([0, 0, 0], [1, 1, 1]))
+    b = World(box([0, 0, 0], [1, 1, 1]))
+    centre = np.array([0.5, 0.5, 0.5])
+    assert np.all(((centre - r.triangles[:, 0]) * r.normals).sum(1) > 0)
+    assert np.all(((centre - b.triangles[:, 0]) * b.normals).sum(1) < 0)
+
+
+def test_bad_worlds_are_named_errors() -> None:
+    tris = np.zeros((2, 3, 3))
+    tris[1, 0, 0] = np.nan
+    with pytest.raises(WorldError, match="triangle 1 has non-finite"):
+        World(tris, name="bad.obj")
+    with pytest.raises(WorldError, match=r"shape \(N, 3, 3\)"):
+        World(np.zeros((4, 3)))
+    with pytest.raises(WorldError, match="lo < hi"):
+        box([0, 0, 0], [1, -1, 1])
+
+
+def test_degenerate_triangles_stay_obstacles_as_segments() -> None:
+    # a zero-area triangle (a stick from (1,-1,0) to (1,1,0)) still blocks the way
+    stick = np.array([[[1.0, -1.0, 0.0], [1.0, 1.0, 0.0], [1.0, 0.0, 0.0]]])
+    w = World(stick)
+    assert w.degenerate_count == 1
+    c = w.first_contact(np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]]), RHO)
+    assert c is not None
+    assert c.center[0] == pytest.approx(1.0 - RHO)
+
+
+def test_empty_world_is_always_clear() -> None:
+    w = World(np.zeros((0, 3, 3)))
+    assert w.first_contact(np.array([[0.0, 0, 0], [1.0, 0, 0]]), RHO) is None
+    assert w.distance(np.zeros(3), 3.0) == 3.0

@@ -1,0 +1,144 @@
+"""The small QP (eq. 3.11-3.12) against its closed form and two independent solvers."""
+
+from __future__ import annotations
+
+import daqp
+import numpy as np
+import pytest
+import quadprog
+from hypothesis import given
+from hypothesis import strategies as st
+from scipy.optimize import linprog
+
+from avoidance.errors import InvalidInputError
+from avoidance.qp import MinNormSolver, box_constraints
+
+
+def _spd(rng: np.random.Generator, m: int) -> np.ndarray:
+    q = rng.normal(size=(m, m))
+    return q @ q.T + 0.3 * np.eye(m)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_one_constraint_matches_closed_form_eq_3_11(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    r = _spd(rng, 3)
+    a = rng.normal(size=3)
+    b = abs(rng.normal()) + 0.1  # a collision: the constraint is violated at du = 0
+    res = MinNormSolver(r).solve(a[None, :], np.array([b]))
+    r_inv = np.linalg.inv(r)
+    expected = b * r_inv @ a / (a @ r_inv @ a)
+    assert res.feasible
+    np.testing.assert_allclose(res.du, expected, atol=1e-10)
+
+
+def test_satisfied_constraint_leaves_input_unchanged() -> None:
+    res = MinNormSolver(np.eye(3)).solve(np.array([[1.0, 0.0, 0.0]]), np.array([-0.5]))
+    assert res.feasible
+    assert np.all(res.du == 0.0)
+
+
+def _quadprog(r: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    try:
+        return np.asarray(quadprog.solve_qp(r, np.zeros(len(r)), a.T.copy(), b, 0)[0])
+    except ValueError:  # "constraints are inconsistent, no solution"
+        return None
+
+
+def _daqp(r: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    m = len(r)
+    big = 1e30
+    x, _, exitflag, _ = daqp.solve(
+        np.ascontiguousarray(r), np.zeros(m), np.ascontiguousarray(a),
+        np.full(len(b), big), np.ascontiguousarray(b, dtype=float),
+        np.zeros(len(b), dtype=np.intc),
+    )
+    return None if exitflag < 0 else np.asarray(x)
+
+
+def _least_violation(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """min t s.t. a du + t >= b, lo <= du <= hi (an LP, independent of our bisection)."""
+    m = a.shape[1]
+    c = np.zeros(m + 1)
+    c[-1] = 1.0
+    a_ub = -np.hstack([a, np.ones((len(b), 1))])
+    bounds = [(lo[i], hi[i]) for i in range(m)] + [(0.0, None)]
+    res = linprog(c, A_ub=a_ub, b_ub=-b, bounds=bounds, method="highs")
+    assert res.status == 0
+    return float(res.x[-1])
+
+
+instances = st.tuples(
+    st.integers(min_value=0, max_value=2**31 - 1),
+    st.integers(min_value=1, max_value=3),  # dimension of the input
+    st.integers(min_value=1, max_value=14),  # number of collision constraints
+    st.floats(min_value=0.05, max_value=2.0),  # size of the input box
+)
+
+
+@given(instances)
+def test_random_instances_agree_with_quadprog_and_daqp(inst: tuple[int, int, int, float]) -> None:
+    seed, m, k, box = inst
+    rng = np.random.default_rng(seed)
+    r = _spd(rng, m)
+    a = rng.normal(size=(k, m))
+    b = rng.normal(size=k) * 0.5
+    lo = -box * rng.uniform(0.2, 1.0, m)
+    hi = box * rng.uniform(0.2, 1.0, m)
+    ab, bb = box_constraints(lo, hi)
+    a_all = np.vstack([ab, a])
+    b_all = np.concatenate([bb, b])
+    soft = np.concatenate([np.zeros(len(bb)), np.ones(k)])
+    ours = MinNormSolver(r).solve(a_all, b_all, soft)
+    qp = _quadprog(r, a_all, b_all)
+    dq = _daqp(r, a_all, b_all)
+    assert np.all(np.isfinite(ours.du))
+    # the bounds always hold, feasible or not
+    assert np.all(ours.du >= lo - 1e-9) and np.all(ours.du <= hi + 1e-9)
+    if qp is not None:
+        assert ours.feasible
+        np.testing.assert_allclose(ours.du, qp, atol=1e-6)
+        if dq is not None:
+            np.testing.assert_allclose(ours.du, dq, atol=1e-6)
+    else:
+        assert not ours.feasible
+        best = _least_violation(a, b, lo, hi)
+        assert best > 0
+        achieved = float(np.max(b - a @ ours.du))
+        assert ours.max_violation == pytest.approx(best, rel=1e-5, abs=1e-7)
+        assert achieved == pytest.approx(best, rel=1e-5, abs=1e-7)
+
+
+def test_parallel_and_duplicate_constraints() -> None:
+    a = np.array([[1.0, 0.0], [1.0, 0.0], [2.0, 0.0], [0.0, 1.0]])
+    b = np.array([0.5, 0.5, 1.0, -1.0])
+    res = MinNormSolver(np.eye(2)).solve(a, b)
+    assert res.feasible
+    np.testing.assert_allclose(res.du, [0.5, 0.0], atol=1e-12)
+
+
+def test_opposite_constraints_are_infeasible_with_least_violation() -> None:
+    # du_0 >= 1 and du_0 <= -1: the best is du_0 = 0, both violated by 1
+    a = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    b = np.array([1.0, 1.0])
+    res = MinNormSolver(np.eye(2)).solve(a, b, np.ones(2))
+    assert not res.feasible
+    assert res.max_violation == pytest.approx(1.0, abs=1e-6)
+    np.testing.assert_allclose(res.du, [0.0, 0.0], atol=1e-6)
+
+
+def test_zero_row_never_gives_nan() -> None:
+    res = MinNormSolver(np.eye(3)).solve(np.zeros((1, 3)), np.array([1.0]), np.ones(1))
+    assert not res.feasible
+    assert np.all(np.isfinite(res.du))
+    ok = MinNormSolver(np.eye(3)).solve(np.zeros((1, 3)), np.array([-1.0]))
+    assert ok.feasible and np.all(ok.du == 0)
+
+
+def test_bad_weight_and_constraints_are_named_errors() -> None:
+    with pytest.raises(InvalidInputError, match="positive definite"):
+        MinNormSolver(-np.eye(3))
+    with pytest.raises(InvalidInputError, match="square"):
+        MinNormSolver(np.ones((2, 3)))
+    with pytest.raises(InvalidInputError, match="not finite"):
+        MinNormSolver(np.eye(2)).solve(np.array([[np.nan, 1.0]]), np.array([1.0]))
