@@ -256,7 +256,8 @@ class SafetyFilter:
         n_steps = len(nominal.times) - 1
         segs = n_steps if cfg.path_segments is None else min(cfg.path_segments, n_steps)
         sample = np.round(np.linspace(0, n_steps, segs + 1)).astype(np.int64)
-        pending = [] if cfg.collision == "offset" else self._initial_planes(xa[0:3], rho)
+        initial = [] if cfg.collision == "offset" else self._initial_planes(xa[0:3], rho)
+        pending = list(initial)
         iterations = 0
         feasible = True
         violation = 0.0
@@ -302,12 +303,18 @@ class SafetyFilter:
         else:
             status = FilterStatus.CONSTRAINED
         searched = False
-        if status in (FilterStatus.INFEASIBLE, FilterStatus.UNRESOLVED) and cfg.fallback_grid:
+        inside = any(t_c == 0.0 for _, _, t_c in initial)
+        if (
+            status in (FilterStatus.INFEASIBLE, FilterStatus.UNRESOLVED)
+            and cfg.fallback_grid
+            and not inside  # from inside the clearance no path is clear: keep the least violation
+        ):
             found = self._search(xa, u0, heading_rad, rho, sample)
             if found is not None:
                 du, pred = found[0] - u0, found[1]
                 status, violation, searched = FilterStatus.CONSTRAINED, 0.0, True
-        u_safe = u0 + du
+        # the solve keeps the bounds to 1e-9; the clip only removes rounding past them
+        u_safe = np.clip(u0 + du, model.u_min, model.u_max)
         if not np.all(np.isfinite(u_safe)):  # cannot happen by construction; never send NaN
             u_safe = model.hover_input()
             status = FilterStatus.INFEASIBLE
@@ -408,7 +415,9 @@ class SafetyFilter:
         cfg = self.config
         c = float(normal @ point) + rho + CONSTRAINT_SLACK_M
         k = len(pred.times) - 1
-        if cfg.deepest_point:
+        # an obstacle already inside the clearance at t = 0 is left by tau (eq. 4.15 with
+        # eq. 3.9); one the path runs into is kept out of at the path's deepest point
+        if cfg.deepest_point and t_contact > 0.0:
             depth = c - pred.positions[1:] @ normal
             kd = int(np.argmax(depth)) + 1
             if depth[kd - 1] > 0:

@@ -139,6 +139,8 @@ class World:
 
         method "swept": the exact swept sphere against faces, edges and vertices (two-sided);
         "offset": the thesis's faces offset along their normals, visible faces only.
+        A triangle the sphere already overlaps at path[0] is not reported by "swept": ask
+        near() for those (the filter does, section 4.4.2).
         """
         pts = np.ascontiguousarray(path, dtype=float)
         if len(self) == 0 or len(pts) < 2:
@@ -262,19 +264,54 @@ def plane(point: object, normal: object, half_size: float = 50.0) -> FloatArray:
     return rectangle(p - half_size * (t + b), 2 * half_size * t, 2 * half_size * b)
 
 
+def convex_hull(points: object) -> FloatArray:
+    """The convex hull of points (P, 3) as triangles (T, 3, 3), normals outward."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    pts = np.asarray(points, dtype=float)
+    try:
+        hull = ConvexHull(pts)
+    except (QhullError, ValueError) as exc:
+        raise WorldError(f"convex hull of {len(pts)} points failed: {exc}") from exc
+    tris = pts[hull.simplices].copy()
+    centre = pts[hull.vertices].mean(axis=0)
+    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    inward = ((tris[:, 0] - centre) * n).sum(axis=1) < 0
+    tris[inward] = tris[inward][:, ::-1]
+    return tris
+
+
+def ramp_prism(x_base: tuple[float, float], x_top: tuple[float, float], height: float,
+               y_range: tuple[float, float], z_floor: float = 0.0, sink: float = 0.5) -> FloatArray:
+    """A speed bump: a trapezoid in x-z (base x_base on the floor, top x_top at height)
+    extruded over y_range, reaching sink below the floor so that no face lies on it."""
+    pts = []
+    for y in y_range:
+        pts += [
+            (x_base[0], y, z_floor - sink), (x_base[1], y, z_floor - sink),
+            (x_base[0], y, z_floor), (x_base[1], y, z_floor),
+            (x_top[0], y, z_floor + height), (x_top[1], y, z_floor + height),
+        ]
+    return convex_hull(pts)
+
+
 @dataclass(frozen=True)
 class LabLayout:
-    """The thesis arena (section 4.8.2), metres: a room, a speed bump, a protruding obstacle."""
+    """The thesis arena (section 4.8.2), metres: a room, a speed bump, a protruding obstacle.
+
+    The obstacles reach into the walls and below the floor, so that no hidden face lies on a
+    wall's plane.
+    """
 
     room_lo: tuple[float, float, float] = (-3.0, -2.0, 0.0)
     room_hi: tuple[float, float, float] = (3.0, 2.0, 2.5)
-    # the "speed bump" of Fig. 4.11: a low box across the floor, wall to wall
-    # (boxes reach into the walls and floor, so that no hidden face lies on a wall's plane)
-    bump_lo: tuple[float, float, float] = (1.0, -2.5, -0.5)
-    bump_hi: tuple[float, float, float] = (1.4, 2.5, 0.3)
-    # the protruding obstacle of Fig. 4.13: a pillar standing out of the +y wall
-    protrusion_lo: tuple[float, float, float] = (-1.0, 1.3, -0.5)
-    protrusion_hi: tuple[float, float, float] = (-0.6, 2.5, 3.0)
+    # the "speed bump" of Fig. 4.11: a ramped bump across the floor, wall to wall, 0.25 m high
+    bump_x_base: tuple[float, float] = (0.6, 1.8)
+    bump_x_top: tuple[float, float] = (1.1, 1.3)
+    bump_height: float = 0.25
+    # the protruding obstacle of Fig. 4.13: a post standing 0.3 m out of the +y wall
+    protrusion_lo: tuple[float, float, float] = (-0.6, 1.7, -0.5)
+    protrusion_hi: tuple[float, float, float] = (-0.2, 2.5, 3.0)
 
 
 def lab(layout: LabLayout | None = None, *, bump: bool = True, protrusion: bool = True) -> World:
@@ -282,7 +319,9 @@ def lab(layout: LabLayout | None = None, *, bump: bool = True, protrusion: bool 
     lay = layout or LabLayout()
     parts = [room(lay.room_lo, lay.room_hi)]
     if bump:
-        parts.append(box(lay.bump_lo, lay.bump_hi))
+        y_range = (lay.room_lo[1] - 0.5, lay.room_hi[1] + 0.5)
+        parts.append(ramp_prism(lay.bump_x_base, lay.bump_x_top, lay.bump_height, y_range,
+                                lay.room_lo[2]))
     if protrusion:
         parts.append(box(lay.protrusion_lo, lay.protrusion_hi))
     return World.union(*parts, name="lab")
