@@ -16,7 +16,7 @@ from numba import njit
 ARDRONE_KDRAG, ARDRONE_KP1, ARDRONE_KP2, ARDRONE_KD, ARDRONE_KP3, ARDRONE_G, ARDRONE_TILT = range(7)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=True)
 def ardrone_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) -> None:
     """Eq. 4.1-4.4 with the thrust held against gravity: x = (p, v, r, w), u = (vz, roll, pitch)."""
     kdrag = prm[0]
@@ -29,10 +29,11 @@ def ardrone_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) -> 
     ry = x[7]
     rz = x[8]
     th2 = rx * rx + ry * ry + rz * rz
-    # Rodrigues: third column of exp([r]); a = sin(th)/th, b = (1-cos(th))/th^2
-    if th2 < 1e-8:
-        a = 1.0 - th2 / 6.0
-        b = 0.5 - th2 / 24.0
+    # Rodrigues: third column of exp([r]); a = sin(th)/th, b = (1-cos(th))/th^2, by their
+    # series below 0.7 rad (error under 1e-9, and 3 times cheaper than sin and cos)
+    if th2 < 0.5:
+        a = 1.0 - th2 / 6.0 * (1.0 - th2 / 20.0 * (1.0 - th2 / 42.0 * (1.0 - th2 / 72.0)))
+        b = 0.5 - th2 / 24.0 * (1.0 - th2 / 30.0 * (1.0 - th2 / 56.0 * (1.0 - th2 / 90.0)))
     else:
         th = math.sqrt(th2)
         a = math.sin(th) / th
@@ -59,7 +60,7 @@ def ardrone_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) -> 
     dx[11] = -kp3 * x[11]
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=True)
 def velocity_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) -> None:
     """First-order velocity tracking: dv/dt = (u - v)/T, its norm clipped to a_max."""
     inv_t = 1.0 / prm[0]
@@ -81,70 +82,81 @@ def velocity_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) ->
     dx[5] = a2
 
 
-@njit(cache=True)
-def _rk4_into(f, x0, u, prm, dt, n_steps, pos, vel):  # type: ignore[no-untyped-def]
-    """Integrate with RK4 and write p, v at every step into pos/vel (n_steps+1, 3)."""
-    n = x0.shape[0]
-    x = x0.copy()
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    xt = np.empty(n)
-    for j in range(3):
-        pos[0, j] = x[j]
-        vel[0, j] = x[3 + j]
-    for s in range(n_steps):
-        f(x, u, prm, k1)
-        for i in range(n):
-            xt[i] = x[i] + 0.5 * dt * k1[i]
-        f(xt, u, prm, k2)
-        for i in range(n):
-            xt[i] = x[i] + 0.5 * dt * k2[i]
-        f(xt, u, prm, k3)
-        for i in range(n):
-            xt[i] = x[i] + dt * k3[i]
-        f(xt, u, prm, k4)
-        for i in range(n):
-            x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-        for j in range(3):
-            pos[s + 1, j] = x[j]
-            vel[s + 1, j] = x[3 + j]
-    return x
+def _make_integrators(f):  # type: ignore[no-untyped-def]
+    """RK4 integrators compiled for one dynamics kernel f.
 
-
-@njit(cache=True)
-def rk4_sensitivity(f, x0, u, prm, dt, n_steps, h):  # type: ignore[no-untyped-def]
-    """Nominal path and forward-difference sensitivities of p and v to each input.
-
-    Returns pos (K+1,3), vel (K+1,3), gp (K+1,3,m), gv (K+1,3,m), x_end (n,), with K = n_steps,
-    gp[k] = d p(t_k) / d u and gv[k] = d v(t_k) / d u (eq. 3.7, by numerical differentiation).
+    The kernel is bound at compile time: passing a jitted function as an argument instead
+    costs about 40 microseconds of dispatch per call, ten times the integration itself.
     """
-    m = u.shape[0]
-    pos = np.empty((n_steps + 1, 3))
-    vel = np.empty((n_steps + 1, 3))
-    x_end = _rk4_into(f, x0, u, prm, dt, n_steps, pos, vel)
-    gp = np.empty((n_steps + 1, 3, m))
-    gv = np.empty((n_steps + 1, 3, m))
-    pp = np.empty((n_steps + 1, 3))
-    vp = np.empty((n_steps + 1, 3))
-    up = u.copy()
-    for j in range(m):
-        up[j] = u[j] + h[j]
-        _rk4_into(f, x0, up, prm, dt, n_steps, pp, vp)
-        up[j] = u[j]
-        inv = 1.0 / h[j]
-        for k in range(n_steps + 1):
-            for i in range(3):
-                gp[k, i, j] = (pp[k, i] - pos[k, i]) * inv
-                gv[k, i, j] = (vp[k, i] - vel[k, i]) * inv
-    return pos, vel, gp, gv, x_end
+
+    @njit(cache=True, fastmath=True)
+    def rk4_into(x0, u, prm, dt, n_steps, pos, vel):  # type: ignore[no-untyped-def]
+        """Integrate with RK4 and write p, v at every step into pos/vel (n_steps+1, 3)."""
+        n = x0.shape[0]
+        x = x0.copy()
+        k1 = np.empty(n)
+        k2 = np.empty(n)
+        k3 = np.empty(n)
+        k4 = np.empty(n)
+        xt = np.empty(n)
+        for j in range(3):
+            pos[0, j] = x[j]
+            vel[0, j] = x[3 + j]
+        for s in range(n_steps):
+            f(x, u, prm, k1)
+            for i in range(n):
+                xt[i] = x[i] + 0.5 * dt * k1[i]
+            f(xt, u, prm, k2)
+            for i in range(n):
+                xt[i] = x[i] + 0.5 * dt * k2[i]
+            f(xt, u, prm, k3)
+            for i in range(n):
+                xt[i] = x[i] + dt * k3[i]
+            f(xt, u, prm, k4)
+            for i in range(n):
+                x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            for j in range(3):
+                pos[s + 1, j] = x[j]
+                vel[s + 1, j] = x[3 + j]
+        return x
+
+    @njit(cache=True)
+    def sensitivity(x0, u, prm, dt, n_steps, h):  # type: ignore[no-untyped-def]
+        """Nominal path and forward-difference sensitivities of p and v to each input.
+
+        Returns pos (K+1,3), vel (K+1,3), gp (K+1,3,m), gv (K+1,3,m), with K = n_steps,
+        gp[k] = d p(t_k) / d u and gv[k] = d v(t_k) / d u (eq. 3.7, numerical differentiation).
+        """
+        m = u.shape[0]
+        pos = np.empty((n_steps + 1, 3))
+        vel = np.empty((n_steps + 1, 3))
+        rk4_into(x0, u, prm, dt, n_steps, pos, vel)
+        gp = np.empty((n_steps + 1, 3, m))
+        gv = np.empty((n_steps + 1, 3, m))
+        pp = np.empty((n_steps + 1, 3))
+        vp = np.empty((n_steps + 1, 3))
+        up = u.copy()
+        for j in range(m):
+            up[j] = u[j] + h[j]
+            rk4_into(x0, up, prm, dt, n_steps, pp, vp)
+            up[j] = u[j]
+            inv = 1.0 / h[j]
+            for k in range(n_steps + 1):
+                for i in range(3):
+                    gp[k, i, j] = (pp[k, i] - pos[k, i]) * inv
+                    gv[k, i, j] = (vp[k, i] - vel[k, i]) * inv
+        return pos, vel, gp, gv
+
+    @njit(cache=True)
+    def path(x0, u, prm, dt, n_steps):  # type: ignore[no-untyped-def]
+        """Nominal path only: pos (K+1,3), vel (K+1,3)."""
+        pos = np.empty((n_steps + 1, 3))
+        vel = np.empty((n_steps + 1, 3))
+        rk4_into(x0, u, prm, dt, n_steps, pos, vel)
+        return pos, vel
+
+    return sensitivity, path
 
 
-@njit(cache=True)
-def rk4_path(f, x0, u, prm, dt, n_steps):  # type: ignore[no-untyped-def]
-    """Nominal path only: pos (K+1,3), vel (K+1,3), x_end (n,)."""
-    pos = np.empty((n_steps + 1, 3))
-    vel = np.empty((n_steps + 1, 3))
-    x_end = _rk4_into(f, x0, u, prm, dt, n_steps, pos, vel)
-    return pos, vel, x_end
+ardrone_sensitivity, ardrone_path = _make_integrators(ardrone_f)
+velocity_sensitivity, velocity_path = _make_integrators(velocity_f)

@@ -16,7 +16,7 @@ import numpy as np
 
 from avoidance.errors import InvalidInputError
 from avoidance.models import Prediction, VehicleModel
-from avoidance.qp import MinNormSolver, box_constraints
+from avoidance.qp import MinNormSolver, box_constraints, solve_du
 from avoidance.world import Contact, World
 
 FloatArray = np.ndarray
@@ -206,6 +206,12 @@ class SafetyFilter:
         self.config = config or FilterConfig()
         weight = self.config.weight if self.config.weight is not None else model.default_weight()
         self.solver = MinNormSolver(weight)
+        n_steps = max(1, round(self.config.tau_s / self.config.dt_s))
+        segs = self.config.path_segments
+        # the path's points the collision test uses, or None for all of them
+        self._sample: np.ndarray | None = None
+        if segs is not None and segs < n_steps:
+            self._sample = np.round(np.linspace(0, n_steps, segs + 1)).astype(np.int64)
 
     # ---- prediction in the world frame ----------------------------------------------------
 
@@ -242,20 +248,23 @@ class SafetyFilter:
         rho = cfg.clearance_m
 
         nominal = self.predict(xa, u0, heading_rad)
-        a_rows: list[FloatArray] = []
-        b_rows: list[float] = []
-        soft: list[float] = []
+        m = model.n_u
+        cap = 2 * m + 2 * (cfg.max_iterations + 6)
+        az = np.empty((cap, m))  # constraint rows a^T du >= b
+        bz = np.empty(cap)
+        soft = np.ones(cap)
+        n_rows = 0
+        tz = self.solver.transform
         if cfg.bounds_in_solve:
             ab, bb = box_constraints(model.u_min - u0, model.u_max - u0)
-            a_rows.extend(ab)
-            b_rows.extend(bb)
-            soft.extend([0.0] * len(bb))
+            n_rows = len(bb)
+            az[:n_rows] = ab
+            bz[:n_rows] = bb
+            soft[:n_rows] = 0.0
         constraints: list[Constraint] = []
-        du = np.zeros(model.n_u)
+        du = np.zeros(m)
         pred = nominal
-        n_steps = len(nominal.times) - 1
-        segs = n_steps if cfg.path_segments is None else min(cfg.path_segments, n_steps)
-        sample = np.round(np.linspace(0, n_steps, segs + 1)).astype(np.int64)
+        sample = self._sample
         initial = [] if cfg.collision == "offset" else self._initial_planes(xa[0:3], rho)
         pending = list(initial)
         iterations = 0
@@ -264,31 +273,30 @@ class SafetyFilter:
         contact: Contact | None = None
         while True:
             if not pending:
-                contact = self.world.first_contact(
-                    pred.positions[sample], rho - TOUCH_TOLERANCE_M, cfg.collision
-                )
+                path = pred.positions if sample is None else pred.positions[sample]
+                contact = self.world.first_contact(path, rho - TOUCH_TOLERANCE_M, cfg.collision)
                 if contact is None or iterations >= cfg.max_iterations:
                     break
-                t0, t1 = pred.times[sample[contact.segment : contact.segment + 2]]
-                t_c = float(t0 + contact.fraction * (t1 - t0))
+                k = contact.segment
+                t0, t1 = (k, k + 1) if sample is None else (sample[k], sample[k + 1])
+                t_c = float(pred.times[t0] + contact.fraction * (pred.times[t1] - pred.times[t0]))
                 pending = [(contact.point, contact.normal, t_c)]
             progress = False
             for point, normal, t_c in pending:
                 for con in self._constraints_for(point, normal, t_c, rho, pred, du):
                     constraints.append(con)
-                    a_rows.append(con.a)
-                    b_rows.append(con.b)
-                    soft.append(1.0)
+                    az[n_rows] = con.a
+                    bz[n_rows] = con.b
+                    n_rows += 1
                     # a constraint that the current input already meets as well as the last
                     # solve could meet any (its violation within the worst one left) adds
                     # nothing: solving again would return the same input
                     if con.b - float(con.a @ du) > violation + 1e-9:
                         progress = True
             pending = []
-            if not progress:
+            if not progress or n_rows + 4 > cap:
                 break
-            res = self.solver.solve(np.array(a_rows), np.array(b_rows), np.array(soft))
-            du, feasible, violation = res.du, res.feasible, res.max_violation
+            du, feasible, violation = solve_du(az[:n_rows], bz[:n_rows], soft[:n_rows], tz)
             if not cfg.bounds_in_solve:
                 du = np.clip(u0 + du, model.u_min, model.u_max) - u0
             iterations += 1
@@ -309,7 +317,7 @@ class SafetyFilter:
             and cfg.fallback_grid
             and not inside  # from inside the clearance no path is clear: keep the least violation
         ):
-            found = self._search(xa, u0, heading_rad, rho, sample)
+            found = self._search(xa, u0, heading_rad, rho)
             if found is not None:
                 du, pred = found[0] - u0, found[1]
                 status, violation, searched = FilterStatus.CONSTRAINED, 0.0, True
@@ -344,19 +352,26 @@ class SafetyFilter:
         return np.asarray(grid)
 
     def _search(
-        self, x: FloatArray, u0: FloatArray, heading_rad: float, rho: float, sample: FloatArray
+        self, x: FloatArray, u0: FloatArray, heading_rad: float, rho: float
     ) -> tuple[FloatArray, WorldPrediction] | None:
         """The bounded grid input nearest u0 (R-metric) whose predicted path is clear."""
         grid = self._candidates()
         d = grid - u0
         order = np.argsort(np.einsum("ij,jk,ik->i", d, self.solver.weight, d), kind="stable")
+        rot = _rot_z(heading_rad)
+        xh = np.array(x, dtype=float)
+        p0 = xh[0:3].copy()
+        xh[0:3] = 0.0
+        xh[3:6] = rot.T @ xh[3:6]
+        tau, dt = self.config.tau_s, self.config.dt_s
         for i in order:
-            pred = self.predict(x, grid[i], heading_rad)
-            hit = self.world.first_contact(
-                pred.positions[sample], rho - TOUCH_TOLERANCE_M, self.config.collision
-            )
+            _, pos, _ = self.model.predict_path(xh, grid[i], tau, dt)
+            path = p0 + pos @ rot.T
+            if self._sample is not None:
+                path = path[self._sample]
+            hit = self.world.first_contact(path, rho - TOUCH_TOLERANCE_M, self.config.collision)
             if hit is None:
-                return grid[i].copy(), pred
+                return grid[i].copy(), self.predict(x, grid[i], heading_rad)
         return None
 
     def _initial_planes(

@@ -165,6 +165,9 @@ def sweep_triangle(p0, d, a, b, c, n, has_face, rho, q_out):  # type: ignore[no-
     if has_face:
         h0 = _dot(n[0], n[1], n[2], p0[0] - a[0], p0[1] - a[1], p0[2] - a[2])
         hd = _dot(n[0], n[1], n[2], d[0], d[1], d[2])
+        h1 = h0 + hd
+        if (h0 > rho and h1 > rho) or (h0 < -rho and h1 < -rho):
+            return NO_HIT  # the segment stays farther than rho from the triangle's plane
         sig = 1.0 if h0 >= 0.0 else -1.0
         sh0 = sig * h0
         shd = sig * hd
@@ -214,35 +217,67 @@ def _cell_range(lo, hi, origin, h, dims, out):  # type: ignore[no-untyped-def]
     return True
 
 
+@njit(cache=True, inline="always")
+def _far_from_segment(p0, d, dd, c, reach):  # type: ignore[no-untyped-def]
+    """Whether point c is farther than reach from the segment p0 + s d, s in [0, 1]."""
+    mx, my, mz = c[0] - p0[0], c[1] - p0[1], c[2] - p0[2]
+    s = 0.0
+    if dd > 0.0:
+        s = min(1.0, max(0.0, (mx * d[0] + my * d[1] + mz * d[2]) / dd))
+    ex, ey, ez = mx - s * d[0], my - s * d[1], mz - s * d[2]
+    return ex * ex + ey * ey + ez * ez > reach * reach
+
+
+CHUNK = 8  # segments per chunk of the path in first_contact
+
+
 @njit(cache=True)
-def first_contact(path, tris, nrm, has_face, origin, h, dims, cell_start, cell_tris, marks,
-                  stamp, rho):  # type: ignore[no-untyped-def]
+def first_contact(path, tris, nrm, has_face, centers, radii, origin, h, dims, cell_start,
+                  cell_tris, marks, stamp, rho):  # type: ignore[no-untyped-def]
     """The first contact of a sphere of radius rho moving along the polyline path (K+1, 3).
 
     Returns (segment k, parameter s in [0, 1], triangle index, contact point q (3,)), with
-    k = -1 when the path is clear. marks (N,) int64 and stamp (1,) int64 are scratch used to
-    test each triangle once per segment.
+    k = -1 when the path is clear. centers (N, 3) and radii (N,) bound each triangle by a
+    sphere. The path is taken in chunks of CHUNK segments: the triangles of the grid cells a
+    chunk overlaps are kept if their bounding sphere comes within rho of the chunk's own
+    bounding sphere, and only those are tested against each segment of the chunk, first by
+    bounding sphere, then exactly. marks (N,) and stamp (1,) int64 are scratch.
     """
     q = np.empty(3)
     qb = np.zeros(3)
     lo = np.empty(3)
     hi = np.empty(3)
     d = np.empty(3)
+    cc = np.empty(3)
     rng = np.empty(6, dtype=np.int64)
+    cand = np.empty(64, dtype=np.int64)
     ny = dims[1]
     nz = dims[2]
-    for k in range(path.shape[0] - 1):
-        p0 = path[k]
+    n_seg = path.shape[0] - 1
+    for k0 in range(0, n_seg, CHUNK):
+        k1 = min(k0 + CHUNK, n_seg)
         for i in range(3):
-            d[i] = path[k + 1, i] - p0[i]
-            lo[i] = min(p0[i], path[k + 1, i]) - rho
-            hi[i] = max(p0[i], path[k + 1, i]) + rho
+            lo[i] = np.inf
+            hi[i] = -np.inf
+        for k in range(k0, k1 + 1):
+            for i in range(3):
+                lo[i] = min(lo[i], path[k, i])
+                hi[i] = max(hi[i], path[k, i])
+        rc2 = 0.0
+        for i in range(3):
+            cc[i] = 0.5 * (lo[i] + hi[i])
+        for k in range(k0, k1 + 1):
+            r2 = (path[k, 0] - cc[0]) ** 2 + (path[k, 1] - cc[1]) ** 2 + (path[k, 2] - cc[2]) ** 2
+            rc2 = max(rc2, r2)
+        rc = math.sqrt(rc2)
+        for i in range(3):
+            lo[i] -= rho
+            hi[i] += rho
         if not _cell_range(lo, hi, origin, h, dims, rng):
             continue
         stamp[0] += 1
         st = stamp[0]
-        best = NO_HIT
-        best_t = -1
+        n_cand = 0
         for ci in range(rng[0], rng[1] + 1):
             for cj in range(rng[2], rng[3] + 1):
                 for ck in range(rng[4], rng[5] + 1):
@@ -252,15 +287,67 @@ def first_contact(path, tris, nrm, has_face, origin, h, dims, cell_start, cell_t
                         if marks[t] == st:
                             continue
                         marks[t] = st
-                        tri = tris[t]
-                        s = sweep_triangle(p0, d, tri[0], tri[1], tri[2], nrm[t], has_face[t],
-                                           rho, q)
-                        if s < best:
-                            best = s
-                            best_t = t
-                            qb[:] = q
-        if best_t >= 0:
-            return k, best, best_t, qb
+                        reach = rc + rho + radii[t]
+                        ct = centers[t]
+                        if (ct[0] - cc[0]) ** 2 + (ct[1] - cc[1]) ** 2 + (ct[2] - cc[2]) ** 2 \
+                                > reach * reach:
+                            continue
+                        if n_cand == cand.shape[0]:
+                            grown = np.empty(2 * n_cand, dtype=np.int64)
+                            grown[:n_cand] = cand
+                            cand = grown
+                        cand[n_cand] = t
+                        n_cand += 1
+        if n_cand == 0:
+            continue
+        # the chunk's chord and how far its points stray from it: a triangle farther than
+        # rho + dev from the chord cannot touch any of the chunk's segments
+        a0 = path[k0]
+        for i in range(3):
+            d[i] = path[k1, i] - a0[i]
+        dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+        dev = 0.0
+        for k in range(k0 + 1, k1):
+            sk = 0.0
+            mx, my, mz = path[k, 0] - a0[0], path[k, 1] - a0[1], path[k, 2] - a0[2]
+            if dd > 0.0:
+                sk = min(1.0, max(0.0, (mx * d[0] + my * d[1] + mz * d[2]) / dd))
+            ex, ey, ez = mx - sk * d[0], my - sk * d[1], mz - sk * d[2]
+            dev = max(dev, math.sqrt(ex * ex + ey * ey + ez * ez))
+        wide = rho + dev
+        n_near = 0
+        for j in range(n_cand):
+            t = cand[j]
+            if _far_from_segment(a0, d, dd, centers[t], wide + radii[t]):
+                continue
+            tri = tris[t]
+            cp = closest_point_triangle(a0, tri[0], tri[1], tri[2])
+            near = (a0[0] - cp[0]) ** 2 + (a0[1] - cp[1]) ** 2 + (a0[2] - cp[2]) ** 2 < wide * wide
+            if not near:
+                near = sweep_triangle(a0, d, tri[0], tri[1], tri[2], nrm[t], has_face[t], wide,
+                                      q) <= 1.0
+            if near:
+                cand[n_near] = t
+                n_near += 1
+        for k in range(k0, k1):
+            p0 = path[k]
+            for i in range(3):
+                d[i] = path[k + 1, i] - p0[i]
+            dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+            best = NO_HIT
+            best_t = -1
+            for j in range(n_near):
+                t = cand[j]
+                if _far_from_segment(p0, d, dd, centers[t], rho + radii[t]):
+                    continue
+                tri = tris[t]
+                s = sweep_triangle(p0, d, tri[0], tri[1], tri[2], nrm[t], has_face[t], rho, q)
+                if s < best:
+                    best = s
+                    best_t = t
+                    qb[:] = q
+            if best_t >= 0:
+                return k, best, best_t, qb
     return -1, NO_HIT, -1, qb
 
 

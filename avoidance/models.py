@@ -108,6 +108,7 @@ class VehicleModel(ABC):
         return arr
 
 
+@lru_cache(maxsize=64)
 def _steps(tau: float, dt: float) -> tuple[int, float]:
     """Number of integration steps and the step that divides tau exactly."""
     if not (np.isfinite(tau) and tau > 0):
@@ -118,11 +119,21 @@ def _steps(tau: float, dt: float) -> tuple[int, float]:
     return n, tau / n
 
 
+@lru_cache(maxsize=64)
+def _times(n: int, step: float) -> FloatArray:
+    t = np.arange(n + 1) * step
+    t.setflags(write=False)
+    return t
+
+
 class _RK4Model(VehicleModel):
     """A nonlinear model integrated by RK4; G(t) by forward differences (section 4.3)."""
 
     _params: FloatArray
-    _kernel: Callable[..., None]  # a numba kernel f(x, u, params, dx_out), set by each subclass
+    # numba kernels set by each subclass: f(x, u, params, dx_out), and its RK4 integrators
+    _kernel: Callable[..., None]
+    _sensitivity: Callable[..., tuple[FloatArray, FloatArray, FloatArray, FloatArray]]
+    _path: Callable[..., tuple[FloatArray, FloatArray]]
 
     def f(self, x: FloatArray, u: FloatArray) -> FloatArray:
         dx = np.empty(self.n_x)
@@ -136,9 +147,9 @@ class _RK4Model(VehicleModel):
 
     def predict(self, x: FloatArray, u: FloatArray, tau: float, dt: float) -> Prediction:
         n, step = _steps(tau, dt)
+        # forward-difference steps: near the optimum sqrt(machine epsilon) of each input's range
         h = 1e-7 * (self.u_max - self.u_min)
-        pos, vel, gp, gv, _ = dynamics.rk4_sensitivity(
-            type(self)._kernel,
+        pos, vel, gp, gv = type(self)._sensitivity(
             np.ascontiguousarray(x, dtype=float),
             np.ascontiguousarray(u, dtype=float),
             self._params,
@@ -146,21 +157,20 @@ class _RK4Model(VehicleModel):
             n,
             h,
         )
-        return Prediction(np.arange(n + 1) * step, pos, vel, gp, gv)
+        return Prediction(_times(n, step), pos, vel, gp, gv)
 
     def predict_path(
         self, x: FloatArray, u: FloatArray, tau: float, dt: float
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         n, step = _steps(tau, dt)
-        pos, vel, _ = dynamics.rk4_path(
-            type(self)._kernel,
+        pos, vel = type(self)._path(
             np.ascontiguousarray(x, dtype=float),
             np.ascontiguousarray(u, dtype=float),
             self._params,
             step,
             n,
         )
-        return np.arange(n + 1) * step, pos, vel
+        return _times(n, step), pos, vel
 
 
 @dataclass(frozen=True)
@@ -212,6 +222,8 @@ class ArDroneModel(_RK4Model):
     state_names = ("px", "py", "pz", "vx", "vy", "vz", "rx", "ry", "rz", "wx", "wy", "wz")
     input_names = ("vz_cmd_m_s", "roll_rad", "pitch_rad")
     _kernel = staticmethod(dynamics.ardrone_f)
+    _sensitivity = staticmethod(dynamics.ardrone_sensitivity)
+    _path = staticmethod(dynamics.ardrone_path)
 
     def __init__(self, params: ArDroneParams | None = None) -> None:
         self.params = params or ArDroneParams()
@@ -307,9 +319,9 @@ class LinearModel(VehicleModel):
     def predict(self, x: FloatArray, u: FloatArray, tau: float, dt: float) -> Prediction:
         f_all, g_all, step = self.tables(tau, dt)
         xs = f_all @ np.asarray(x, dtype=float) + g_all @ np.asarray(u, dtype=float)
-        n = f_all.shape[0]
+        n = f_all.shape[0] - 1
         return Prediction(
-            np.arange(n) * step, xs[:, 0:3], xs[:, 3:6], g_all[:, 0:3, :], g_all[:, 3:6, :]
+            _times(n, step), xs[:, 0:3], xs[:, 3:6], g_all[:, 0:3, :], g_all[:, 3:6, :]
         )
 
 
@@ -351,6 +363,8 @@ class VelocityModel(_RK4Model):
     state_names = ("px", "py", "pz", "vx", "vy", "vz")
     input_names = ("vx_cmd_m_s", "vy_cmd_m_s", "vz_cmd_m_s")
     _kernel = staticmethod(dynamics.velocity_f)
+    _sensitivity = staticmethod(dynamics.velocity_sensitivity)
+    _path = staticmethod(dynamics.velocity_path)
 
     def __init__(self, params: VelocityParams | None = None) -> None:
         self.params = params or VelocityParams()

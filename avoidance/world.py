@@ -68,10 +68,15 @@ class World:
         self.normals, self.has_face = _unit_normals(self.triangles)
         self.two_sided = two_sided
         self.degenerate_count = int(np.count_nonzero(~self.has_face))
+        self.centers = self.triangles.mean(axis=1)
+        self.radii = (
+            np.linalg.norm(self.triangles - self.centers[:, None, :], axis=2).max(axis=1)
+            if len(tris) else np.zeros(0)
+        )
         self._marks = np.zeros(len(tris), dtype=np.int64)
         self._stamp = np.zeros(1, dtype=np.int64)
         self._build_grid(cell_size)
-        for a in (self.triangles, self.normals, self.has_face):
+        for a in (self.triangles, self.normals, self.has_face, self.centers, self.radii):
             a.setflags(write=False)
 
     def __len__(self) -> int:
@@ -98,7 +103,7 @@ class World:
         lo = tris.min(axis=(0, 1))
         hi = tris.max(axis=(0, 1))
         extent = np.maximum(hi - lo, 1e-6)
-        h = float(cell_size) if cell_size else 0.5
+        h = float(cell_size) if cell_size else 0.25
         if not h > 0:
             raise WorldError(f"{self.name}: cell size must be positive, got {cell_size}")
         # keep the grid under about four million cells whatever the extent
@@ -157,8 +162,8 @@ class World:
         if method != "swept":
             raise ValueError(f"unknown collision method {method!r}; known: swept, offset")
         k, s, t, q = geometry.first_contact(
-            pts, self.triangles, self.normals, self.has_face, *self._grid(), self._marks,
-            self._stamp, float(radius),
+            pts, self.triangles, self.normals, self.has_face, self.centers, self.radii,
+            *self._grid(), self._marks, self._stamp, float(radius),
         )
         if k < 0:
             return None

@@ -123,9 +123,12 @@ def test_visibility_eq_4_5() -> None:
 
 def test_lab_has_its_obstacles() -> None:
     w = lab()
-    assert len(w) == 36
-    assert w.distance(np.array([1.2, 0.0, 0.6])) == pytest.approx(0.3)  # over the speed bump
-    assert w.distance(np.array([-0.8, 0.9, 1.0])) == pytest.approx(0.4)  # beside the protrusion
+    assert len(w) == 12 + 20 + 12  # room, ramped bump (a hull of two trapezoids), post
+    assert w.distance(np.array([1.2, 0.0, 0.55])) == pytest.approx(0.3)  # over the bump top
+    assert w.distance(np.array([-0.4, 1.3, 1.0])) == pytest.approx(0.4)  # beside the post
+    # the ramp's slope faces up and back, toward a vehicle coming along the floor
+    ramp = w.first_contact(np.array([[0.0, 0.0, 0.45], [1.0, 0.0, 0.45]]), 0.4)
+    assert ramp is not None and ramp.normal[0] < 0 < ramp.normal[2]
 
 
 def test_room_normals_face_inward_box_outward() -> None:

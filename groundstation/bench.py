@@ -1,0 +1,282 @@
+"""`groundstation bench`: time the filter on states that trigger constraints, and the solver
+against generic QP solvers on the same constraint sets."""
+
+from __future__ import annotations
+
+import gc
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from avoidance import (
+    ArDroneModel,
+    Decision,
+    FilterStatus,
+    SafetyFilter,
+    VehicleModel,
+    World,
+    lab,
+    linear_ardrone_model,
+)
+from avoidance.closedloop import run_closed_loop
+from avoidance.qp import MinNormSolver, box_constraints, solve_du
+from avoidance.scenes import indoor_scene
+
+Sample = tuple[np.ndarray, np.ndarray, float]  # state, operator input, heading
+
+
+@dataclass(frozen=True)
+class CaseResult:
+    name: str
+    model: str
+    triangles: int
+    calls: int
+    median_s: float
+    p99_s: float
+    max_s: float
+    iterations: float
+    max_iterations: int
+    statuses: dict[str, int]
+
+
+def _flights(flt: SafetyFilter, starts: list[list[float]], inputs: list[list[float]],
+             seconds: float) -> list[Sample]:
+    """Closed-loop flights with the operator holding full-stick inputs into the obstacles;
+    the ticks at which the filter changed the input are the benchmark's samples."""
+    samples: list[Sample] = []
+    for p0 in starts:
+        for u in inputs:
+            x0 = np.zeros(flt.model.n_x)
+            x0[:3] = p0
+            uu = np.array(u)
+            run = run_closed_loop(flt, x0, lambda _t, _x, uu=uu: uu, seconds)
+            for i, st in enumerate(run.status):
+                if st != FilterStatus.FREE.value:
+                    samples.append((run.x[i], run.u_operator[i], 0.0))
+    return samples
+
+
+def _adversarial_inputs(model: VehicleModel) -> list[list[float]]:
+    hi = model.u_max
+    out = []
+    for vz in (-hi[0], 0.0, hi[0]):
+        for roll in (-hi[1], 0.0, hi[1]):
+            for pitch in (-hi[2], hi[2]):
+                out.append([vz, roll, pitch])
+    return out
+
+
+def _random_states(flt: SafetyFilter, n: int, rng: np.random.Generator) -> list[Sample]:
+    """Random positions in free space, velocities up to 1.5 m/s, random inputs and headings,
+    kept where the operator's own path collides (a harsher mix than real flights)."""
+    m, w = flt.model, flt.world
+    lo, hi = w.bounds()
+    out: list[Sample] = []
+    while len(out) < n:
+        x = np.zeros(m.n_x)
+        x[:3] = rng.uniform(lo + 0.05, hi - 0.05)
+        if w.distance(x[:3]) <= flt.config.clearance_m:
+            continue
+        x[3:6] = rng.uniform(-1.5, 1.5, 3) * [1, 1, 0.4]
+        if m.n_x == 12:
+            x[6:8] = rng.uniform(-0.15, 0.15, 2)
+        u = rng.uniform(m.u_min, m.u_max)
+        psi = float(rng.uniform(-np.pi, np.pi))
+        if w.first_contact(flt.predict(x, u, psi).positions, flt.config.clearance_m) is not None:
+            out.append((x, u, psi))
+    return out
+
+
+def _time_calls(flt: SafetyFilter, samples: list[Sample], calls: int, name: str,
+                decisions: list[Decision] | None = None) -> CaseResult:
+    for x, u, psi in samples[: min(50, len(samples))]:  # warm the compiled kernels
+        flt(x, u, psi)
+    times = np.empty(calls)
+    iters = np.empty(calls, dtype=np.int64)
+    statuses: dict[str, int] = {}
+    gc_was = gc.isenabled()
+    gc.disable()
+    try:
+        for i in range(calls):
+            x, u, psi = samples[i % len(samples)]
+            t0 = time.perf_counter_ns()
+            d = flt(x, u, psi)
+            times[i] = (time.perf_counter_ns() - t0) * 1e-9
+            iters[i] = d.iterations
+            statuses[d.status.value] = statuses.get(d.status.value, 0) + 1
+            if decisions is not None and i < len(samples):
+                decisions.append(d)
+    finally:
+        if gc_was:
+            gc.enable()
+    return CaseResult(name, flt.model.name, len(flt.world), calls, float(np.median(times)),
+                      float(np.percentile(times, 99)), float(times.max()), float(iters.mean()),
+                      int(iters.max()), statuses)
+
+
+def _constraint_sets(flt: SafetyFilter, decisions: list[Decision]
+                     ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The final (A, b) of each feasible constrained decision, the input bounds included."""
+    m = flt.model
+    sets = []
+    for d in decisions:
+        if d.status is not FilterStatus.CONSTRAINED or d.searched:
+            continue
+        u0 = np.clip(d.u_operator, m.u_min, m.u_max)
+        ab, bb = box_constraints(m.u_min - u0, m.u_max - u0)
+        a = np.vstack([ab] + [c.a[None, :] for c in d.constraints])
+        b = np.concatenate([bb, [c.b for c in d.constraints]])
+        sets.append((a, b))
+    return sets
+
+
+def _native_peer(name: str, weight: np.ndarray):  # type: ignore[no-untyped-def]
+    """The solver's own Python entry point, without qpsolvers' conversions (None if absent)."""
+    m = len(weight)
+    if name == "quadprog":
+        import quadprog
+
+        def qp_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+            try:
+                return np.asarray(quadprog.solve_qp(weight, np.zeros(m), a.T.copy(), b, 0)[0])
+            except ValueError:
+                return None
+
+        return qp_solve
+    if name == "daqp":
+        import daqp
+
+        def dq_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+            k = len(b)
+            x, _, flag, _ = daqp.solve(weight, np.zeros(m), np.ascontiguousarray(a),
+                                       np.full(k, 1e30), np.ascontiguousarray(b),
+                                       np.zeros(k, dtype=np.intc))
+            return None if flag < 0 else np.asarray(x)
+
+        return dq_solve
+    return None
+
+
+def _peers(weight: np.ndarray, sets: list[tuple[np.ndarray, np.ndarray]], repeat: int
+           ) -> list[dict[str, object]]:
+    """Each installed generic solver against ours on the same problems, at two levels: the
+    call a user makes (qpsolvers.solve_qp against MinNormSolver.solve) and the solvers' own
+    entry points (quadprog.solve_qp, daqp.solve against our compiled kernel)."""
+    try:
+        import qpsolvers
+    except ImportError:
+        return []
+    ours = MinNormSolver(weight)
+    tz = ours.transform
+    for a, b in sets[:20]:
+        ours.solve(a, b)
+
+    def timed(fn: object) -> tuple[float, list[np.ndarray | None]]:
+        out: list[np.ndarray | None] = []
+        ts = []
+        for _ in range(repeat):
+            for a, b in sets:
+                t0 = time.perf_counter_ns()
+                out.append(fn(a, b))  # type: ignore[operator]
+                ts.append((time.perf_counter_ns() - t0) * 1e-9)
+        return float(np.median(ts)), out
+
+    def ours_kernel(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.asarray(solve_du(a, b, np.zeros(len(b)), tz)[0])
+
+    ours_median, ours_out = timed(lambda a, b: ours.solve(a, b).du)
+    kernel_median, _ = timed(ours_kernel)
+    results: list[dict[str, object]] = []
+    q = np.zeros(len(weight))
+    for name in ("quadprog", "daqp", "osqp"):
+        if name not in qpsolvers.available_solvers:
+            continue
+        kwargs = {"eps_abs": 1e-9, "eps_rel": 1e-9} if name == "osqp" else {}
+
+        def solve(a: np.ndarray, b: np.ndarray, name: str = name, kw: dict = kwargs
+                  ) -> np.ndarray | None:
+            return qpsolvers.solve_qp(weight, q, -a, -b, solver=name, **kw)
+
+        peer_median, peer_out = timed(solve)
+        diffs = [float(np.max(np.abs(p - o))) for p, o in zip(peer_out, ours_out, strict=True)
+                 if p is not None and o is not None]
+        row: dict[str, object] = {
+            "solver": name,
+            "median_s": peer_median,
+            "ours_median_s": ours_median,
+            "ratio": peer_median / ours_median,
+            "problems": len(sets),
+            "max_abs_diff": max(diffs) if diffs else None,
+        }
+        native = _native_peer(name, weight)
+        if native is not None:
+            native_median, _ = timed(native)
+            row.update({"native_median_s": native_median, "ours_kernel_median_s": kernel_median,
+                        "native_ratio": native_median / kernel_median})
+        results.append(row)
+    return results
+
+
+def run_bench(quick: bool = False, seed: int = 0) -> dict[str, object]:
+    """All cases and peers; `quick` uses fewer calls (for tests), not other problems."""
+    rng = np.random.default_rng(seed)
+    calls = 300 if quick else 3000
+    world_lab = lab()
+    ardrone = ArDroneModel()
+    cases: list[CaseResult] = []
+    decisions: list[Decision] = []
+
+    starts = [[-2.0, 0.0, 1.2], [-2.0, 1.2, 0.6], [0.0, -1.0, 1.8], [2.0, 1.0, 1.0]]
+    flight_s = 2.0 if quick else 4.0
+    flt_nl = SafetyFilter(ardrone, world_lab)
+    lab_samples = _flights(flt_nl, starts[:2] if quick else starts, _adversarial_inputs(ardrone),
+                           flight_s)
+    cases.append(_time_calls(flt_nl, lab_samples, calls, "lab-ardrone", decisions))
+
+    flt_lin = SafetyFilter(linear_ardrone_model(), world_lab)
+    lin_samples = [(x, u, h) for x, u, h in lab_samples]
+    cases.append(_time_calls(flt_lin, lin_samples, calls, "lab-ardrone-linear"))
+
+    cases.append(_time_calls(flt_nl, _random_states(flt_nl, 300 if quick else 1000, rng), calls,
+                             "lab-ardrone-random-states"))
+
+    t0 = time.perf_counter()
+    mesh: World = indoor_scene(seed)
+    build_s = time.perf_counter() - t0
+    flt_mesh = SafetyFilter(ardrone, mesh)
+    mesh_starts = [[2.0, 2.0, 1.5], [6.0, 4.0, 1.2], [9.0, 6.0, 1.0], [3.0, 6.0, 2.0]]
+    mesh_samples = _flights(flt_mesh, mesh_starts[:2] if quick else mesh_starts,
+                            _adversarial_inputs(ardrone), flight_s)
+    cases.append(_time_calls(flt_mesh, mesh_samples, calls, "indoor-mesh-ardrone"))
+
+    peers = _peers(flt_nl.solver.weight, _constraint_sets(flt_nl, decisions),
+                   repeat=1 if quick else 5)
+    return {
+        "cases": [c.__dict__ for c in cases],
+        "peers": peers,
+        "mesh_build_s": build_s,
+        "targets": {"lab-ardrone_p99_s": 1e-3, "indoor-mesh-ardrone_p99_s": 2e-3},
+        "quick": quick,
+    }
+
+
+def format_table(result: dict[str, object]) -> str:
+    lines = [f"{'case':28s} {'model':15s} {'tris':>7s} {'median ms':>10s} {'p99 ms':>8s} "
+             f"{'iters':>6s}  statuses"]
+    for c in result["cases"]:  # type: ignore[attr-defined]
+        lines.append(
+            f"{c['name']:28s} {c['model']:15s} {c['triangles']:7d} {c['median_s'] * 1e3:10.3f} "
+            f"{c['p99_s'] * 1e3:8.3f} {c['iterations']:6.2f}  {c['statuses']}"
+        )
+    peers = result["peers"]
+    if peers:
+        lines.append("")
+        lines.append(f"{'peer solver':12s} {'median us':>10s} {'ours us':>8s} {'ratio':>6s}"
+                     f" {'native us':>10s} {'kernel us':>10s} {'ratio':>6s}")
+        for p in peers:  # type: ignore[attr-defined]
+            native = (f" {p['native_median_s'] * 1e6:10.1f} {p['ours_kernel_median_s'] * 1e6:10.1f}"
+                      f" {p['native_ratio']:6.1f}" if "native_median_s" in p else "")
+            lines.append(f"{p['solver']:12s} {p['median_s'] * 1e6:10.1f} "
+                         f"{p['ours_median_s'] * 1e6:8.1f} {p['ratio']:6.1f}{native}")
+    return "\n".join(lines)
