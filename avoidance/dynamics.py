@@ -8,6 +8,7 @@ signature ``f(x, u, params, dx_out)`` and writes dx/dt into ``dx_out``.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -82,7 +83,7 @@ def velocity_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) ->
     dx[5] = a2
 
 
-def _make_integrators(f):  # type: ignore[no-untyped-def]
+def _make_integrators(f: Any) -> tuple[Any, Any]:
     """RK4 integrators compiled for one dynamics kernel f.
 
     The kernel is bound at compile time: passing a jitted function as an argument instead
@@ -90,7 +91,7 @@ def _make_integrators(f):  # type: ignore[no-untyped-def]
     """
 
     @njit(cache=True, fastmath=True)
-    def rk4_into(x0, u, prm, dt, n_steps, pos, vel):  # type: ignore[no-untyped-def]
+    def rk4_into(x0, u, prm, dt, n_steps, pos, vel):
         """Integrate with RK4 and write p, v at every step into pos/vel (n_steps+1, 3)."""
         n = x0.shape[0]
         x = x0.copy()
@@ -121,7 +122,7 @@ def _make_integrators(f):  # type: ignore[no-untyped-def]
         return x
 
     @njit(cache=True)
-    def sensitivity(x0, u, prm, dt, n_steps, h):  # type: ignore[no-untyped-def]
+    def sensitivity(x0, u, prm, dt, n_steps, h):
         """Nominal path and forward-difference sensitivities of p and v to each input.
 
         Returns pos (K+1,3), vel (K+1,3), gp (K+1,3,m), gv (K+1,3,m), with K = n_steps,
@@ -148,7 +149,7 @@ def _make_integrators(f):  # type: ignore[no-untyped-def]
         return pos, vel, gp, gv
 
     @njit(cache=True)
-    def path(x0, u, prm, dt, n_steps):  # type: ignore[no-untyped-def]
+    def path(x0, u, prm, dt, n_steps):
         """Nominal path only: pos (K+1,3), vel (K+1,3)."""
         pos = np.empty((n_steps + 1, 3))
         vel = np.empty((n_steps + 1, 3))

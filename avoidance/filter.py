@@ -345,8 +345,10 @@ class SafetyFilter:
         grid = getattr(self, "_grid_cache", None)
         if grid is None:
             m = self.model
-            axes = [np.linspace(lo, hi, self.config.fallback_grid)
-                    for lo, hi in zip(m.u_min, m.u_max, strict=True)]
+            axes = [
+                np.linspace(lo, hi, self.config.fallback_grid)
+                for lo, hi in zip(m.u_min, m.u_max, strict=True)
+            ]
             grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, m.n_u)
             self._grid_cache = grid
         return np.asarray(grid)

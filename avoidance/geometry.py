@@ -22,7 +22,7 @@ def _dot(ax: float, ay: float, az: float, bx: float, by: float, bz: float) -> fl
 
 
 @njit(cache=True)
-def closest_point_triangle(p, a, b, c):  # type: ignore[no-untyped-def]
+def closest_point_triangle(p, a, b, c):
     """The point of triangle abc closest to p (Ericson, Real-Time Collision Detection 5.1.5)."""
     abx, aby, abz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
     acx, acy, acz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
@@ -83,7 +83,7 @@ def closest_point_triangle(p, a, b, c):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _inside_triangle(qx, qy, qz, a, b, c, n):  # type: ignore[no-untyped-def]
+def _inside_triangle(qx, qy, qz, a, b, c, n):
     """Whether the point q on the plane of abc (unit normal n) lies in the triangle."""
     # sign of each edge's cross product along n (barycentric conditions of eq. 4.14)
     ex, ey, ez = b[0] - a[0], b[1] - a[1], b[2] - a[2]
@@ -96,14 +96,11 @@ def _inside_triangle(qx, qy, qz, a, b, c, n):  # type: ignore[no-untyped-def]
         return False
     ex, ey, ez = a[0] - c[0], a[1] - c[1], a[2] - c[2]
     px, py, pz = qx - c[0], qy - c[1], qz - c[2]
-    return (
-        _dot(n[0], n[1], n[2], ey * pz - ez * py, ez * px - ex * pz, ex * py - ey * px)
-        >= -1e-12
-    )
+    return _dot(n[0], n[1], n[2], ey * pz - ez * py, ez * px - ex * pz, ex * py - ey * px) >= -1e-12
 
 
 @njit(cache=True)
-def _sphere_entry(p0, d, v, rho):  # type: ignore[no-untyped-def]
+def _sphere_entry(p0, d, v, rho):
     """First s in [0, 1] at which |p0 + s d - v| = rho, coming from outside; NO_HIT if none."""
     mx, my, mz = p0[0] - v[0], p0[1] - v[1], p0[2] - v[2]
     aa = _dot(d[0], d[1], d[2], d[0], d[1], d[2])
@@ -123,7 +120,7 @@ def _sphere_entry(p0, d, v, rho):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _capsule_entry(p0, d, e0, e1, rho):  # type: ignore[no-untyped-def]
+def _capsule_entry(p0, d, e0, e1, rho):
     """First (s, lambda) at which p0 + s d is rho from the edge's interior point e0 + lambda e."""
     ex, ey, ez = e1[0] - e0[0], e1[1] - e0[1], e1[2] - e0[2]
     ee = _dot(ex, ey, ez, ex, ey, ez)
@@ -154,7 +151,7 @@ def _capsule_entry(p0, d, e0, e1, rho):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def sweep_triangle(p0, d, a, b, c, n, has_face, rho, q_out):  # type: ignore[no-untyped-def]
+def sweep_triangle(p0, d, a, b, c, n, has_face, rho, q_out):
     """First s in [0, 1] at which the sphere of radius rho at p0 + s d touches triangle abc.
 
     The triangle is two-sided. Faces, the three edges and the three vertices are tested, so
@@ -205,7 +202,7 @@ def sweep_triangle(p0, d, a, b, c, n, has_face, rho, q_out):  # type: ignore[no-
 
 
 @njit(cache=True)
-def _cell_range(lo, hi, origin, h, dims, out):  # type: ignore[no-untyped-def]
+def _cell_range(lo, hi, origin, h, dims, out):
     """Cell index ranges [out[2i], out[2i+1]] overlapping the box lo..hi; False if none."""
     for i in range(3):
         a = math.floor((lo[i] - origin[i]) / h)
@@ -218,7 +215,7 @@ def _cell_range(lo, hi, origin, h, dims, out):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, inline="always")
-def _far_from_segment(p0, d, dd, c, reach):  # type: ignore[no-untyped-def]
+def _far_from_segment(p0, d, dd, c, reach):
     """Whether point c is farther than reach from the segment p0 + s d, s in [0, 1]."""
     mx, my, mz = c[0] - p0[0], c[1] - p0[1], c[2] - p0[2]
     s = 0.0
@@ -232,8 +229,22 @@ CHUNK = 8  # segments per chunk of the path in first_contact
 
 
 @njit(cache=True)
-def first_contact(path, tris, nrm, has_face, centers, radii, origin, h, dims, cell_start,
-                  cell_tris, marks, stamp, rho):  # type: ignore[no-untyped-def]
+def first_contact(
+    path,
+    tris,
+    nrm,
+    has_face,
+    centers,
+    radii,
+    origin,
+    h,
+    dims,
+    cell_start,
+    cell_tris,
+    marks,
+    stamp,
+    rho,
+):
     """The first contact of a sphere of radius rho moving along the polyline path (K+1, 3).
 
     Returns (segment k, parameter s in [0, 1], triangle index, contact point q (3,)), with
@@ -289,8 +300,9 @@ def first_contact(path, tris, nrm, has_face, centers, radii, origin, h, dims, ce
                         marks[t] = st
                         reach = rc + rho + radii[t]
                         ct = centers[t]
-                        if (ct[0] - cc[0]) ** 2 + (ct[1] - cc[1]) ** 2 + (ct[2] - cc[2]) ** 2 \
-                                > reach * reach:
+                        if (ct[0] - cc[0]) ** 2 + (ct[1] - cc[1]) ** 2 + (
+                            ct[2] - cc[2]
+                        ) ** 2 > reach * reach:
                             continue
                         if n_cand == cand.shape[0]:
                             grown = np.empty(2 * n_cand, dtype=np.int64)
@@ -324,8 +336,10 @@ def first_contact(path, tris, nrm, has_face, centers, radii, origin, h, dims, ce
             cp = closest_point_triangle(a0, tri[0], tri[1], tri[2])
             near = (a0[0] - cp[0]) ** 2 + (a0[1] - cp[1]) ** 2 + (a0[2] - cp[2]) ** 2 < wide * wide
             if not near:
-                near = sweep_triangle(a0, d, tri[0], tri[1], tri[2], nrm[t], has_face[t], wide,
-                                      q) <= 1.0
+                near = (
+                    sweep_triangle(a0, d, tri[0], tri[1], tri[2], nrm[t], has_face[t], wide, q)
+                    <= 1.0
+                )
             if near:
                 cand[n_near] = t
                 n_near += 1
@@ -352,8 +366,7 @@ def first_contact(path, tris, nrm, has_face, centers, radii, origin, h, dims, ce
 
 
 @njit(cache=True)
-def near_triangles(p, radius, tris, origin, h, dims, cell_start, cell_tris, marks, stamp,
-                   max_out):  # type: ignore[no-untyped-def]
+def near_triangles(p, radius, tris, origin, h, dims, cell_start, cell_tris, marks, stamp, max_out):
     """Triangles closer to p than radius, nearest first, at most max_out.
 
     Returns (indices (n,), distances (n,), closest points (n, 3)).
@@ -406,8 +419,7 @@ def near_triangles(p, radius, tris, origin, h, dims, cell_start, cell_tris, mark
 
 
 @njit(cache=True)
-def segment_crosses(p0, p1, tris, skip, origin, h, dims, cell_start, cell_tris, marks,
-                    stamp):  # type: ignore[no-untyped-def]
+def segment_crosses(p0, p1, tris, skip, origin, h, dims, cell_start, cell_tris, marks, stamp):
     """Whether the open segment p0-p1 passes through any triangle but `skip` (Moller-Trumbore)."""
     lo = np.empty(3)
     hi = np.empty(3)
@@ -454,7 +466,7 @@ def segment_crosses(p0, p1, tris, skip, origin, h, dims, cell_start, cell_tris, 
 
 
 @njit(cache=True)
-def min_distance_brute(p, tris):  # type: ignore[no-untyped-def]
+def min_distance_brute(p, tris):
     """Distance from p to the nearest triangle, by scanning all of them (inf when none)."""
     best = np.inf
     for t in range(tris.shape[0]):
@@ -466,8 +478,9 @@ def min_distance_brute(p, tris):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def first_contact_offset(path, tris, nrm, has_face, two_sided, origin, h, dims, cell_start,
-                         cell_tris, marks, stamp, rho):  # type: ignore[no-untyped-def]
+def first_contact_offset(
+    path, tris, nrm, has_face, two_sided, origin, h, dims, cell_start, cell_tris, marks, stamp, rho
+):
     """The thesis's collision test (sections 4.2 and 4.4): each triangle visible from the
     current position path[0] (eq. 4.5) is offset by rho along its normal and intersected with
     the path's segments as a point (eq. 4.11-4.14); a position already behind an offset face,
@@ -528,8 +541,9 @@ def first_contact_offset(path, tris, nrm, has_face, two_sided, origin, h, dims, 
                         fx = a0[0] + s * (a1[0] - a0[0]) - hs * n0
                         fy = a0[1] + s * (a1[1] - a0[1]) - hs * n1
                         fz = a0[2] + s * (a1[2] - a0[2]) - hs * n2
-                        if not _inside_triangle(fx, fy, fz, tris[t, 0], tris[t, 1], tris[t, 2],
-                                                nrm[t]):
+                        if not _inside_triangle(
+                            fx, fy, fz, tris[t, 0], tris[t, 1], tris[t, 2], nrm[t]
+                        ):
                             continue
                         best = s
                         best_t = t

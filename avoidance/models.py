@@ -198,8 +198,17 @@ class ArDroneParams:
     tilt_compensation: bool = True
 
     def vector(self) -> FloatArray:
-        return np.array([self.k_drag, self.k_p1, self.k_p2, self.k_d, self.k_p3, self.g,
-                         1.0 if self.tilt_compensation else 0.0])
+        return np.array(
+            [
+                self.k_drag,
+                self.k_p1,
+                self.k_p2,
+                self.k_d,
+                self.k_p3,
+                self.g,
+                1.0 if self.tilt_compensation else 0.0,
+            ]
+        )
 
 
 class ArDroneModel(_RK4Model):
@@ -329,9 +338,7 @@ def linear_ardrone_model(params: ArDroneParams | None = None) -> LinearModel:
     """The AR.Drone model linearized about hover (eq. 4.7-4.8), as the thesis flew it."""
     nl = ArDroneModel(params)
     a, b = nl.linear_matrices()
-    return LinearModel(
-        "ardrone-linear", a, b, nl.state_names, nl.input_names, nl.u_min, nl.u_max
-    )
+    return LinearModel("ardrone-linear", a, b, nl.state_names, nl.input_names, nl.u_min, nl.u_max)
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ bounds, weight 0) still hold exactly, found by bisection on the violation.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
@@ -26,7 +26,7 @@ EPS = 1e-10
 
 
 @njit(cache=True)
-def _solve1(a, b, n):  # type: ignore[no-untyped-def]
+def _solve1(a, b, n):
     """min y^2 subject to a[j] y >= b[j], j < n; a is (k, 1)."""
     lo = -np.inf
     hi = np.inf
@@ -59,11 +59,11 @@ def _solve1(a, b, n):  # type: ignore[no-untyped-def]
     return out, True
 
 
-def _make_level(lower):  # type: ignore[no-untyped-def]
+def _make_level(lower: Any) -> Any:
     """The solver one dimension above `lower`."""
 
     @njit(cache=True)
-    def solve(a, b, n):  # type: ignore[no-untyped-def]
+    def solve(a, b, n):
         d = a.shape[1]
         z = np.zeros(d)
         e = np.empty((d, d - 1))
@@ -132,7 +132,7 @@ MAX_DIM = 4
 
 
 @njit(cache=True)
-def _solve_any(a, b, n):  # type: ignore[no-untyped-def]
+def _solve_any(a, b, n):
     d = a.shape[1]
     if d == 1:
         return _solve1(a, b, n)
@@ -144,7 +144,7 @@ def _solve_any(a, b, n):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def solve_z(a, b, soft):  # type: ignore[no-untyped-def]
+def solve_z(a, b, soft):
     """min |z|^2 s.t. a z >= b (rows normalized here). Returns (z, feasible, max_violation).
 
     soft[i] > 0 marks a constraint that may be relaxed by t soft[i] (violation t in the units of
@@ -210,7 +210,7 @@ def solve_z(a, b, soft):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def solve_du(a, b, soft, t):  # type: ignore[no-untyped-def]
+def solve_du(a, b, soft, t):
     """solve_z in input space: rows a (k, m) of a du >= b, du = t z. Returns (du, feasible,
     max_violation)."""
     z, feasible, violation = solve_z(np.ascontiguousarray(a @ t), b, soft)

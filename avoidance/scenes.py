@@ -13,20 +13,25 @@ from avoidance.world import World, box, rectangle
 FloatArray = np.ndarray
 
 
-def tessellated_rectangle(corner: object, edge1: object, edge2: object, n1: int,
-                          n2: int) -> FloatArray:
+def tessellated_rectangle(
+    corner: object, edge1: object, edge2: object, n1: int, n2: int
+) -> FloatArray:
     """rectangle() split into n1 x n2 cells of two triangles each, same facing."""
     c = np.asarray(corner, dtype=float)
     e1 = np.asarray(edge1, dtype=float) / n1
     e2 = np.asarray(edge2, dtype=float) / n2
     i, j = np.meshgrid(np.arange(n1), np.arange(n2), indexing="ij")
     origins = c + i.reshape(-1, 1) * e1 + j.reshape(-1, 1) * e2
-    return np.concatenate([rectangle(o, e1, e2) for o in origins]) if len(origins) else \
-        np.zeros((0, 3, 3))
+    return (
+        np.concatenate([rectangle(o, e1, e2) for o in origins])
+        if len(origins)
+        else np.zeros((0, 3, 3))
+    )
 
 
-def cylinder(center_xy: tuple[float, float], radius: float, z0: float, z1: float,
-             segments: int = 32) -> FloatArray:
+def cylinder(
+    center_xy: tuple[float, float], radius: float, z0: float, z1: float, segments: int = 32
+) -> FloatArray:
     """A vertical solid cylinder, normals outward: 4 segments triangles."""
     a = np.linspace(0.0, 2.0 * np.pi, segments + 1)
     ring = np.column_stack([np.cos(a), np.sin(a)]) * radius + np.asarray(center_xy)
@@ -45,12 +50,45 @@ def cylinder(center_xy: tuple[float, float], radius: float, z0: float, z1: float
 def icosphere(center: object, radius: float, subdivisions: int = 2) -> FloatArray:
     """A sphere of 20 * 4**subdivisions triangles, normals outward."""
     t = (1.0 + 5**0.5) / 2.0
-    v = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
-                  [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]],
-                 dtype=float)
-    f = [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
-         [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8],
-         [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]]
+    v = np.array(
+        [
+            [-1, t, 0],
+            [1, t, 0],
+            [-1, -t, 0],
+            [1, -t, 0],
+            [0, -1, t],
+            [0, 1, t],
+            [0, -1, -t],
+            [0, 1, -t],
+            [t, 0, -1],
+            [t, 0, 1],
+            [-t, 0, -1],
+            [-t, 0, 1],
+        ],
+        dtype=float,
+    )
+    f = [
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
+    ]
     tris = v[np.array(f)]
     tris /= np.linalg.norm(tris, axis=2, keepdims=True)
     for _ in range(subdivisions):
@@ -59,13 +97,15 @@ def icosphere(center: object, radius: float, subdivisions: int = 2) -> FloatArra
         ab /= np.linalg.norm(ab, axis=1, keepdims=True)
         bc /= np.linalg.norm(bc, axis=1, keepdims=True)
         ca /= np.linalg.norm(ca, axis=1, keepdims=True)
-        tris = np.concatenate([np.stack(s, axis=1) for s in
-                               ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
+        tris = np.concatenate(
+            [np.stack(s, axis=1) for s in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))]
+        )
     return np.asarray(center, dtype=float) + radius * tris
 
 
-def indoor_scene(seed: int = 0, min_triangles: int = 100_000,
-                 size: tuple[float, float, float] = (12.0, 8.0, 3.0)) -> World:
+def indoor_scene(
+    seed: int = 0, min_triangles: int = 100_000, size: tuple[float, float, float] = (12.0, 8.0, 3.0)
+) -> World:
     """A furnished room of at least min_triangles triangles, marked two-sided like a loaded
     mesh. The room spans [0, size] with the furniture placed at random from the seed."""
     rng = np.random.default_rng(seed)
@@ -86,11 +126,25 @@ def indoor_scene(seed: int = 0, min_triangles: int = 100_000,
         parts.append(box([cx - w / 2, cy - d / 2, h - 0.04], [cx + w / 2, cy + d / 2, h]))
         for ex in (-1, 1):
             for ey in (-1, 1):
-                parts.append(cylinder((cx + ex * (w / 2 - 0.06), cy + ey * (d / 2 - 0.06)),
-                                      0.03, 0.0, h - 0.04, 24))
+                parts.append(
+                    cylinder(
+                        (cx + ex * (w / 2 - 0.06), cy + ey * (d / 2 - 0.06)),
+                        0.03,
+                        0.0,
+                        h - 0.04,
+                        24,
+                    )
+                )
     for _ in range(4):  # pillars
-        parts.append(cylinder(tuple(rng.uniform([1.0, 1.0], [sx - 1, sy - 1])),
-                              rng.uniform(0.15, 0.3), 0.0, sz, 64))
+        parts.append(
+            cylinder(
+                tuple(rng.uniform([1.0, 1.0], [sx - 1, sy - 1])),
+                rng.uniform(0.15, 0.3),
+                0.0,
+                sz,
+                64,
+            )
+        )
     for _ in range(8):  # shelves and cabinets along the walls
         along_x = rng.random() < 0.5
         length, depth, height = rng.uniform(0.8, 2.0), 0.4, rng.uniform(0.8, 2.2)

@@ -71,7 +71,8 @@ class World:
         self.centers = self.triangles.mean(axis=1)
         self.radii = (
             np.linalg.norm(self.triangles - self.centers[:, None, :], axis=2).max(axis=1)
-            if len(tris) else np.zeros(0)
+            if len(tris)
+            else np.zeros(0)
         )
         self._marks = np.zeros(len(tris), dtype=np.int64)
         self._stamp = np.zeros(1, dtype=np.int64)
@@ -88,8 +89,11 @@ class World:
     @classmethod
     def union(cls, *parts: FloatArray, name: str = "world", two_sided: bool = False) -> World:
         arrays = [np.asarray(p, dtype=float).reshape(-1, 3, 3) for p in parts]
-        return cls(np.concatenate(arrays) if arrays else np.zeros((0, 3, 3)), name=name,
-                   two_sided=two_sided)
+        return cls(
+            np.concatenate(arrays) if arrays else np.zeros((0, 3, 3)),
+            name=name,
+            two_sided=two_sided,
+        )
 
     def _build_grid(self, cell_size: float | None) -> None:
         tris = self.triangles
@@ -152,8 +156,15 @@ class World:
             return None
         if method == "offset":
             k, s, t, q, n = geometry.first_contact_offset(
-                pts, self.triangles, self.normals, self.has_face, self.two_sided, *self._grid(),
-                self._marks, self._stamp, float(radius),
+                pts,
+                self.triangles,
+                self.normals,
+                self.has_face,
+                self.two_sided,
+                *self._grid(),
+                self._marks,
+                self._stamp,
+                float(radius),
             )
             if k < 0:
                 return None
@@ -162,8 +173,16 @@ class World:
         if method != "swept":
             raise ValueError(f"unknown collision method {method!r}; known: swept, offset")
         k, s, t, q = geometry.first_contact(
-            pts, self.triangles, self.normals, self.has_face, self.centers, self.radii,
-            *self._grid(), self._marks, self._stamp, float(radius),
+            pts,
+            self.triangles,
+            self.normals,
+            self.has_face,
+            self.centers,
+            self.radii,
+            *self._grid(),
+            self._marks,
+            self._stamp,
+            float(radius),
         )
         if k < 0:
             return None
@@ -177,8 +196,13 @@ class World:
         if len(self) == 0:
             return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros((0, 3))
         return geometry.near_triangles(
-            np.ascontiguousarray(p, dtype=float), float(radius), self.triangles, *self._grid(),
-            self._marks, self._stamp, int(max_count),
+            np.ascontiguousarray(p, dtype=float),
+            float(radius),
+            self.triangles,
+            *self._grid(),
+            self._marks,
+            self._stamp,
+            int(max_count),
         )
 
     def distance(self, p: FloatArray, max_distance: float = 5.0) -> float:
@@ -190,10 +214,17 @@ class World:
         """Whether the segment p0-p1 passes through a triangle other than `skip`."""
         if len(self) == 0:
             return False
-        return bool(geometry.segment_crosses(
-            np.ascontiguousarray(p0, dtype=float), np.ascontiguousarray(p1, dtype=float),
-            self.triangles, int(skip), *self._grid(), self._marks, self._stamp,
-        ))
+        return bool(
+            geometry.segment_crosses(
+                np.ascontiguousarray(p0, dtype=float),
+                np.ascontiguousarray(p1, dtype=float),
+                self.triangles,
+                int(skip),
+                *self._grid(),
+                self._marks,
+                self._stamp,
+            )
+        )
 
     def visible(self, p0: FloatArray) -> FloatArray:
         """Eq. 4.5: (p0 - k) . n > 0 for each triangle, as a bool mask (N,)."""
@@ -223,12 +254,18 @@ _CUBE_V = np.array(
 )
 _CUBE_F = np.array(
     [
-        [0, 2, 1], [0, 3, 2],  # z = 0, normal -z
-        [4, 5, 6], [4, 6, 7],  # z = 1, normal +z
-        [0, 1, 5], [0, 5, 4],  # y = 0, normal -y
-        [3, 7, 6], [3, 6, 2],  # y = 1, normal +y
-        [0, 4, 7], [0, 7, 3],  # x = 0, normal -x
-        [1, 2, 6], [1, 6, 5],  # x = 1, normal +x
+        [0, 2, 1],
+        [0, 3, 2],  # z = 0, normal -z
+        [4, 5, 6],
+        [4, 6, 7],  # z = 1, normal +z
+        [0, 1, 5],
+        [0, 5, 4],  # y = 0, normal -y
+        [3, 7, 6],
+        [3, 6, 2],  # y = 1, normal +y
+        [0, 4, 7],
+        [0, 7, 3],  # x = 0, normal -x
+        [1, 2, 6],
+        [1, 6, 5],  # x = 1, normal +x
     ]
 )
 
@@ -286,16 +323,25 @@ def convex_hull(points: object) -> FloatArray:
     return tris
 
 
-def ramp_prism(x_base: tuple[float, float], x_top: tuple[float, float], height: float,
-               y_range: tuple[float, float], z_floor: float = 0.0, sink: float = 0.5) -> FloatArray:
+def ramp_prism(
+    x_base: tuple[float, float],
+    x_top: tuple[float, float],
+    height: float,
+    y_range: tuple[float, float],
+    z_floor: float = 0.0,
+    sink: float = 0.5,
+) -> FloatArray:
     """A speed bump: a trapezoid in x-z (base x_base on the floor, top x_top at height)
     extruded over y_range, reaching sink below the floor so that no face lies on it."""
     pts = []
     for y in y_range:
         pts += [
-            (x_base[0], y, z_floor - sink), (x_base[1], y, z_floor - sink),
-            (x_base[0], y, z_floor), (x_base[1], y, z_floor),
-            (x_top[0], y, z_floor + height), (x_top[1], y, z_floor + height),
+            (x_base[0], y, z_floor - sink),
+            (x_base[1], y, z_floor - sink),
+            (x_base[0], y, z_floor),
+            (x_base[1], y, z_floor),
+            (x_top[0], y, z_floor + height),
+            (x_top[1], y, z_floor + height),
         ]
     return convex_hull(pts)
 
@@ -325,8 +371,9 @@ def lab(layout: LabLayout | None = None, *, bump: bool = True, protrusion: bool 
     parts = [room(lay.room_lo, lay.room_hi)]
     if bump:
         y_range = (lay.room_lo[1] - 0.5, lay.room_hi[1] + 0.5)
-        parts.append(ramp_prism(lay.bump_x_base, lay.bump_x_top, lay.bump_height, y_range,
-                                lay.room_lo[2]))
+        parts.append(
+            ramp_prism(lay.bump_x_base, lay.bump_x_top, lay.bump_height, y_range, lay.room_lo[2])
+        )
     if protrusion:
         parts.append(box(lay.protrusion_lo, lay.protrusion_hi))
     return World.union(*parts, name="lab")

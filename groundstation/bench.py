@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import gc
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,8 +41,9 @@ class CaseResult:
     statuses: dict[str, int]
 
 
-def _flights(flt: SafetyFilter, starts: list[list[float]], inputs: list[list[float]],
-             seconds: float) -> list[Sample]:
+def _flights(
+    flt: SafetyFilter, starts: list[list[float]], inputs: list[list[float]], seconds: float
+) -> list[Sample]:
     """Closed-loop flights with the operator holding full-stick inputs into the obstacles;
     the ticks at which the filter changed the input are the benchmark's samples."""
     samples: list[Sample] = []
@@ -49,12 +51,15 @@ def _flights(flt: SafetyFilter, starts: list[list[float]], inputs: list[list[flo
         for u in inputs:
             x0 = np.zeros(flt.model.n_x)
             x0[:3] = p0
-            uu = np.array(u)
-            run = run_closed_loop(flt, x0, lambda _t, _x, uu=uu: uu, seconds)
+            run = run_closed_loop(flt, x0, _constant(np.array(u)), seconds)
             for i, st in enumerate(run.status):
                 if st != FilterStatus.FREE.value:
                     samples.append((run.x[i], run.u_operator[i], 0.0))
     return samples
+
+
+def _constant(u: np.ndarray) -> Callable[[float, np.ndarray], np.ndarray]:
+    return lambda _t, _x: u
 
 
 def _adversarial_inputs(model: VehicleModel) -> list[list[float]]:
@@ -88,8 +93,13 @@ def _random_states(flt: SafetyFilter, n: int, rng: np.random.Generator) -> list[
     return out
 
 
-def _time_calls(flt: SafetyFilter, samples: list[Sample], calls: int, name: str,
-                decisions: list[Decision] | None = None) -> CaseResult:
+def _time_calls(
+    flt: SafetyFilter,
+    samples: list[Sample],
+    calls: int,
+    name: str,
+    decisions: list[Decision] | None = None,
+) -> CaseResult:
     for x, u, psi in samples[: min(50, len(samples))]:  # warm the compiled kernels
         flt(x, u, psi)
     times = np.empty(calls)
@@ -110,13 +120,23 @@ def _time_calls(flt: SafetyFilter, samples: list[Sample], calls: int, name: str,
     finally:
         if gc_was:
             gc.enable()
-    return CaseResult(name, flt.model.name, len(flt.world), calls, float(np.median(times)),
-                      float(np.percentile(times, 99)), float(times.max()), float(iters.mean()),
-                      int(iters.max()), statuses)
+    return CaseResult(
+        name,
+        flt.model.name,
+        len(flt.world),
+        calls,
+        float(np.median(times)),
+        float(np.percentile(times, 99)),
+        float(times.max()),
+        float(iters.mean()),
+        int(iters.max()),
+        statuses,
+    )
 
 
-def _constraint_sets(flt: SafetyFilter, decisions: list[Decision]
-                     ) -> list[tuple[np.ndarray, np.ndarray]]:
+def _constraint_sets(
+    flt: SafetyFilter, decisions: list[Decision]
+) -> list[tuple[np.ndarray, np.ndarray]]:
     """The final (A, b) of each feasible constrained decision, the input bounds included."""
     m = flt.model
     sets = []
@@ -149,17 +169,23 @@ def _native_peer(name: str, weight: np.ndarray):  # type: ignore[no-untyped-def]
 
         def dq_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
             k = len(b)
-            x, _, flag, _ = daqp.solve(weight, np.zeros(m), np.ascontiguousarray(a),
-                                       np.full(k, 1e30), np.ascontiguousarray(b),
-                                       np.zeros(k, dtype=np.intc))
+            x, _, flag, _ = daqp.solve(
+                weight,
+                np.zeros(m),
+                np.ascontiguousarray(a),
+                np.full(k, 1e30),
+                np.ascontiguousarray(b),
+                np.zeros(k, dtype=np.intc),
+            )
             return None if flag < 0 else np.asarray(x)
 
         return dq_solve
     return None
 
 
-def _peers(weight: np.ndarray, sets: list[tuple[np.ndarray, np.ndarray]], repeat: int
-           ) -> list[dict[str, object]]:
+def _peers(
+    weight: np.ndarray, sets: list[tuple[np.ndarray, np.ndarray]], repeat: int
+) -> list[dict[str, object]]:
     """Each installed generic solver against ours on the same problems, at two levels: the
     call a user makes (qpsolvers.solve_qp against MinNormSolver.solve) and the solvers' own
     entry points (quadprog.solve_qp, daqp.solve against our compiled kernel)."""
@@ -194,13 +220,17 @@ def _peers(weight: np.ndarray, sets: list[tuple[np.ndarray, np.ndarray]], repeat
             continue
         kwargs = {"eps_abs": 1e-9, "eps_rel": 1e-9} if name == "osqp" else {}
 
-        def solve(a: np.ndarray, b: np.ndarray, name: str = name, kw: dict = kwargs
-                  ) -> np.ndarray | None:
-            return qpsolvers.solve_qp(weight, q, -a, -b, solver=name, **kw)
+        def solve(
+            a: np.ndarray, b: np.ndarray, name: str = name, kw: dict[str, float] = kwargs
+        ) -> np.ndarray | None:
+            return qpsolvers.solve_qp(weight, q, -a, -b, solver=name, **kw)  # type: ignore[arg-type]
 
         peer_median, peer_out = timed(solve)
-        diffs = [float(np.max(np.abs(p - o))) for p, o in zip(peer_out, ours_out, strict=True)
-                 if p is not None and o is not None]
+        diffs = [
+            float(np.max(np.abs(p - o)))
+            for p, o in zip(peer_out, ours_out, strict=True)
+            if p is not None and o is not None
+        ]
         row: dict[str, object] = {
             "solver": name,
             "median_s": peer_median,
@@ -212,8 +242,13 @@ def _peers(weight: np.ndarray, sets: list[tuple[np.ndarray, np.ndarray]], repeat
         native = _native_peer(name, weight)
         if native is not None:
             native_median, _ = timed(native)
-            row.update({"native_median_s": native_median, "ours_kernel_median_s": kernel_median,
-                        "native_ratio": native_median / kernel_median})
+            row.update(
+                {
+                    "native_median_s": native_median,
+                    "ours_kernel_median_s": kernel_median,
+                    "native_ratio": native_median / kernel_median,
+                }
+            )
         results.append(row)
     return results
 
@@ -230,28 +265,37 @@ def run_bench(quick: bool = False, seed: int = 0) -> dict[str, object]:
     starts = [[-2.0, 0.0, 1.2], [-2.0, 1.2, 0.6], [0.0, -1.0, 1.8], [2.0, 1.0, 1.0]]
     flight_s = 2.0 if quick else 4.0
     flt_nl = SafetyFilter(ardrone, world_lab)
-    lab_samples = _flights(flt_nl, starts[:2] if quick else starts, _adversarial_inputs(ardrone),
-                           flight_s)
+    lab_samples = _flights(
+        flt_nl, starts[:2] if quick else starts, _adversarial_inputs(ardrone), flight_s
+    )
     cases.append(_time_calls(flt_nl, lab_samples, calls, "lab-ardrone", decisions))
 
     flt_lin = SafetyFilter(linear_ardrone_model(), world_lab)
     lin_samples = [(x, u, h) for x, u, h in lab_samples]
     cases.append(_time_calls(flt_lin, lin_samples, calls, "lab-ardrone-linear"))
 
-    cases.append(_time_calls(flt_nl, _random_states(flt_nl, 300 if quick else 1000, rng), calls,
-                             "lab-ardrone-random-states"))
+    cases.append(
+        _time_calls(
+            flt_nl,
+            _random_states(flt_nl, 300 if quick else 1000, rng),
+            calls,
+            "lab-ardrone-random-states",
+        )
+    )
 
     t0 = time.perf_counter()
     mesh: World = indoor_scene(seed)
     build_s = time.perf_counter() - t0
     flt_mesh = SafetyFilter(ardrone, mesh)
     mesh_starts = [[2.0, 2.0, 1.5], [6.0, 4.0, 1.2], [9.0, 6.0, 1.0], [3.0, 6.0, 2.0]]
-    mesh_samples = _flights(flt_mesh, mesh_starts[:2] if quick else mesh_starts,
-                            _adversarial_inputs(ardrone), flight_s)
+    mesh_samples = _flights(
+        flt_mesh, mesh_starts[:2] if quick else mesh_starts, _adversarial_inputs(ardrone), flight_s
+    )
     cases.append(_time_calls(flt_mesh, mesh_samples, calls, "indoor-mesh-ardrone"))
 
-    peers = _peers(flt_nl.solver.weight, _constraint_sets(flt_nl, decisions),
-                   repeat=1 if quick else 5)
+    peers = _peers(
+        flt_nl.solver.weight, _constraint_sets(flt_nl, decisions), repeat=1 if quick else 5
+    )
     return {
         "cases": [c.__dict__ for c in cases],
         "peers": peers,
@@ -262,8 +306,10 @@ def run_bench(quick: bool = False, seed: int = 0) -> dict[str, object]:
 
 
 def format_table(result: dict[str, object]) -> str:
-    lines = [f"{'case':28s} {'model':15s} {'tris':>7s} {'median ms':>10s} {'p99 ms':>8s} "
-             f"{'iters':>6s}  statuses"]
+    lines = [
+        f"{'case':28s} {'model':15s} {'tris':>7s} {'median ms':>10s} {'p99 ms':>8s} "
+        f"{'iters':>6s}  statuses"
+    ]
     for c in result["cases"]:  # type: ignore[attr-defined]
         lines.append(
             f"{c['name']:28s} {c['model']:15s} {c['triangles']:7d} {c['median_s'] * 1e3:10.3f} "
@@ -272,11 +318,19 @@ def format_table(result: dict[str, object]) -> str:
     peers = result["peers"]
     if peers:
         lines.append("")
-        lines.append(f"{'peer solver':12s} {'median us':>10s} {'ours us':>8s} {'ratio':>6s}"
-                     f" {'native us':>10s} {'kernel us':>10s} {'ratio':>6s}")
+        lines.append(
+            f"{'peer solver':12s} {'median us':>10s} {'ours us':>8s} {'ratio':>6s}"
+            f" {'native us':>10s} {'kernel us':>10s} {'ratio':>6s}"
+        )
         for p in peers:  # type: ignore[attr-defined]
-            native = (f" {p['native_median_s'] * 1e6:10.1f} {p['ours_kernel_median_s'] * 1e6:10.1f}"
-                      f" {p['native_ratio']:6.1f}" if "native_median_s" in p else "")
-            lines.append(f"{p['solver']:12s} {p['median_s'] * 1e6:10.1f} "
-                         f"{p['ours_median_s'] * 1e6:8.1f} {p['ratio']:6.1f}{native}")
+            native = (
+                f" {p['native_median_s'] * 1e6:10.1f} {p['ours_kernel_median_s'] * 1e6:10.1f}"
+                f" {p['native_ratio']:6.1f}"
+                if "native_median_s" in p
+                else ""
+            )
+            lines.append(
+                f"{p['solver']:12s} {p['median_s'] * 1e6:10.1f} "
+                f"{p['ours_median_s'] * 1e6:8.1f} {p['ratio']:6.1f}{native}"
+            )
     return "\n".join(lines)

@@ -22,8 +22,7 @@ def _bench(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="groundstation",
-        description="Ground station for manually flown drones with predictive collision "
-        "avoidance.",
+        description="Ground station for manually flown drones with predictive collision avoidance.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     bench = sub.add_parser(

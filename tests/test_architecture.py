@@ -43,8 +43,15 @@ def test_the_core_does_no_io() -> None:
     banned = {"socket", "asyncio", "time", "subprocess", "threading", "urllib", "http"}
     for f in sorted((REPO / "avoidance").rglob("*.py")):
         tree = ast.parse(f.read_text())
-        names = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import)
-                 for a in n.names}
-        names |= {n.module.split(".")[0] for n in ast.walk(tree)
-                  if isinstance(n, ast.ImportFrom) and n.module}
+        names = {
+            a.name.split(".")[0]
+            for n in ast.walk(tree)
+            if isinstance(n, ast.Import)
+            for a in n.names
+        }
+        names |= {
+            n.module.split(".")[0]
+            for n in ast.walk(tree)
+            if isinstance(n, ast.ImportFrom) and n.module
+        }
         assert not names & banned, f"{f.name} imports {sorted(names & banned)}"

@@ -160,8 +160,9 @@ def test_bounds_hold_where_the_thesis_solve_would_saturate() -> None:
     m = ArDroneModel()
     x = _hover_at("ardrone", [1.8, 0.0, 1.2], [2.5, 0.0, 0.0])
     best = SafetyFilter(m, world)(x, np.array([0.0, 0.0, 0.35]))
-    thesis = SafetyFilter(m, world, FilterConfig(bounds_in_solve=False, velocity_constraints=False,
-                                                 fallback_grid=0))
+    thesis = SafetyFilter(
+        m, world, FilterConfig(bounds_in_solve=False, velocity_constraints=False, fallback_grid=0)
+    )
     raw = thesis(x, np.array([0.0, 0.0, 0.35]))
     assert np.all(best.u_safe >= m.u_min - 1e-12) and np.all(best.u_safe <= m.u_max + 1e-12)
     assert np.all(raw.u_safe >= m.u_min - 1e-12) and np.all(raw.u_safe <= m.u_max + 1e-12)
@@ -191,8 +192,14 @@ def test_bad_input_is_a_clear_error() -> None:
         flt(x[:6], np.zeros(3))
     with pytest.raises(InvalidInputError, match="heading"):
         flt(x, np.zeros(3), heading_rad=float("nan"))
-    for bad in ({"tau_s": 0.0}, {"tau_s": -1.0}, {"radius_m": float("nan")},
-                {"dt_s": 2.0}, {"max_iterations": 0}, {"collision": "bogus"}):
+    for bad in (
+        {"tau_s": 0.0},
+        {"tau_s": -1.0},
+        {"radius_m": float("nan")},
+        {"dt_s": 2.0},
+        {"max_iterations": 0},
+        {"collision": "bogus"},
+    ):
         with pytest.raises(InvalidInputError, match="filter config"):
             FilterConfig(**bad)  # type: ignore[arg-type]
 

@@ -43,8 +43,9 @@ def _settling_time(t: np.ndarray, y: np.ndarray, target: float) -> float:
 def test_attitude_loop_settles_in_a_few_tenths_of_a_second() -> None:
     m = ArDroneModel()
     u = np.array([0.0, 0.0, 0.2])
-    sol = solve_ivp(lambda _t, x: m.f(x, u), (0, 1.5), np.zeros(12), max_step=0.002,
-                    rtol=1e-9, atol=1e-12)
+    sol = solve_ivp(
+        lambda _t, x: m.f(x, u), (0, 1.5), np.zeros(12), max_step=0.002, rtol=1e-9, atol=1e-12
+    )
     pitch = sol.y[7]
     ts = _settling_time(sol.t, pitch, 0.2)
     assert 0.15 < ts < 0.45
@@ -65,10 +66,10 @@ def test_linear_matrices_are_the_jacobian_at_hover() -> None:
     x0 = np.zeros(12)
     u0 = np.zeros(3)
     h = 1e-6
-    ja = np.column_stack([(m.f(x0 + h * e, u0) - m.f(x0 - h * e, u0)) / (2 * h)
-                          for e in np.eye(12)])
-    jb = np.column_stack([(m.f(x0, u0 + h * e) - m.f(x0, u0 - h * e)) / (2 * h)
-                          for e in np.eye(3)])
+    ja = np.column_stack(
+        [(m.f(x0 + h * e, u0) - m.f(x0 - h * e, u0)) / (2 * h) for e in np.eye(12)]
+    )
+    jb = np.column_stack([(m.f(x0, u0 + h * e) - m.f(x0, u0 - h * e)) / (2 * h) for e in np.eye(3)])
     np.testing.assert_allclose(ja, a, atol=1e-6)
     np.testing.assert_allclose(jb, b, atol=1e-6)
 
@@ -88,8 +89,9 @@ def test_linear_prediction_equals_integration() -> None:
     x0 = rng.normal(size=12) * 0.2
     u = np.array([0.3, -0.1, 0.2])
     pr = lm.predict(x0, u, 1.25, 0.02)
-    sol = solve_ivp(lambda _t, x: lm.f(x, u), (0, 1.25), x0, t_eval=pr.times, rtol=1e-11,
-                    atol=1e-12)
+    sol = solve_ivp(
+        lambda _t, x: lm.f(x, u), (0, 1.25), x0, t_eval=pr.times, rtol=1e-11, atol=1e-12
+    )
     np.testing.assert_allclose(pr.positions, sol.y[0:3].T, atol=1e-8)
     np.testing.assert_allclose(pr.velocities, sol.y[3:6].T, atol=1e-8)
 
@@ -118,8 +120,10 @@ def test_nonlinear_sensitivity_matches_central_differences() -> None:
     for j in range(3):
         e = np.zeros(3)
         e[j] = h
-        diff = (m.predict(x0, u + e, 1.25, 0.02).positions[-1]
-                - m.predict(x0, u - e, 1.25, 0.02).positions[-1]) / (2 * h)
+        diff = (
+            m.predict(x0, u + e, 1.25, 0.02).positions[-1]
+            - m.predict(x0, u - e, 1.25, 0.02).positions[-1]
+        ) / (2 * h)
         np.testing.assert_allclose(pr.gp[-1][:, j], diff, rtol=1e-4, atol=1e-7)
 
 
@@ -154,8 +158,9 @@ def test_yaw_turns_body_inputs_into_the_heading() -> None:
     turned = np.column_stack([-(pr0.positions[:, 1]), pr0.positions[:, 0], pr0.positions[:, 2]])
     np.testing.assert_allclose(pr.positions, turned, atol=1e-12)
     assert pr.positions[-1, 1] > 0.5
-    np.testing.assert_allclose(pr.gp(-1)[:, 2], [-pr0.gp(-1)[1, 2], pr0.gp(-1)[0, 2],
-                                                 pr0.gp(-1)[2, 2]], atol=1e-12)
+    np.testing.assert_allclose(
+        pr.gp(-1)[:, 2], [-pr0.gp(-1)[1, 2], pr0.gp(-1)[0, 2], pr0.gp(-1)[2, 2]], atol=1e-12
+    )
 
 
 def test_bad_states_inputs_and_params_are_named() -> None:

@@ -13,8 +13,13 @@ X_WALL = LAY.room_hi[0]  # the far wall, x = 3
 Y_WALL = LAY.room_hi[1]  # the side wall with the protrusion, y = 2
 
 
-def _fly(world_kw: dict[str, bool], p0: list[float], u: list[float], seconds: float,
-         config: FilterConfig | None = None) -> tuple[ClosedLoopRun, SafetyFilter]:
+def _fly(
+    world_kw: dict[str, bool],
+    p0: list[float],
+    u: list[float],
+    seconds: float,
+    config: FilterConfig | None = None,
+) -> tuple[ClosedLoopRun, SafetyFilter]:
     flt = SafetyFilter(ArDroneModel(), lab(**world_kw), config or FilterConfig())
     x0 = np.zeros(12)
     x0[:3] = p0
@@ -25,8 +30,13 @@ def _fly(world_kw: dict[str, bool], p0: list[float], u: list[float], seconds: fl
 @pytest.mark.parametrize("tau", [0.75, 1.25, 1.75])
 def test_wall_approach_stops_without_overshoot(tau: float) -> None:
     # section 4.7: full pitch at the far wall from 5 m away
-    run, flt = _fly({"bump": False, "protrusion": False}, [-2.0, 0.0, 1.2], [0.0, 0.0, 0.35],
-                    8.0, FilterConfig(tau_s=tau))
+    run, flt = _fly(
+        {"bump": False, "protrusion": False},
+        [-2.0, 0.0, 1.2],
+        [0.0, 0.0, 0.35],
+        8.0,
+        FilterConfig(tau_s=tau),
+    )
     virtual_wall = X_WALL - flt.config.clearance_m
     assert not run.collided
     assert run.x[:, 0].max() <= virtual_wall + 0.005  # no overshoot past the offset wall
@@ -37,8 +47,13 @@ def test_wall_approach_stops_without_overshoot(tau: float) -> None:
 def test_wall_approach_thesis_options_overshoot_at_short_horizon() -> None:
     # the thesis's own options (position constraints only, bounds after the solve) overshoot
     # the offset wall at tau = 0.75 s, which the improved filter does not (test above)
-    run, flt = _fly({"bump": False, "protrusion": False}, [-2.0, 0.0, 1.2], [0.0, 0.0, 0.35],
-                    8.0, FilterConfig.thesis(tau_s=0.75))
+    run, flt = _fly(
+        {"bump": False, "protrusion": False},
+        [-2.0, 0.0, 1.2],
+        [0.0, 0.0, 0.35],
+        8.0,
+        FilterConfig.thesis(tau_s=0.75),
+    )
     assert run.x[:, 0].max() > X_WALL - flt.config.clearance_m + 0.03
 
 
@@ -87,8 +102,7 @@ def test_protruding_obstacle_fig_4_13() -> None:
 
 
 def test_edge_fig_4_10_constant_roll_and_pitch_end_at_rest_in_the_corner() -> None:
-    run, flt = _fly({"bump": False, "protrusion": False}, [-1.5, -0.5, 1.2], [0.0, -0.2, 0.25],
-                    6.0)
+    run, flt = _fly({"bump": False, "protrusion": False}, [-1.5, -0.5, 1.2], [0.0, -0.2, 0.25], 6.0)
     rho = flt.config.clearance_m
     assert not run.collided
     np.testing.assert_allclose(run.x[-1, :2], [X_WALL - rho, Y_WALL - rho], atol=0.02)

@@ -49,8 +49,11 @@ def _daqp(r: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
     m = len(r)
     big = 1e30
     x, _, exitflag, _ = daqp.solve(
-        np.ascontiguousarray(r), np.zeros(m), np.ascontiguousarray(a),
-        np.full(len(b), big), np.ascontiguousarray(b, dtype=float),
+        np.ascontiguousarray(r),
+        np.zeros(m),
+        np.ascontiguousarray(a),
+        np.full(len(b), big),
+        np.ascontiguousarray(b, dtype=float),
         np.zeros(len(b), dtype=np.intc),
     )
     return None if exitflag < 0 else np.asarray(x)

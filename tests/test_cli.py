@@ -1,0 +1,54 @@
+"""The command line as a user runs it: `groundstation bench`, checked through its JSON."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from tests.conftest import REPO
+
+
+def _run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    return subprocess.run([sys.executable, "-m", "groundstation", *args], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def bench_json() -> dict[str, object]:
+    proc = _run("bench", "--quick", "--json")
+    assert proc.returncode == 0, proc.stderr
+    lines = [line for line in proc.stdout.splitlines() if line.strip()]
+    assert len(lines) == 1  # one JSON object, nothing else on stdout
+    return dict(json.loads(lines[0]))
+
+
+def test_bench_reports_every_case(bench_json: dict[str, object]) -> None:
+    cases = {c["name"]: c for c in bench_json["cases"]}  # type: ignore[attr-defined]
+    assert set(cases) >= {"lab-ardrone", "lab-ardrone-linear", "indoor-mesh-ardrone"}
+    for c in cases.values():
+        assert set(c) >= {"name", "model", "triangles", "median_s", "p99_s", "iterations"}
+        assert 0 < c["median_s"] <= c["p99_s"] < 1.0
+        assert c["iterations"] >= 1.0  # every sampled state triggered a constraint
+    assert cases["indoor-mesh-ardrone"]["triangles"] >= 100_000
+    assert cases["lab-ardrone"]["model"] == "ardrone"
+    assert cases["lab-ardrone-linear"]["model"] == "ardrone-linear"
+
+
+def test_bench_compares_with_generic_solvers(bench_json: dict[str, object]) -> None:
+    peers = {p["solver"]: p for p in bench_json["peers"]}  # type: ignore[attr-defined]
+    assert {"quadprog", "daqp"} <= set(peers)
+    for p in peers.values():
+        assert p["median_s"] > 0 and p["ours_median_s"] > 0
+        assert p["problems"] > 10
+        assert p["max_abs_diff"] is not None and p["max_abs_diff"] < 1e-5  # same answers
+
+
+def test_unknown_command_is_an_error() -> None:
+    proc = _run("fly-to-the-moon", timeout=60)
+    assert proc.returncode == 2
+    assert "invalid choice" in proc.stderr
