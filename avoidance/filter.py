@@ -44,8 +44,9 @@ class FilterConfig:
     radius_m: the vehicle's enclosing sphere; margin_m: the safety margin added to it;
     max_iterations: the thesis's limit of 10 (section 4.8);
     velocity_constraints: also bound the velocity at tau toward each obstacle by the gap left
-    at tau over velocity_horizon_s (the thesis's future work; removes the overshoot of
-    section 4.7 without the over-damping of a hard "no approach at tau");
+    at tau over velocity_horizon_s (the thesis's future work against the overshoot of section
+    4.7). Off by default: with deepest_point the overshoot is already gone, and this halfspace
+    only slows the approach (tests/test_scenarios.py measures both);
     deepest_point: constrain the position at the time of deepest penetration of each
     obstacle's plane along the current path rather than always at tau (the same as the thesis
     when the path approaches monotonically);
@@ -67,7 +68,7 @@ class FilterConfig:
     radius_m: float = 0.3
     margin_m: float = 0.1
     max_iterations: int = 10
-    velocity_constraints: bool = True
+    velocity_constraints: bool = False
     deepest_point: bool = True
     bounds_in_solve: bool = True
     velocity_horizon_s: float = 0.5

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from avoidance import ArDroneModel, FilterConfig, LabLayout, SafetyFilter, lab
+from avoidance import ArDroneModel, ArDroneParams, FilterConfig, LabLayout, SafetyFilter, lab
 from avoidance.closedloop import ClosedLoopRun, run_closed_loop
 
 LAY = LabLayout()
@@ -27,21 +27,52 @@ def _fly(
     return run, flt
 
 
+@pytest.mark.parametrize("velocity_constraints", [False, True])
 @pytest.mark.parametrize("tau", [0.75, 1.25, 1.75])
-def test_wall_approach_stops_without_overshoot(tau: float) -> None:
+def test_wall_approach_stops_without_overshoot(tau: float, velocity_constraints: bool) -> None:
     # section 4.7: full pitch at the far wall from 5 m away
     run, flt = _fly(
         {"bump": False, "protrusion": False},
         [-2.0, 0.0, 1.2],
         [0.0, 0.0, 0.35],
         8.0,
-        FilterConfig(tau_s=tau),
+        FilterConfig(tau_s=tau, velocity_constraints=velocity_constraints),
     )
     virtual_wall = X_WALL - flt.config.clearance_m
     assert not run.collided
     assert run.x[:, 0].max() <= virtual_wall + 0.005  # no overshoot past the offset wall
     assert run.x[-1, 0] > virtual_wall - 0.05  # and it does get there
     assert np.max(np.abs(run.x[-50:, 3])) < 0.05  # at rest against it
+
+
+def _approach_time(run: ClosedLoopRun, virtual_wall: float) -> float:
+    reached = np.flatnonzero(run.x[:, 0] > virtual_wall - 0.05)
+    return float(run.t[reached[0]]) if len(reached) else float("inf")
+
+
+def test_velocity_constraints_only_slow_the_approach() -> None:
+    # why they are off by default: the deepest-point position constraint already stops the
+    # vehicle without overshoot (test above), and adding the velocity halfspace makes the
+    # approach slower at every horizon, with the model as plant and with a plant whose drag
+    # and attitude gains are 30 % higher than the filter's model
+    plants = [None, ArDroneModel(ArDroneParams(k_drag=0.65, k_p2=260.0, k_d=31.2))]
+    for plant in plants:
+        for tau in (0.75, 1.25, 1.75):
+            times = []
+            for vc in (False, True):
+                flt = SafetyFilter(
+                    ArDroneModel(),
+                    lab(bump=False, protrusion=False),
+                    FilterConfig(tau_s=tau, velocity_constraints=vc),
+                )
+                x0 = np.zeros(12)
+                x0[:3] = [-2.0, 0.0, 1.2]
+                run = run_closed_loop(
+                    flt, x0, lambda _t, _x: np.array([0.0, 0.0, 0.35]), 8.0, plant=plant
+                )
+                assert not run.collided
+                times.append(_approach_time(run, X_WALL - flt.config.clearance_m))
+            assert times[0] < times[1]
 
 
 def test_wall_approach_thesis_options_overshoot_at_short_horizon() -> None:
