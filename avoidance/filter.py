@@ -210,6 +210,8 @@ class SafetyFilter:
         n_steps = max(1, round(self.config.tau_s / self.config.dt_s))
         segs = self.config.path_segments
         # the path's points the collision test uses, or None for all of them
+        self._rot_heading = 0.0
+        self._rot = _rot_z(0.0)
         self._sample: np.ndarray | None = None
         if segs is not None and segs < n_steps:
             self._sample = np.round(np.linspace(0, n_steps, segs + 1)).astype(np.int64)
@@ -222,17 +224,25 @@ class SafetyFilter:
         The model runs in the heading frame (eq. 4.6): p and v are turned by -psi about z, the
         path is predicted, and turned back.
         """
-        rot = _rot_z(heading_rad)
+        rot = self._rotation(heading_rad)
         xh = np.array(x, dtype=float)
         p0 = xh[0:3].copy()
         xh[0:3] = 0.0
-        xh[3:6] = rot.T @ xh[3:6]
-        tau, dt = self.config.tau_s, self.config.dt_s
-        pr: Prediction = self.model.predict(xh, u, tau, dt)
+        if heading_rad != 0.0:
+            xh[3:6] = rot.T @ xh[3:6]
+        pr: Prediction = self.model.predict(xh, u, self.config.tau_s, self.config.dt_s)
         times, pos, vel, gp, gv = pr.times, pr.positions, pr.velocities, pr.gp, pr.gv
         if heading_rad == 0.0:
-            return WorldPrediction(times, p0 + pos, vel, rot, gp, gv)
+            pos += p0
+            return WorldPrediction(times, pos, vel, rot, gp, gv)
         return WorldPrediction(times, p0 + pos @ rot.T, vel @ rot.T, rot, gp, gv)
+
+    def _rotation(self, heading_rad: float) -> FloatArray:
+        """Rz(psi), remembered for the last heading (every iterate of a call shares it)."""
+        if heading_rad != self._rot_heading:
+            self._rot = _rot_z(heading_rad)
+            self._rot_heading = heading_rad
+        return self._rot
 
     # ---- the filter ------------------------------------------------------------------------
 
@@ -272,6 +282,7 @@ class SafetyFilter:
         feasible = True
         violation = 0.0
         contact: Contact | None = None
+        seen: list[tuple[FloatArray, FloatArray, float]] = []
         while True:
             if not pending:
                 path = pred.positions if sample is None else pred.positions[sample]
@@ -282,9 +293,28 @@ class SafetyFilter:
                 t0, t1 = (k, k + 1) if sample is None else (sample[k], sample[k + 1])
                 t_c = float(pred.times[t0] + contact.fraction * (pred.times[t1] - pred.times[t0]))
                 pending = [(contact.point, contact.normal, t_c)]
+                if cfg.deepest_point:
+                    # planes met before that the current path crosses again are constrained
+                    # anew at this iterate: in corners the iteration then converges in a few
+                    # steps instead of alternating between the walls
+                    for q, n, tq in seen:
+                        if (
+                            float(n @ contact.normal) > 0.9999
+                            and abs(float(n @ (q - contact.point))) < 1e-9
+                        ):
+                            continue
+                        c = float(n @ q) + rho + CONSTRAINT_SLACK_M
+                        kq = max(1, int(tq / pred.times[1]))
+                        if float(np.max(c - pred.positions[kq:] @ n)) > CONSTRAINT_SLACK_M:
+                            pending.append((q, n, tq))
+                    seen.append(pending[0])
             progress = False
             for point, normal, t_c in pending:
                 for con in self._constraints_for(point, normal, t_c, rho, pred, du):
+                    if n_rows == len(bz):
+                        az = np.vstack([az, np.empty_like(az)])
+                        bz = np.concatenate([bz, np.empty_like(bz)])
+                        soft = np.concatenate([soft, np.ones_like(soft)])
                     constraints.append(con)
                     az[n_rows] = con.a
                     bz[n_rows] = con.b
@@ -295,7 +325,7 @@ class SafetyFilter:
                     if con.b - float(con.a @ du) > violation + 1e-9:
                         progress = True
             pending = []
-            if not progress or n_rows + 4 > cap:
+            if not progress:
                 break
             du, feasible, violation = solve_du(az[:n_rows], bz[:n_rows], soft[:n_rows], tz)
             if not cfg.bounds_in_solve:
@@ -436,10 +466,13 @@ class SafetyFilter:
         # an obstacle already inside the clearance at t = 0 is left by tau (eq. 4.15 with
         # eq. 3.9); one the path runs into is kept out of at the path's deepest point
         if cfg.deepest_point and t_contact > 0.0:
-            depth = c - pred.positions[1:] @ normal
-            kd = int(np.argmax(depth)) + 1
-            if depth[kd - 1] > 0:
-                k = kd
+            # only from the contact on: the plane is tangent to the obstacle there, and the
+            # path before it, clear of the obstacle, may lie behind the plane far from it
+            k0 = max(1, min(k, int(t_contact / pred.times[1])))
+            depth = c - pred.positions[k0:] @ normal
+            kd = int(np.argmax(depth))
+            if depth[kd] > 0:
+                k = k0 + kd
         a = pred.gp(k).T @ normal
         b = c - float(normal @ pred.positions[k]) + float(a @ du)
         out = [Constraint("position", point, normal, c, t_contact, float(pred.times[k]), a, b)]

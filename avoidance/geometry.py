@@ -22,23 +22,23 @@ def _dot(ax: float, ay: float, az: float, bx: float, by: float, bz: float) -> fl
 
 
 @njit(cache=True)
-def closest_point_triangle(p, a, b, c):
-    """The point of triangle abc closest to p (Ericson, Real-Time Collision Detection 5.1.5)."""
+def closest_point_into(p, a, b, c, out):
+    """Write the point of triangle abc closest to p into out (Ericson, Real-Time Collision
+    Detection 5.1.5)."""
     abx, aby, abz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
     acx, acy, acz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
     apx, apy, apz = p[0] - a[0], p[1] - a[1], p[2] - a[2]
     d1 = _dot(abx, aby, abz, apx, apy, apz)
     d2 = _dot(acx, acy, acz, apx, apy, apz)
-    out = np.empty(3)
     if d1 <= 0.0 and d2 <= 0.0:
         out[:] = a
-        return out
+        return
     bpx, bpy, bpz = p[0] - b[0], p[1] - b[1], p[2] - b[2]
     d3 = _dot(abx, aby, abz, bpx, bpy, bpz)
     d4 = _dot(acx, acy, acz, bpx, bpy, bpz)
     if d3 >= 0.0 and d4 <= d3:
         out[:] = b
-        return out
+        return
     vc = d1 * d4 - d3 * d2
     if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
         den = d1 - d3
@@ -46,13 +46,13 @@ def closest_point_triangle(p, a, b, c):
         out[0] = a[0] + v * abx
         out[1] = a[1] + v * aby
         out[2] = a[2] + v * abz
-        return out
+        return
     cpx, cpy, cpz = p[0] - c[0], p[1] - c[1], p[2] - c[2]
     d5 = _dot(abx, aby, abz, cpx, cpy, cpz)
     d6 = _dot(acx, acy, acz, cpx, cpy, cpz)
     if d6 >= 0.0 and d5 <= d6:
         out[:] = c
-        return out
+        return
     vb = d5 * d2 - d1 * d6
     if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
         den = d2 - d6
@@ -60,7 +60,7 @@ def closest_point_triangle(p, a, b, c):
         out[0] = a[0] + w * acx
         out[1] = a[1] + w * acy
         out[2] = a[2] + w * acz
-        return out
+        return
     va = d3 * d6 - d5 * d4
     if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
         den = (d4 - d3) + (d5 - d6)
@@ -68,17 +68,24 @@ def closest_point_triangle(p, a, b, c):
         out[0] = b[0] + w * (c[0] - b[0])
         out[1] = b[1] + w * (c[1] - b[1])
         out[2] = b[2] + w * (c[2] - b[2])
-        return out
+        return
     den = va + vb + vc
     if den == 0.0:  # degenerate triangle: fall back to the nearest vertex
         out[:] = a
-        return out
+        return
     inv = 1.0 / den
     v = vb * inv
     w = vc * inv
     out[0] = a[0] + abx * v + acx * w
     out[1] = a[1] + aby * v + acy * w
     out[2] = a[2] + abz * v + acz * w
+
+
+@njit(cache=True)
+def closest_point_triangle(p, a, b, c):
+    """The point of triangle abc closest to p, as a new array (3,)."""
+    out = np.empty(3)
+    closest_point_into(p, a, b, c, out)
     return out
 
 
@@ -241,6 +248,7 @@ def first_contact(
     dims,
     cell_start,
     cell_tris,
+    cell_spheres,
     marks,
     stamp,
     rho,
@@ -252,10 +260,12 @@ def first_contact(
     sphere. The path is taken in chunks of CHUNK segments: the triangles of the grid cells a
     chunk overlaps are kept if their bounding sphere comes within rho of the chunk's own
     bounding sphere, and only those are tested against each segment of the chunk, first by
-    bounding sphere, then exactly. marks (N,) and stamp (1,) int64 are scratch.
+    bounding sphere, then exactly. cell_spheres (M, 4) holds the bounding sphere (centre,
+    radius) of each entry of cell_tris. marks (N,) and stamp (1,) int64 are scratch.
     """
     q = np.empty(3)
     qb = np.zeros(3)
+    cp = np.empty(3)
     lo = np.empty(3)
     hi = np.empty(3)
     d = np.empty(3)
@@ -294,16 +304,17 @@ def first_contact(
                 for ck in range(rng[4], rng[5] + 1):
                     cell = (ci * ny + cj) * nz + ck
                     for idx in range(cell_start[cell], cell_start[cell + 1]):
+                        # the bounding sphere, stored in cell order: read in sequence
+                        sph = cell_spheres[idx]
+                        reach = rc + rho + sph[3]
+                        if (sph[0] - cc[0]) ** 2 + (sph[1] - cc[1]) ** 2 + (
+                            sph[2] - cc[2]
+                        ) ** 2 > reach * reach:
+                            continue
                         t = cell_tris[idx]
                         if marks[t] == st:
                             continue
                         marks[t] = st
-                        reach = rc + rho + radii[t]
-                        ct = centers[t]
-                        if (ct[0] - cc[0]) ** 2 + (ct[1] - cc[1]) ** 2 + (
-                            ct[2] - cc[2]
-                        ) ** 2 > reach * reach:
-                            continue
                         if n_cand == cand.shape[0]:
                             grown = np.empty(2 * n_cand, dtype=np.int64)
                             grown[:n_cand] = cand
@@ -333,7 +344,17 @@ def first_contact(
             if _far_from_segment(a0, d, dd, centers[t], wide + radii[t]):
                 continue
             tri = tris[t]
-            cp = closest_point_triangle(a0, tri[0], tri[1], tri[2])
+            if has_face[t]:
+                nt = nrm[t]
+                g0 = (
+                    (a0[0] - tri[0, 0]) * nt[0]
+                    + (a0[1] - tri[0, 1]) * nt[1]
+                    + (a0[2] - tri[0, 2]) * nt[2]
+                )
+                g1 = g0 + d[0] * nt[0] + d[1] * nt[1] + d[2] * nt[2]
+                if (g0 > wide and g1 > wide) or (g0 < -wide and g1 < -wide):
+                    continue  # the chord stays farther than wide from the triangle's plane
+            closest_point_into(a0, tri[0], tri[1], tri[2], cp)
             near = (a0[0] - cp[0]) ** 2 + (a0[1] - cp[1]) ** 2 + (a0[2] - cp[2]) ** 2 < wide * wide
             if not near:
                 near = (

@@ -7,6 +7,7 @@ trusted is marked two_sided: its normals are then not used to decide which side 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,6 +78,9 @@ class World:
         self._marks = np.zeros(len(tris), dtype=np.int64)
         self._stamp = np.zeros(1, dtype=np.int64)
         self._build_grid(cell_size)
+        self._cell_spheres = np.ascontiguousarray(
+            np.column_stack([self.centers[self.cell_tris], self.radii[self.cell_tris]])
+        ).reshape(-1, 4)
         for a in (self.triangles, self.normals, self.has_face, self.centers, self.radii):
             a.setflags(write=False)
 
@@ -180,6 +184,7 @@ class World:
             self.centers,
             self.radii,
             *self._grid(),
+            self._cell_spheres,
             self._marks,
             self._stamp,
             float(radius),
@@ -239,7 +244,7 @@ class World:
 
 
 def _unit(v: FloatArray, fallback_from: FloatArray) -> FloatArray:
-    n = float(np.linalg.norm(v))
+    n = math.sqrt(float(v[0]) ** 2 + float(v[1]) ** 2 + float(v[2]) ** 2)
     if n > 1e-12:
         return v / n
     return np.array([0.0, 0.0, 1.0])
