@@ -64,7 +64,7 @@ class FilterConfig:
     """
 
     tau_s: float = 1.25
-    dt_s: float = 0.02
+    dt_s: float = 0.025
     radius_m: float = 0.3
     margin_m: float = 0.1
     max_iterations: int = 10

@@ -387,11 +387,15 @@ def first_contact(
 
 
 @njit(cache=True)
-def near_triangles(p, radius, tris, origin, h, dims, cell_start, cell_tris, marks, stamp, max_out):
+def near_triangles(
+    p, radius, tris, origin, h, dims, cell_start, cell_tris, cell_spheres, marks, stamp, max_out
+):
     """Triangles closer to p than radius, nearest first, at most max_out.
 
-    Returns (indices (n,), distances (n,), closest points (n, 3)).
+    Returns (indices (n,), distances (n,), closest points (n, 3)). cell_spheres (M, 4) bounds
+    each entry of cell_tris, for a rejection before the exact distance.
     """
+    q = np.empty(3)
     lo = np.empty(3)
     hi = np.empty(3)
     rng = np.empty(6, dtype=np.int64)
@@ -413,12 +417,18 @@ def near_triangles(p, radius, tris, origin, h, dims, cell_start, cell_tris, mark
             for ck in range(rng[4], rng[5] + 1):
                 cell = (ci * ny + cj) * nz + ck
                 for idx in range(cell_start[cell], cell_start[cell + 1]):
+                    sph = cell_spheres[idx]
+                    reach = radius + sph[3]
+                    if (sph[0] - p[0]) ** 2 + (sph[1] - p[1]) ** 2 + (
+                        sph[2] - p[2]
+                    ) ** 2 >= reach * reach:
+                        continue
                     t = cell_tris[idx]
                     if marks[t] == st:
                         continue
                     marks[t] = st
                     tri = tris[t]
-                    q = closest_point_triangle(p, tri[0], tri[1], tri[2])
+                    closest_point_into(p, tri[0], tri[1], tri[2], q)
                     dd = math.sqrt((p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2 + (p[2] - q[2]) ** 2)
                     if dd >= radius:
                         continue

@@ -8,7 +8,9 @@ R-metric (z = L^T du with R = L L^T) the objective is |z|^2, so the recursion is
 
 When no input satisfies every constraint, the solver returns the input that minimizes the largest
 violation of the soft constraints (those with a positive weight) while the hard ones (the input
-bounds, weight 0) still hold exactly, found by bisection on the violation.
+bounds, weight 0) still hold exactly, found by bisection on the violation; then, keeping the
+rows that cannot do better at that violation, it minimizes the largest violation of the others
+(so one obstacle that cannot be cleared does not leave the rest of the input slack).
 """
 
 from __future__ import annotations
@@ -206,6 +208,40 @@ def solve_z(a, b, soft):
             z = zt
         else:
             t_lo = t
+    # Second stage: the rows that cannot do better than t_hi keep that relaxation; the others
+    # are relaxed by the smallest t2 that is still feasible, so that everything that can be
+    # improved is (a lexicographic least violation: brake as hard as possible even when one
+    # obstacle cannot be cleared).
+    crit = np.zeros(k, dtype=np.bool_)
+    tight = (1.0 - 1e-6) * t_hi - 1e-9
+    any_free = False
+    for j in range(k):
+        if wn[j] <= 0.0:
+            continue
+        for i in range(k):
+            bt[i] = bn[i] - t_hi * wn[i]
+        bt[j] = bn[j] - tight * wn[j]
+        _, okj = _solve_any(an, bt, k)
+        if okj:
+            any_free = True
+        else:
+            crit[j] = True
+    if not any_free:
+        return z, False, t_hi
+    lo2 = 0.0
+    hi2 = t_hi
+    for _ in range(80):
+        if hi2 - lo2 <= 1e-8 * max(1.0, hi2):
+            break
+        t = 0.5 * (lo2 + hi2)
+        for i in range(k):
+            bt[i] = bn[i] - (t_hi if crit[i] else t) * wn[i]
+        zt, okt = _solve_any(an, bt, k)
+        if okt:
+            hi2 = t
+            z = zt
+        else:
+            lo2 = t
     return z, False, t_hi
 
 

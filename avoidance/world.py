@@ -205,6 +205,7 @@ class World:
             float(radius),
             self.triangles,
             *self._grid(),
+            self._cell_spheres,
             self._marks,
             self._stamp,
             int(max_count),
