@@ -189,30 +189,18 @@ def solve_z(a, b, soft):
     for i in range(k):
         if soft[i] > 0.0 and b[i] / soft[i] > t_hi:
             t_hi = b[i] / soft[i]
-    t_lo = 0.0
     bt = np.empty(k)
     for i in range(k):
         bt[i] = bn[i] - t_hi * wn[i]
     z, ok = _solve_any(an, bt, k)
     if not ok:  # the hard constraints themselves exclude z = 0
         return np.zeros(d), False, np.inf
-    for _ in range(80):
-        if t_hi - t_lo <= 1e-8 * max(1.0, t_hi):
-            break
-        t = 0.5 * (t_lo + t_hi)
-        for i in range(k):
-            bt[i] = bn[i] - t * wn[i]
-        zt, okt = _solve_any(an, bt, k)
-        if okt:
-            t_hi = t
-            z = zt
-        else:
-            t_lo = t
+    crit = np.zeros(k, dtype=np.bool_)
+    z, t_hi = _bisect(an, bn, wn, crit, t_hi, z)
     # Second stage: the rows that cannot do better than t_hi keep that relaxation; the others
     # are relaxed by the smallest t2 that is still feasible, so that everything that can be
     # improved is (a lexicographic least violation: brake as hard as possible even when one
     # obstacle cannot be cleared).
-    crit = np.zeros(k, dtype=np.bool_)
     tight = (1.0 - 1e-6) * t_hi - 1e-9
     any_free = False
     for j in range(k):
@@ -226,23 +214,32 @@ def solve_z(a, b, soft):
             any_free = True
         else:
             crit[j] = True
-    if not any_free:
-        return z, False, t_hi
-    lo2 = 0.0
-    hi2 = t_hi
+    if any_free:
+        z, _ = _bisect(an, bn, wn, crit, t_hi, z)
+    return z, False, t_hi
+
+
+@njit(cache=True)
+def _bisect(an, bn, wn, crit, t_hi, z):
+    """The least t in [0, t_hi] for which the rows relaxed by t (by t_hi where crit) are
+    feasible, with its solution; (z, t_hi) must be feasible already."""
+    k = len(bn)
+    bt = np.empty(k)
+    t_lo = 0.0
+    t_top = t_hi
     for _ in range(80):
-        if hi2 - lo2 <= 1e-8 * max(1.0, hi2):
+        if t_top - t_lo <= 1e-8 * max(1.0, t_top):
             break
-        t = 0.5 * (lo2 + hi2)
+        t = 0.5 * (t_lo + t_top)
         for i in range(k):
             bt[i] = bn[i] - (t_hi if crit[i] else t) * wn[i]
         zt, okt = _solve_any(an, bt, k)
         if okt:
-            hi2 = t
+            t_top = t
             z = zt
         else:
-            lo2 = t
-    return z, False, t_hi
+            t_lo = t
+    return z, t_top
 
 
 @njit(cache=True)
