@@ -212,6 +212,7 @@ class SafetyFilter:
         # the path's points the collision test uses, or None for all of them
         self._rot_heading = 0.0
         self._rot = _rot_z(0.0)
+        self._grid: FloatArray | None = None
         self._sample: np.ndarray | None = None
         if segs is not None and segs < n_steps:
             self._sample = np.round(np.linspace(0, n_steps, segs + 1)).astype(np.int64)
@@ -373,16 +374,15 @@ class SafetyFilter:
         )
 
     def _candidates(self) -> FloatArray:
-        grid = getattr(self, "_grid_cache", None)
-        if grid is None:
+        """The fallback grid over the input bounds (G^m, m), made on first use."""
+        if self._grid is None:
             m = self.model
             axes = [
                 np.linspace(lo, hi, self.config.fallback_grid)
                 for lo, hi in zip(m.u_min, m.u_max, strict=True)
             ]
-            grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, m.n_u)
-            self._grid_cache = grid
-        return np.asarray(grid)
+            self._grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, m.n_u)
+        return self._grid
 
     def _search(
         self, x: FloatArray, u0: FloatArray, heading_rad: float, rho: float

@@ -192,7 +192,7 @@ class World:
         if k < 0:
             return None
         center = pts[k] + s * (pts[k + 1] - pts[k])
-        return Contact(int(k), float(s), int(t), center, q.copy(), _unit(center - q, center))
+        return Contact(int(k), float(s), int(t), center, q.copy(), _unit(center - q))
 
     def near(
         self, p: FloatArray, radius: float, max_count: int = 32
@@ -244,7 +244,7 @@ class World:
         return self.triangles.min(axis=(0, 1)), self.triangles.max(axis=(0, 1))
 
 
-def _unit(v: FloatArray, fallback_from: FloatArray) -> FloatArray:
+def _unit(v: FloatArray) -> FloatArray:
     n = math.sqrt(float(v[0]) ** 2 + float(v[1]) ** 2 + float(v[2]) ** 2)
     if n > 1e-12:
         return v / n
