@@ -19,6 +19,21 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scenario(args: argparse.Namespace) -> int:
+    from groundstation.scenarios import format_report, run_scenario
+
+    result = run_scenario(args.name, tau_s=args.tau, filter_kind=args.filter)
+    print(json.dumps(result) if args.json else format_report(result))
+    return 0
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="groundstation",
@@ -32,6 +47,17 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--quick", action="store_true", help="fewer calls and flights")
     bench.add_argument("--seed", type=int, default=0, help="seed for the random cases")
     bench.set_defaults(func=_bench)
+
+    from groundstation.scenarios import FILTERS, SCENARIOS
+
+    scen = sub.add_parser("scenario", help="fly one of the thesis's scenarios in simulation")
+    scen.add_argument("name", choices=sorted(SCENARIOS), help="which scenario")
+    scen.add_argument("--tau", type=_positive, default=1.25, help="horizon in seconds")
+    scen.add_argument(
+        "--filter", choices=FILTERS, default="best", help="best (default), thesis (faithful), none"
+    )
+    scen.add_argument("--json", action="store_true", help="print one JSON object")
+    scen.set_defaults(func=_scenario)
     return parser
 
 
