@@ -77,18 +77,7 @@ def run_closed_loop(
             status.append(FilterStatus.FREE.value)
         uo[i] = u
         us[i] = u_cmd
-        x = _integrate(plant_model, x, u_cmd, control_dt_s, substeps)
+        x = plant_model.advance(x, u_cmd, control_dt_s, substeps)
         xs[i + 1] = x
         clear[i + 1] = flt.world.distance(x[:3], far) - radius
     return ClosedLoopRun(np.arange(n + 1) * control_dt_s, xs, uo, us, tuple(status), clear)
-
-
-def _integrate(model: VehicleModel, x: FloatArray, u: FloatArray, dt: float, n: int) -> FloatArray:
-    h = dt / n
-    for _ in range(n):
-        k1 = model.f(x, u)
-        k2 = model.f(x + 0.5 * h * k1, u)
-        k3 = model.f(x + 0.5 * h * k2, u)
-        k4 = model.f(x + h * k3, u)
-        x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x

@@ -83,7 +83,7 @@ def velocity_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) ->
     dx[5] = a2
 
 
-def _make_integrators(f: Any) -> tuple[Any, Any]:
+def _make_integrators(f: Any) -> tuple[Any, Any, Any]:
     """RK4 integrators compiled for one dynamics kernel f.
 
     The kernel is bound at compile time: passing a jitted function as an argument instead
@@ -156,8 +156,15 @@ def _make_integrators(f: Any) -> tuple[Any, Any]:
         rk4_into(x0, u, prm, dt, n_steps, pos, vel)
         return pos, vel
 
-    return sensitivity, path
+    @njit(cache=True)
+    def advance(x0, u, prm, dt, n_steps):
+        """The state after n_steps RK4 steps of dt (n_x,)."""
+        pos = np.empty((n_steps + 1, 3))
+        vel = np.empty((n_steps + 1, 3))
+        return rk4_into(x0, u, prm, dt, n_steps, pos, vel)
+
+    return sensitivity, path, advance
 
 
-ardrone_sensitivity, ardrone_path = _make_integrators(ardrone_f)
-velocity_sensitivity, velocity_path = _make_integrators(velocity_f)
+ardrone_sensitivity, ardrone_path, ardrone_advance = _make_integrators(ardrone_f)
+velocity_sensitivity, velocity_path, velocity_advance = _make_integrators(velocity_f)

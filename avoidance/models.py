@@ -87,6 +87,18 @@ class VehicleModel(ABC):
         pr = self.predict(x, u, tau, dt)
         return pr.times, pr.positions, pr.velocities
 
+    def advance(self, x: FloatArray, u: FloatArray, dt: float, substeps: int = 4) -> FloatArray:
+        """The state after dt under constant u (RK4 in substeps steps): a plant step."""
+        h = dt / substeps
+        xs = np.asarray(x, dtype=float)
+        for _ in range(substeps):
+            k1 = self.f(xs, u)
+            k2 = self.f(xs + 0.5 * h * k1, u)
+            k3 = self.f(xs + 0.5 * h * k2, u)
+            k4 = self.f(xs + h * k3, u)
+            xs = xs + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return xs
+
     def check_state(self, x: object) -> FloatArray:
         arr = np.asarray(x, dtype=float)
         if arr.shape != (self.n_x,):
@@ -134,6 +146,16 @@ class _RK4Model(VehicleModel):
     _kernel: Callable[..., None]
     _sensitivity: Callable[..., tuple[FloatArray, FloatArray, FloatArray, FloatArray]]
     _path: Callable[..., tuple[FloatArray, FloatArray]]
+    _advance: Callable[..., FloatArray]
+
+    def advance(self, x: FloatArray, u: FloatArray, dt: float, substeps: int = 4) -> FloatArray:
+        return type(self)._advance(
+            np.ascontiguousarray(x, dtype=float),
+            np.ascontiguousarray(u, dtype=float),
+            self._params,
+            dt / substeps,
+            substeps,
+        )
 
     def f(self, x: FloatArray, u: FloatArray) -> FloatArray:
         dx = np.empty(self.n_x)
@@ -233,6 +255,7 @@ class ArDroneModel(_RK4Model):
     _kernel = staticmethod(dynamics.ardrone_f)
     _sensitivity = staticmethod(dynamics.ardrone_sensitivity)
     _path = staticmethod(dynamics.ardrone_path)
+    _advance = staticmethod(dynamics.ardrone_advance)
 
     def __init__(self, params: ArDroneParams | None = None) -> None:
         self.params = params or ArDroneParams()
@@ -372,6 +395,7 @@ class VelocityModel(_RK4Model):
     _kernel = staticmethod(dynamics.velocity_f)
     _sensitivity = staticmethod(dynamics.velocity_sensitivity)
     _path = staticmethod(dynamics.velocity_path)
+    _advance = staticmethod(dynamics.velocity_advance)
 
     def __init__(self, params: VelocityParams | None = None) -> None:
         self.params = params or VelocityParams()

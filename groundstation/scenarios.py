@@ -103,7 +103,9 @@ def run_scenario(name: str, tau_s: float = 1.25, filter_kind: str = "best") -> d
     flt = SafetyFilter(ArDroneModel(), sc.world(), config)
     x0 = np.zeros(12)
     x0[:3] = sc.start
-    flt(x0, sc.operator(0.0, x0))  # load the compiled kernels before the clock starts
+    # load the compiled kernels before the clock starts
+    flt(x0, sc.operator(0.0, x0))
+    flt.model.advance(x0, flt.model.hover_input(), 0.02)
     t0 = time.perf_counter()
     run = run_closed_loop(flt, x0, sc.operator, sc.duration_s, filter_on=filter_kind != "none")
     wall_s = time.perf_counter() - t0
