@@ -21,8 +21,14 @@ def _bench(args: argparse.Namespace) -> int:
 
 def _scenario(args: argparse.Namespace) -> int:
     from groundstation.scenarios import format_report, run_scenario
+    from groundstation.worlds import WorldFileError, load_world
 
-    result = run_scenario(args.name, tau_s=args.tau, filter_kind=args.filter)
+    try:
+        world = load_world(args.world) if args.world else None
+        result = run_scenario(args.name, tau_s=args.tau, filter_kind=args.filter, world=world)
+    except (WorldFileError, ValueError) as exc:
+        print(f"groundstation scenario: {exc}", file=sys.stderr)
+        return 2
     print(json.dumps(result) if args.json else format_report(result))
     return 0
 
@@ -55,6 +61,11 @@ def build_parser() -> argparse.ArgumentParser:
     scen.add_argument("--tau", type=_positive, default=1.25, help="horizon in seconds")
     scen.add_argument(
         "--filter", choices=FILTERS, default="best", help="best (default), thesis (faithful), none"
+    )
+    scen.add_argument(
+        "--world",
+        help="a shipped world's name, a .toml world file or an "
+        ".obj/.stl/.ply mesh (default: the scenario's lab)",
     )
     scen.add_argument("--json", action="store_true", help="print one JSON object")
     scen.set_defaults(func=_scenario)

@@ -90,8 +90,11 @@ SCENARIOS: dict[str, Scenario] = {
 FILTERS = ("best", "thesis", "none")
 
 
-def run_scenario(name: str, tau_s: float = 1.25, filter_kind: str = "best") -> dict[str, object]:
-    """Fly one scenario and report it (see the README for each key)."""
+def run_scenario(
+    name: str, tau_s: float = 1.25, filter_kind: str = "best", world: World | None = None
+) -> dict[str, object]:
+    """Fly one scenario and report it (see the README for each key); `world` replaces the
+    scenario's own lab (the start must then be in its free space)."""
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
     if filter_kind not in FILTERS:
@@ -100,9 +103,14 @@ def run_scenario(name: str, tau_s: float = 1.25, filter_kind: str = "best") -> d
     config = (
         FilterConfig.thesis(tau_s=tau_s) if filter_kind == "thesis" else FilterConfig(tau_s=tau_s)
     )
-    flt = SafetyFilter(ArDroneModel(), sc.world(), config)
+    flt = SafetyFilter(ArDroneModel(), world if world is not None else sc.world(), config)
     x0 = np.zeros(12)
     x0[:3] = sc.start
+    if flt.world.distance(x0[:3], 10.0) <= config.clearance_m:
+        raise ValueError(
+            f"scenario {name} starts at {list(sc.start)}, within {config.clearance_m} m of an "
+            f"obstacle of world {flt.world.name!r}"
+        )
     # load the compiled kernels before the clock starts
     flt(x0, sc.operator(0.0, x0))
     flt.model.advance(x0, flt.model.hover_input(), 0.02)
@@ -119,6 +127,7 @@ def run_scenario(name: str, tau_s: float = 1.25, filter_kind: str = "best") -> d
     return {
         "scenario": name,
         "figure": sc.figure,
+        "world": flt.world.name,
         "filter": filter_kind,
         "tau_s": tau_s,
         "collided": bool(run.collided),

@@ -1,0 +1,206 @@
+"""Worlds from names and files: the shipped worlds, TOML world files and mesh files.
+
+A world spec is one of
+- a shipped world's name: `lab` (the thesis arena), `lab-empty` (its room alone), `corridor`,
+  `clutter` (pillars and boxes placed from a seed), `indoor` (the generated furnished room of
+  100,456 triangles);
+- a TOML file (`.toml`) of rooms, boxes, planes and meshes, for example::
+
+      name = "my room"
+      [[room]]              # the inside of a box: floor, ceiling and four walls
+      lo = [-3.0, -2.0, 0.0]
+      hi = [3.0, 2.0, 2.5]
+      [[box]]               # a solid box
+      lo = [0.5, -0.5, 0.0]
+      hi = [1.0, 0.5, 1.0]
+      [[plane]]             # a square facing `normal` (half_size defaults to 50 m)
+      point = [0.0, 0.0, 0.0]
+      normal = [0.0, 0.0, 1.0]
+      [[mesh]]              # a mesh file, relative to this file
+      path = "chair.obj"
+
+- a mesh file (`.obj`, `.stl`, `.ply`), read with trimesh; its triangles are obstacles and, as
+  mesh winding is not to be trusted, two-sided.
+
+Every problem raises WorldFileError naming the file and what is wrong with it.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from avoidance import World, WorldError, box, lab, plane, room
+from avoidance.scenes import cylinder, indoor_scene
+
+FloatArray = np.ndarray
+MESH_SUFFIXES = (".obj", ".stl", ".ply")
+
+
+class WorldFileError(ValueError):
+    """A world spec that cannot be loaded; the message names the file and the problem."""
+
+
+def corridor() -> World:
+    """A narrow L-shaped corridor, 1.6 m wide and 2.4 m high, with two corners."""
+    w, h = 1.6, 2.4
+    parts = [
+        box([-1.0, -5.0, -0.5], [9.0, -w / 2, h + 0.5]),  # south wall of the first leg
+        box([-1.0, w / 2, -0.5], [8.0 - w / 2, 9.0, h + 0.5]),  # inside of the turn
+        box([8.0 + w / 2, -5.0, -0.5], [11.0, 9.0, h + 0.5]),  # east wall of the second leg
+        box([-2.0, -5.0, -0.5], [-1.0, 9.0, h + 0.5]),  # the dead end behind the start
+        box([-2.0, -5.0, -1.0], [11.0, 9.0, 0.0]),  # floor
+        box([-2.0, -5.0, h], [11.0, 9.0, h + 1.0]),  # ceiling
+        box([-1.0, 8.0, -0.5], [11.0, 9.0, h + 0.5]),  # the far end of the second leg
+    ]
+    return World.union(*parts, name="corridor")
+
+
+def clutter(seed: int = 0, n_pillars: int = 8, n_boxes: int = 6) -> World:
+    """The lab's room with pillars and boxes at random places from the seed."""
+    rng = np.random.default_rng(seed)
+    parts = [room([-3.0, -2.0, 0.0], [3.0, 2.0, 2.5])]
+    for _ in range(n_pillars):
+        c = rng.uniform([-2.5, -1.5], [2.5, 1.5])
+        parts.append(
+            cylinder((float(c[0]), float(c[1])), float(rng.uniform(0.08, 0.2)), -0.5, 3.0, 24)
+        )
+    for _ in range(n_boxes):
+        c = rng.uniform([-2.5, -1.5, 0.0], [2.5, 1.5, 1.8])
+        size = rng.uniform(0.2, 0.6, 3)
+        parts.append(box(c - size / 2, c + size / 2))
+    return World.union(*parts, name=f"clutter-{seed}")
+
+
+def _lab_empty() -> World:
+    return lab(bump=False, protrusion=False)
+
+
+def _indoor() -> World:
+    return indoor_scene(0)
+
+
+SHIPPED: dict[str, Callable[[], World]] = {
+    "lab": lab,
+    "lab-empty": _lab_empty,
+    "corridor": corridor,
+    "clutter": clutter,
+    "indoor": _indoor,
+}
+
+
+def load_world(spec: str) -> World:
+    """A World from a shipped name, a TOML world file or a mesh file (see the module doc)."""
+    if spec in SHIPPED:
+        return SHIPPED[spec]()
+    path = Path(spec)
+    suffix = path.suffix.lower()
+    if suffix not in (".toml", *MESH_SUFFIXES):
+        raise WorldFileError(
+            f"{spec}: not a shipped world ({', '.join(SHIPPED)}) nor a .toml, .obj, .stl or .ply"
+            " file"
+        )
+    if not path.is_file():
+        raise WorldFileError(f"{spec}: no such file")
+    if suffix == ".toml":
+        return _load_toml(path)
+    return World(_mesh_triangles(path), two_sided=True, name=path.name)
+
+
+def _mesh_triangles(path: Path) -> FloatArray:
+    import trimesh
+
+    try:
+        loaded = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many kinds for a bad file
+        raise WorldFileError(f"{path}: cannot read the mesh: {exc}") from exc
+    tris = np.asarray(getattr(loaded, "triangles", np.zeros((0, 3, 3))), dtype=float)
+    if tris.ndim != 3 or len(tris) == 0:
+        raise WorldFileError(f"{path}: the mesh has no triangles")
+    if not np.all(np.isfinite(tris)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(tris), axis=(1, 2)))[0])
+        raise WorldFileError(f"{path}: triangle {bad} has non-finite coordinates")
+    return tris
+
+
+_KEYS = {
+    "room": {"lo", "hi"},
+    "box": {"lo", "hi"},
+    "plane": {"point", "normal", "half_size"},
+    "mesh": {"path"},
+}
+
+
+def _vector(path: Path, where: str, value: object) -> FloatArray:
+    arr = np.asarray(value, dtype=float) if isinstance(value, list) else np.zeros(0)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise WorldFileError(
+            f"{path}: {where} must be a list of three finite numbers, got {value!r}"
+        )
+    return arr
+
+
+def _load_toml(path: Path) -> World:
+    try:
+        doc = tomllib.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise WorldFileError(f"{path}: cannot read: {exc}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise WorldFileError(f"{path}: not valid TOML: {exc}") from exc
+    unknown = set(doc) - set(_KEYS) - {"name"}
+    if unknown:
+        raise WorldFileError(
+            f"{path}: unknown key {sorted(unknown)[0]!r}; known: name, " + ", ".join(_KEYS)
+        )
+    parts: list[FloatArray] = []
+    two_sided = False
+    for kind, allowed in _KEYS.items():
+        entries = doc.get(kind, [])
+        if not isinstance(entries, list):
+            raise WorldFileError(f"{path}: {kind} must be an array of tables ([[{kind}]])")
+        for i, entry in enumerate(entries):
+            where = f"{kind}[{i}]"
+            extra = set(entry) - allowed
+            if extra:
+                raise WorldFileError(
+                    f"{path}: {where}: unknown key {sorted(extra)[0]!r}; "
+                    f"known: {', '.join(sorted(allowed))}"
+                )
+            try:
+                if kind in ("room", "box"):
+                    for key in ("lo", "hi"):
+                        if key not in entry:
+                            raise WorldFileError(f"{path}: {where}: missing key {key!r}")
+                    lo = _vector(path, f"{where}.lo", entry["lo"])
+                    hi = _vector(path, f"{where}.hi", entry["hi"])
+                    parts.append(room(lo, hi) if kind == "room" else box(lo, hi))
+                elif kind == "plane":
+                    for key in ("point", "normal"):
+                        if key not in entry:
+                            raise WorldFileError(f"{path}: {where}: missing key {key!r}")
+                    normal = _vector(path, f"{where}.normal", entry["normal"])
+                    if not np.linalg.norm(normal) > 0:
+                        raise WorldFileError(f"{path}: {where}.normal must not be zero")
+                    half = entry.get("half_size", 50.0)
+                    if not (isinstance(half, int | float) and half > 0):
+                        raise WorldFileError(f"{path}: {where}.half_size must be > 0")
+                    parts.append(
+                        plane(_vector(path, f"{where}.point", entry["point"]), normal, float(half))
+                    )
+                else:
+                    if "path" not in entry or not isinstance(entry["path"], str):
+                        raise WorldFileError(f"{path}: {where}: missing key 'path'")
+                    mesh_path = path.parent / entry["path"]
+                    if not mesh_path.is_file():
+                        raise WorldFileError(f"{path}: {where}: no such mesh file {mesh_path}")
+                    parts.append(_mesh_triangles(mesh_path))
+                    two_sided = True
+            except WorldError as exc:
+                raise WorldFileError(f"{path}: {where}: {exc}") from exc
+    if not parts:
+        raise WorldFileError(f"{path}: the world has no obstacles (no room, box, plane or mesh)")
+    name = doc.get("name", path.stem)
+    return World.union(*parts, name=str(name), two_sided=two_sided)
