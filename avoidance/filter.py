@@ -63,6 +63,8 @@ class FilterConfig:
     non-convex corners) or the iteration limit comes first, try this many evenly spaced values
     per input axis over the bounds, nearest to the operator's input first (in the R-metric),
     and take the first whose predicted path is clear; 0 turns the search off;
+    exit_time_s: a vehicle already inside the clearance is to be back out by this time (the
+    thesis: by tau);
     weight: R of eq. 3.4, or None for the model's default.
     """
 
@@ -78,6 +80,7 @@ class FilterConfig:
     path_segments: int | None = None
     collision: str = "swept"
     fallback_grid: int = 5
+    exit_time_s: float = 0.5
     weight: FloatArray | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
@@ -111,6 +114,7 @@ class FilterConfig:
             "path_segments": 1,
             "collision": "offset",
             "fallback_grid": 0,
+            "exit_time_s": 1e9,
         }
         base.update(overrides)
         return cls(**base)  # type: ignore[arg-type]
@@ -287,6 +291,7 @@ class SafetyFilter:
         violation = 0.0
         contact: Contact | None = None
         seen: list[tuple[FloatArray, FloatArray, float]] = []
+        initial_pass = bool(pending)
         while True:
             if not pending:
                 path = pred.positions if sample is None else pred.positions[sample]
@@ -330,7 +335,11 @@ class SafetyFilter:
                         progress = True
             pending = []
             if not progress:
+                if initial_pass:  # the overlaps already heal: now check the path itself
+                    initial_pass = False
+                    continue
                 break
+            initial_pass = False
             du, feasible, violation = solve_du(az[:n_rows], bz[:n_rows], soft[:n_rows], tz)
             if not cfg.bounds_in_solve:
                 du = np.clip(u0 + du, model.u_min, model.u_max) - u0
@@ -466,8 +475,11 @@ class SafetyFilter:
         cfg = self.config
         c = float(normal @ point) + rho + CONSTRAINT_SLACK_M
         k = len(pred.times) - 1
-        # an obstacle already inside the clearance at t = 0 is left by tau (eq. 4.15 with
-        # eq. 3.9); one the path runs into is kept out of at the path's deepest point
+        if t_contact == 0.0:
+            # an obstacle already inside the clearance at t = 0 is left by exit_time_s
+            # (eq. 4.15 with eq. 3.9): by tau alone, the push back is too gentle to beat a gust
+            k = max(1, min(k, round(cfg.exit_time_s / pred.times[1])))
+        # one the path runs into is kept out of at the path's deepest point
         if cfg.deepest_point and t_contact > 0.0:
             # only from the contact on: the plane is tangent to the obstacle there, and the
             # path before it, clear of the obstacle, may lie behind the plane far from it

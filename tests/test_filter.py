@@ -234,3 +234,15 @@ def test_unavoidable_collision_returns_the_least_violation() -> None:
     assert d.max_violation_m > 0
     assert d.u_safe[0] == pytest.approx(flt.model.u_min[0])  # brake as hard as allowed
     assert np.all(np.isfinite(d.u_safe))
+
+
+def test_inside_one_margin_the_path_is_still_checked_against_the_rest() -> None:
+    # found by the campaign: 0.39 m from the side wall (inside the clearance, leaving it) and
+    # flying at 2.4 m/s at the back wall; the satisfied exit constraint must not end the call
+    flt = SafetyFilter(ArDroneModel(), lab(bump=False, protrusion=False))
+    x = _hover_at("ardrone", [-1.29, -1.61, 1.64], [-2.4, 0.05, 0.19])
+    d = flt(x, np.array([-0.7, -0.22, -0.27]))
+    assert d.constraints[0].contact_time_s == 0.0  # the side wall, already overlapped
+    assert d.status is FilterStatus.CONSTRAINED
+    assert any(c.normal[0] > 0.99 for c in d.constraints)  # the back wall was seen
+    assert d.safe_path[:, 0].min() >= -3.0 + flt.config.clearance_m - 1e-3
