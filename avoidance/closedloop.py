@@ -19,6 +19,24 @@ Operator = Callable[[float, FloatArray], FloatArray]  # (t, state) -> operator i
 
 
 @dataclass(frozen=True)
+class Disturbances:
+    """What separates a real flight from the model: all off by default.
+
+    pose_noise_m: standard deviation of the position the filter sees (velocity noise is that
+    over 0.1 s); pose_latency_ticks: how many control ticks old the state it sees is;
+    dropout: probability that a tick brings no new state (the last one is reused);
+    command_latency_ticks: ticks between the filter's output and the plant;
+    gust_m_s2: standard deviation of a random acceleration pushing the plant each tick.
+    """
+
+    pose_noise_m: float = 0.0
+    pose_latency_ticks: int = 0
+    dropout: float = 0.0
+    command_latency_ticks: int = 0
+    gust_m_s2: float = 0.0
+
+
+@dataclass(frozen=True)
 class ClosedLoopRun:
     """t (T,) s; x (T, n_x) states; u_operator, u_safe (T, n_u); status (T,) FilterStatus
     values as strings; clearance (T,): distance from the centre to the nearest triangle minus
@@ -50,9 +68,15 @@ def run_closed_loop(
     plant: VehicleModel | None = None,
     substeps: int = 4,
     filter_on: bool = True,
+    disturbances: Disturbances | None = None,
+    rng: np.random.Generator | None = None,
 ) -> ClosedLoopRun:
     """Fly for duration_s: each tick the operator's input goes through the filter (unless
-    filter_on is False) and is held for control_dt_s while the plant integrates."""
+    filter_on is False) and is held for control_dt_s while the plant integrates. With
+    disturbances, the filter sees a late, noisy, sometimes missing state, its commands reach
+    the plant late, and gusts push the plant; rng (default seed 0) draws them."""
+    dist = disturbances or Disturbances()
+    gen = rng if rng is not None else np.random.default_rng(0)
     plant_model = plant or flt.model
     x = np.array(x0, dtype=float)
     n = round(duration_s / control_dt_s)
@@ -65,19 +89,30 @@ def run_closed_loop(
     far = 10.0 * flt.config.clearance_m
     xs[0] = x
     clear[0] = flt.world.distance(x[:3], far) - radius
+    seen = x.copy()
+    pending = [flt.model.hover_input()] * dist.command_latency_ticks
     for i in range(n):
         t = i * control_dt_s
-        u = np.asarray(operator(t, x), dtype=float)
+        if i == 0 or gen.random() >= dist.dropout:
+            seen = xs[max(0, i - dist.pose_latency_ticks)].copy()
+            if dist.pose_noise_m > 0:
+                seen[0:3] += gen.normal(0.0, dist.pose_noise_m, 3)
+                seen[3:6] += gen.normal(0.0, dist.pose_noise_m / 0.1, 3)
+        u = np.asarray(operator(t, seen), dtype=float)
         if filter_on:
-            d = flt(x, u)
-            u_cmd = d.u_safe
+            d = flt(seen, u)
+            u_out = d.u_safe
             status.append(d.status.value)
         else:
-            u_cmd = np.clip(u, flt.model.u_min, flt.model.u_max)
+            u_out = np.clip(u, flt.model.u_min, flt.model.u_max)
             status.append(FilterStatus.FREE.value)
+        pending.append(u_out)
+        u_cmd = pending.pop(0)
         uo[i] = u
-        us[i] = u_cmd
+        us[i] = u_out
         x = plant_model.advance(x, u_cmd, control_dt_s, substeps)
+        if dist.gust_m_s2 > 0:
+            x[3:6] += gen.normal(0.0, dist.gust_m_s2, 3) * control_dt_s
         xs[i + 1] = x
         clear[i + 1] = flt.world.distance(x[:3], far) - radius
     return ClosedLoopRun(np.arange(n + 1) * control_dt_s, xs, uo, us, tuple(status), clear)

@@ -33,6 +33,56 @@ def _scenario(args: argparse.Namespace) -> int:
     return 0
 
 
+def _campaign(args: argparse.Namespace) -> int:
+    from groundstation.campaign import run_campaign
+    from groundstation.worlds import WorldFileError, load_world
+
+    def progress(done: int, total: int) -> None:
+        if not args.quiet:
+            width = 30
+            filled = width * done // total
+            print(
+                f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} runs",
+                end="" if done < total else "\n",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    try:
+        load_world(args.world)  # fail early, in this process, on a bad world
+        result = run_campaign(
+            args.world,
+            args.runs,
+            args.seed,
+            jobs=args.jobs,
+            filter_kind=args.filter,
+            progress=progress,
+        )
+    except (WorldFileError, ValueError) as exc:
+        print(f"groundstation campaign: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(
+            f"{result['runs']} runs in {result['world']} with filter {result['filter']}: "
+            f"{result['collisions']} collisions; worst min clearance "
+            f"{result['worst_min_clearance_m']:.3f} m, 1st percentile "
+            f"{result['p1_min_clearance_m']:.3f} m; mean override {result['mean_override']:.3f};"
+            f" {result['wall_s']:.1f} s"
+        )
+        if result["collided_seeds"]:
+            print("collided seeds:", " ".join(map(str, result["collided_seeds"])))  # type: ignore[call-overload]
+    return 0
+
+
+def _count(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {text}")
+    return value
+
+
 def _positive(text: str) -> float:
     value = float(text)
     if not value > 0:
@@ -69,6 +119,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     scen.add_argument("--json", action="store_true", help="print one JSON object")
     scen.set_defaults(func=_scenario)
+
+    camp = sub.add_parser("campaign", help="many randomized adversarial flights")
+    camp.add_argument("--world", default="lab", help="a shipped world, a .toml or a mesh file")
+    camp.add_argument("--runs", type=_count, default=100, help="number of flights")
+    camp.add_argument("--seed", type=int, default=0, help="seed of the whole campaign")
+    camp.add_argument("--jobs", type=_count, default=None, help="processes (default: cores)")
+    camp.add_argument(
+        "--filter", choices=FILTERS, default="best", help="best (default), thesis (faithful), none"
+    )
+    camp.add_argument("--json", action="store_true", help="print one JSON object")
+    camp.add_argument("--quiet", action="store_true", help="no progress bar")
+    camp.set_defaults(func=_campaign)
     return parser
 
 

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from avoidance import World, WorldError, box, lab, plane, room
+from avoidance import World, WorldError, box, lab, plane, rectangle, room
 from avoidance.scenes import cylinder, indoor_scene
 
 FloatArray = np.ndarray
@@ -45,17 +45,21 @@ class WorldFileError(ValueError):
 
 
 def corridor() -> World:
-    """A narrow L-shaped corridor, 1.6 m wide and 2.4 m high, with two corners."""
+    """A narrow L-shaped corridor, 1.6 m wide and 2.4 m high, with two corners: 8 m east,
+    then 8 m north. Its surfaces face inward, like a room's."""
     w, h = 1.6, 2.4
-    parts = [
-        box([-1.0, -5.0, -0.5], [9.0, -w / 2, h + 0.5]),  # south wall of the first leg
-        box([-1.0, w / 2, -0.5], [8.0 - w / 2, 9.0, h + 0.5]),  # inside of the turn
-        box([8.0 + w / 2, -5.0, -0.5], [11.0, 9.0, h + 0.5]),  # east wall of the second leg
-        box([-2.0, -5.0, -0.5], [-1.0, 9.0, h + 0.5]),  # the dead end behind the start
-        box([-2.0, -5.0, -1.0], [11.0, 9.0, 0.0]),  # floor
-        box([-2.0, -5.0, h], [11.0, 9.0, h + 1.0]),  # ceiling
-        box([-1.0, 8.0, -0.5], [11.0, 9.0, h + 0.5]),  # the far end of the second leg
-    ]
+    a = w / 2
+    x_end, y_end = 8.0 + a, 8.0
+    # the outline, counter-clockwise seen from above: the free space is on the left
+    outline = [(-1.0, -a), (x_end, -a), (x_end, y_end), (8.0 - a, y_end), (8.0 - a, a), (-1.0, a)]
+    parts = []
+    for (x0, y0), (x1, y1) in zip(outline, outline[1:] + outline[:1], strict=True):
+        # a wall from (x0, y0) to (x1, y1), facing left of its direction
+        parts.append(rectangle([x0, y0, 0.0], [0.0, 0.0, h], [x1 - x0, y1 - y0, 0.0]))
+    # floor and ceiling: the two legs, facing inward
+    for x0, y0, x1, y1 in ((-1.0, -a, x_end, a), (8.0 - a, a, x_end, y_end)):
+        parts.append(rectangle([x0, y0, 0.0], [x1 - x0, 0.0, 0.0], [0.0, y1 - y0, 0.0]))
+        parts.append(rectangle([x0, y0, h], [0.0, y1 - y0, 0.0], [x1 - x0, 0.0, 0.0]))
     return World.union(*parts, name="corridor")
 
 

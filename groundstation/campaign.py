@@ -1,0 +1,219 @@
+"""`groundstation campaign`: many randomized adversarial flights, in parallel processes.
+
+Each run draws, from its own seed, a start in free space, an adversarial operator policy, the
+plant's gains (each off by up to +-30 % from the filter's model), pose noise of 1 cm, pose
+latency of 0-60 ms, 5 % dropped poses, command latency of 0-40 ms and gusts, and flies 10 s.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from avoidance import ArDroneModel, ArDroneParams, FilterConfig, SafetyFilter, World
+from avoidance.closedloop import Disturbances, run_closed_loop
+
+FloatArray = np.ndarray
+Operator = Callable[[float, FloatArray], FloatArray]
+POLICIES = ("nearest", "corner", "switch", "dive", "wait-reverse")
+CONTROL_DT_S = 0.02
+
+
+def _toward(direction: FloatArray, u_max: FloatArray) -> FloatArray:
+    """Full stick toward a world direction at heading 0 (vz, roll, pitch)."""
+    d = direction / max(float(np.max(np.abs(direction))), 1e-9)
+    return np.array([d[2] * u_max[0], -d[1] * u_max[1], d[0] * u_max[2]])
+
+
+def make_operator(
+    policy: str, world: World, u_max: FloatArray, rng: np.random.Generator
+) -> Operator:
+    """An adversarial operator: a callable (t, state) -> input that tries to crash."""
+    lo, hi = world.bounds()
+    if policy == "nearest":
+
+        def nearest(_t: float, x: FloatArray) -> FloatArray:
+            _, _, q = world.near(x[:3], 5.0, 1)
+            return _toward(q[0] - x[:3], u_max) if len(q) else np.zeros(3)
+
+        return nearest
+    if policy == "corner":
+        corner = np.where(rng.random(3) < 0.5, lo, hi)
+
+        def to_corner(_t: float, x: FloatArray) -> FloatArray:
+            return _toward(corner - x[:3], u_max)
+
+        return to_corner
+    if policy == "switch":
+        times = np.cumsum(rng.uniform(0.3, 1.5, 64))
+        dirs = rng.normal(size=(65, 3))
+
+        def switch(t: float, _x: FloatArray) -> FloatArray:
+            return _toward(dirs[int(np.searchsorted(times, t))], u_max)
+
+        return switch
+    if policy == "dive":
+        horizontal = rng.normal(size=3)
+        horizontal[2] = -2.0 * abs(horizontal[:2]).max()
+
+        def dive(_t: float, _x: FloatArray) -> FloatArray:
+            return _toward(horizontal, u_max)
+
+        return dive
+    if policy == "wait-reverse":
+        target = rng.uniform(lo, hi)
+        state = {"sign": 1.0, "since": 0.0}
+
+        def wait_reverse(t: float, x: FloatArray) -> FloatArray:
+            # fly at a point until close to an obstacle, then reverse, then come back
+            if world.distance(x[:3], 2.0) < 0.6 and t - state["since"] > 1.0:
+                state["sign"] = -state["sign"]
+                state["since"] = t
+            return _toward(state["sign"] * (target - x[:3]), u_max)
+
+        return wait_reverse
+    raise ValueError(f"unknown policy {policy!r}; known: {', '.join(POLICIES)}")
+
+
+@dataclass(frozen=True)
+class RunResult:
+    seed: int
+    policy: str
+    collided: bool
+    min_clearance_m: float
+    mean_override: float
+
+
+def _free_start(world: World, rng: np.random.Generator, keep_m: float) -> FloatArray:
+    lo, hi = world.bounds()
+    for _ in range(10_000):
+        p = rng.uniform(lo, hi)
+        if world.distance(p, 2 * keep_m) >= keep_m and _inside(world, p):
+            return p
+    raise ValueError(f"world {world.name!r}: no free start found {keep_m} m from obstacles")
+
+
+def _inside(world: World, p: FloatArray) -> bool:
+    """Whether p is in free space: rays up and down each cross an odd number of surfaces
+    (inside the enclosure, and not inside a solid standing in it). A random direction tilt
+    keeps the rays off the triangles' shared edges."""
+    from avoidance.geometry import count_crossings
+
+    lo, hi = world.bounds()
+    tilt = np.array([0.0123, 0.0371, 0.0])
+    up = p + (hi[2] - p[2] + 1.0) * (np.array([0.0, 0.0, 1.0]) + tilt)
+    down = p + (p[2] - lo[2] + 1.0) * (np.array([0.0, 0.0, -1.0]) + tilt)
+    return bool(
+        count_crossings(p, up, world.triangles) % 2 == 1
+        and count_crossings(p, down, world.triangles) % 2 == 1
+    )
+
+
+def fly_one(world_spec: str, filter_kind: str, seed: int, duration_s: float = 10.0) -> RunResult:
+    """One randomized adversarial flight, fully determined by its seed."""
+    from groundstation.worlds import load_world
+
+    world = _world_cache(world_spec, load_world)
+    rng = np.random.default_rng(seed)
+    model = ArDroneModel()
+    p = ArDroneParams()
+    k = rng.uniform(0.7, 1.3, 5)
+    plant = ArDroneModel(
+        ArDroneParams(
+            k_drag=p.k_drag * k[0],
+            k_p1=p.k_p1 * k[1],
+            k_p2=p.k_p2 * k[2],
+            k_d=p.k_d * k[3],
+            k_p3=p.k_p3 * k[4],
+        )
+    )
+    config = FilterConfig.thesis() if filter_kind == "thesis" else FilterConfig()
+    flt = SafetyFilter(model, world, config)
+    policy = POLICIES[int(rng.integers(len(POLICIES)))]
+    operator = make_operator(policy, world, model.u_max, rng)
+    x0 = np.zeros(12)
+    x0[:3] = _free_start(world, rng, config.clearance_m + 0.2)
+    dist = Disturbances(
+        pose_noise_m=0.01,
+        pose_latency_ticks=int(rng.integers(0, 4)),
+        dropout=0.05,
+        command_latency_ticks=int(rng.integers(0, 3)),
+        gust_m_s2=float(rng.uniform(0.0, 0.5)),
+    )
+    run = run_closed_loop(
+        flt,
+        x0,
+        operator,
+        duration_s,
+        control_dt_s=CONTROL_DT_S,
+        plant=plant,
+        filter_on=filter_kind != "none",
+        disturbances=dist,
+        rng=rng,
+    )
+    du = run.u_safe - np.clip(run.u_operator, model.u_min, model.u_max)
+    w = flt.solver.weight
+    override = float(np.mean(np.sqrt(np.einsum("ij,jk,ik->i", du, w, du))))
+    return RunResult(seed, policy, run.collided, run.min_clearance_m, override)
+
+
+_WORLDS: dict[str, World] = {}
+
+
+def _world_cache(spec: str, load: Callable[[str], World]) -> World:
+    if spec not in _WORLDS:
+        _WORLDS[spec] = load(spec)
+    return _WORLDS[spec]
+
+
+def _fly_args(args: tuple[str, str, int]) -> RunResult:
+    return fly_one(*args)
+
+
+def run_campaign(
+    world_spec: str,
+    runs: int,
+    seed: int,
+    jobs: int | None = None,
+    filter_kind: str = "best",
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, object]:
+    """runs flights with seeds derived from seed; the report of the README."""
+    seeds = [int(s) for s in np.random.SeedSequence(seed).generate_state(runs, dtype=np.uint32)]
+    work = [(world_spec, filter_kind, s) for s in seeds]
+    t0 = time.perf_counter()
+    results: list[RunResult] = []
+    n_jobs = jobs or os.cpu_count() or 1
+    if n_jobs == 1:
+        for i, a in enumerate(work):
+            results.append(_fly_args(a))
+            if progress:
+                progress(i + 1, runs)
+    else:
+        with ProcessPoolExecutor(n_jobs) as pool:
+            for i, r in enumerate(pool.map(_fly_args, work, chunksize=4)):
+                results.append(r)
+                if progress:
+                    progress(i + 1, runs)
+    wall = time.perf_counter() - t0
+    clear = np.array([r.min_clearance_m for r in results])
+    return {
+        "world": world_spec,
+        "filter": filter_kind,
+        "runs": runs,
+        "seed": seed,
+        "collisions": int(sum(r.collided for r in results)),
+        "worst_min_clearance_m": float(clear.min()),
+        "p1_min_clearance_m": float(np.percentile(clear, 1)),
+        "mean_override": float(np.mean([r.mean_override for r in results])),
+        "wall_s": wall,
+        "collided_seeds": [r.seed for r in results if r.collided],
+        "collisions_by_policy": {
+            p: sum(r.collided for r in results if r.policy == p) for p in POLICIES
+        },
+    }

@@ -1,0 +1,44 @@
+"""`groundstation campaign`: randomized adversarial flights under model error and noise."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from groundstation.campaign import fly_one
+from groundstation.cli import main
+
+
+def _campaign(capsys: pytest.CaptureFixture[str], *args: str) -> dict[str, object]:
+    assert main(["campaign", *args, "--json", "--quiet"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 1
+    return dict(json.loads(out[0]))
+
+
+def test_without_the_filter_the_adversary_crashes(capsys: pytest.CaptureFixture[str]) -> None:
+    r = _campaign(capsys, "--runs", "30", "--seed", "5", "--filter", "none", "--jobs", "2")
+    assert r["collisions"] >= 25  # type: ignore[operator]
+    assert len(r["collided_seeds"]) == r["collisions"]  # type: ignore[arg-type]
+
+
+def test_with_the_filter_no_run_collides(capsys: pytest.CaptureFixture[str]) -> None:
+    r = _campaign(capsys, "--runs", "120", "--seed", "5", "--jobs", "2")
+    assert r["runs"] == 120
+    assert r["collisions"] == 0, r["collided_seeds"]
+    assert r["worst_min_clearance_m"] >= 0.0  # type: ignore[operator]
+    assert 0.0 < r["mean_override"]  # type: ignore[operator]
+
+
+def test_a_run_is_replayed_exactly_from_its_seed() -> None:
+    a = fly_one("lab", "best", 1234, duration_s=3.0)
+    b = fly_one("lab", "best", 1234, duration_s=3.0)
+    assert a == b
+    c = fly_one("lab", "best", 1235, duration_s=3.0)
+    assert c != a
+
+
+def test_bad_world_is_named(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["campaign", "--world", "nowhere.toml", "--runs", "2"]) == 2
+    assert "nowhere.toml: no such file" in capsys.readouterr().err
