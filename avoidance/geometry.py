@@ -450,6 +450,29 @@ def near_triangles(
 
 
 @njit(cache=True)
+def segment_parameter(p0, dx, dy, dz, tri):
+    """Moller-Trumbore: the parameter s at which p0 + s (dx, dy, dz) meets triangle tri, or
+    -1.0 when the line misses it or runs parallel to it."""
+    a = tri[0]
+    e1x, e1y, e1z = tri[1, 0] - a[0], tri[1, 1] - a[1], tri[1, 2] - a[2]
+    e2x, e2y, e2z = tri[2, 0] - a[0], tri[2, 1] - a[1], tri[2, 2] - a[2]
+    px, py, pz = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x
+    det = _dot(e1x, e1y, e1z, px, py, pz)
+    if abs(det) < 1e-15:
+        return -1.0
+    inv = 1.0 / det
+    tx, ty, tz = p0[0] - a[0], p0[1] - a[1], p0[2] - a[2]
+    uu = _dot(tx, ty, tz, px, py, pz) * inv
+    if uu < 0.0 or uu > 1.0:
+        return -1.0
+    qx, qy, qz = ty * e1z - tz * e1y, tz * e1x - tx * e1z, tx * e1y - ty * e1x
+    vv = _dot(dx, dy, dz, qx, qy, qz) * inv
+    if vv < 0.0 or uu + vv > 1.0:
+        return -1.0
+    return _dot(e2x, e2y, e2z, qx, qy, qz) * inv
+
+
+@njit(cache=True)
 def segment_crosses(p0, p1, tris, skip, origin, h, dims, cell_start, cell_tris, marks, stamp):
     """Whether the open segment p0-p1 passes through any triangle but `skip` (Moller-Trumbore)."""
     lo = np.empty(3)
@@ -474,23 +497,7 @@ def segment_crosses(p0, p1, tris, skip, origin, h, dims, cell_start, cell_tris, 
                     if t == skip or marks[t] == st:
                         continue
                     marks[t] = st
-                    a = tris[t, 0]
-                    e1x, e1y, e1z = tris[t, 1, 0] - a[0], tris[t, 1, 1] - a[1], tris[t, 1, 2] - a[2]
-                    e2x, e2y, e2z = tris[t, 2, 0] - a[0], tris[t, 2, 1] - a[1], tris[t, 2, 2] - a[2]
-                    px, py, pz = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x
-                    det = _dot(e1x, e1y, e1z, px, py, pz)
-                    if abs(det) < 1e-15:
-                        continue
-                    inv = 1.0 / det
-                    tx, ty, tz = p0[0] - a[0], p0[1] - a[1], p0[2] - a[2]
-                    uu = _dot(tx, ty, tz, px, py, pz) * inv
-                    if uu < 0.0 or uu > 1.0:
-                        continue
-                    qx, qy, qz = ty * e1z - tz * e1y, tz * e1x - tx * e1z, tx * e1y - ty * e1x
-                    vv = _dot(dx, dy, dz, qx, qy, qz) * inv
-                    if vv < 0.0 or uu + vv > 1.0:
-                        continue
-                    s = _dot(e2x, e2y, e2z, qx, qy, qz) * inv
+                    s = segment_parameter(p0, dx, dy, dz, tris[t])
                     if 1e-9 < s < 1.0 - 1e-9:
                         return True
     return False
@@ -587,27 +594,11 @@ def first_contact_offset(
 
 @njit(cache=True)
 def count_crossings(p0, p1, tris):
-    """How many triangles the open segment p0-p1 passes through (Moller-Trumbore, all tris)."""
+    """How many triangles the open segment p0-p1 passes through (all triangles scanned)."""
     dx, dy, dz = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
     count = 0
     for t in range(tris.shape[0]):
-        a = tris[t, 0]
-        e1x, e1y, e1z = tris[t, 1, 0] - a[0], tris[t, 1, 1] - a[1], tris[t, 1, 2] - a[2]
-        e2x, e2y, e2z = tris[t, 2, 0] - a[0], tris[t, 2, 1] - a[1], tris[t, 2, 2] - a[2]
-        px, py, pz = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x
-        det = _dot(e1x, e1y, e1z, px, py, pz)
-        if abs(det) < 1e-15:
-            continue
-        inv = 1.0 / det
-        tx, ty, tz = p0[0] - a[0], p0[1] - a[1], p0[2] - a[2]
-        uu = _dot(tx, ty, tz, px, py, pz) * inv
-        if uu < 0.0 or uu > 1.0:
-            continue
-        qx, qy, qz = ty * e1z - tz * e1y, tz * e1x - tx * e1z, tx * e1y - ty * e1x
-        vv = _dot(dx, dy, dz, qx, qy, qz) * inv
-        if vv < 0.0 or uu + vv > 1.0:
-            continue
-        s = _dot(e2x, e2y, e2z, qx, qy, qz) * inv
+        s = segment_parameter(p0, dx, dy, dz, tris[t])
         if 0.0 < s < 1.0:
             count += 1
     return count
