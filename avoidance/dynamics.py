@@ -13,9 +13,6 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-# Indices of the AR.Drone parameter vector.
-ARDRONE_KDRAG, ARDRONE_KP1, ARDRONE_KP2, ARDRONE_KD, ARDRONE_KP3, ARDRONE_G, ARDRONE_TILT = range(7)
-
 
 @njit(cache=True, fastmath=True)
 def ardrone_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) -> None:
