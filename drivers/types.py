@@ -1,0 +1,78 @@
+"""Value types that cross the drivers' boundary.
+
+Frames and units follow ARCHITECTURE.md: world ENU, body FLU, SI units, quaternions
+[x, y, z, w] (scipy order), time a monotonic float in seconds passed in by the caller.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+FloatArray = np.ndarray
+
+
+class FlightState(enum.Enum):
+    """What the vehicle says it is doing."""
+
+    LANDED = "landed"
+    TAKING_OFF = "taking_off"
+    FLYING = "flying"
+    HOVERING = "hovering"
+    LANDING = "landing"
+    EMERGENCY = "emergency"
+    UNKNOWN = "unknown"
+
+    @property
+    def airborne(self) -> bool:
+        return self in (
+            FlightState.TAKING_OFF,
+            FlightState.FLYING,
+            FlightState.HOVERING,
+            FlightState.LANDING,
+        )
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """One state report from a vehicle, as its driver understood it.
+
+    t_s: when it was received (the caller's monotonic clock); position_m (3,) world ENU, None
+    when the vehicle does not know it (an AR.Drone does not: mocap gives it); velocity_m_s (3,)
+    world ENU; attitude_xyzw (4,) the body (FLU) to world (ENU) rotation, [x, y, z, w];
+    yaw_rad the heading about world z, counter-clockwise from east; altitude_m above the
+    ground under the vehicle; battery_pct 0-100.
+    """
+
+    t_s: float
+    flight_state: FlightState
+    position_m: FloatArray | None = None
+    velocity_m_s: FloatArray | None = None
+    attitude_xyzw: FloatArray | None = None
+    yaw_rad: float | None = None
+    altitude_m: float | None = None
+    battery_pct: float | None = None
+
+
+def quaternion_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> FloatArray:
+    """[x, y, z, w] of the body-to-world rotation R = Rz(yaw) Ry(pitch) Rx(roll) (FLU/ENU)."""
+    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
+    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
+    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
+    return np.array(
+        [
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy,
+        ]
+    )
+
+
+def rotate_z(v: FloatArray, angle_rad: float) -> FloatArray:
+    """v (3,) turned counter-clockwise about z by angle_rad."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
