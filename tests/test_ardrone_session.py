@@ -10,6 +10,7 @@ import pytest
 from avoidance import ArDroneModel, ArDroneParams
 from drivers.ardrone import codec
 from drivers.ardrone.codec import CtrlState, Demo, State
+from drivers.ardrone.driver import parse_uri
 from drivers.ardrone.emulator import ArDroneEmulatorCore, EmulatorConfig
 from drivers.ardrone.session import (
     ArDroneSession,
@@ -17,7 +18,7 @@ from drivers.ardrone.session import (
     pcmd_values,
     telemetry_from_navdata,
 )
-from drivers.errors import DriverError
+from drivers.errors import DriverError, UriError
 from drivers.sim import SimVehicle
 from drivers.types import FlightState
 
@@ -227,3 +228,33 @@ def test_emulator_emergency_toggles_on_the_rising_edge() -> None:
     em.receive_at(codec.at_ref(10), 2.0)
     em.receive_at(codec.at_ref(11, emergency=True), 2.03)
     assert not _decoded(em, 2.1).state & State.EMERGENCY
+
+
+def test_two_emergency_toggles_are_two_rising_edges() -> None:
+    s = ArDroneSession(SessionConfig(emergency_refs=3), now=0.0)
+    s.emergency()
+    s.emergency()
+    bits = []
+    for k in range(12):
+        for c in _commands(s.at_datagrams(k * 0.03)):
+            if c.name == "REF":
+                bits.append(int(c.args[0]) >> 8 & 1)
+    assert bits == [1, 1, 1, 0, 1, 1, 1, 0, 0, 0, 0, 0]
+
+
+def test_uri_grammar() -> None:
+    a = parse_uri("ardrone://192.168.1.1")
+    assert (a.host, a.at_port, a.navdata_port, a.local_navdata_port, a.demo) == (
+        "192.168.1.1",
+        5556,
+        5554,
+        5554,
+        True,
+    )
+    assert parse_uri("ardrone://10.0.0.2?demo=false&at_port=7000").at_port == 7000
+    with pytest.raises(UriError, match="unknown parameter 'speed'"):
+        parse_uri("ardrone://1.2.3.4?speed=3")
+    with pytest.raises(UriError, match="port number"):
+        parse_uri("ardrone://1.2.3.4?at_port=abc")
+    with pytest.raises(UriError, match="no host"):
+        parse_uri("ardrone://")

@@ -116,6 +116,11 @@ class ArDroneEmulatorCore:
         self._next_nav_s = now
         self.battery_pct = 100.0
         self._now = now
+        self._outage_until_s = -math.inf
+
+    def link_outage(self, until_s: float) -> None:
+        """Lose every AT datagram until `until_s`, as a Wi-Fi dropout would."""
+        self._outage_until_s = until_s
 
     # -- settings ------------------------------------------------------------------------------
     def _float(self, key: str) -> float:
@@ -129,6 +134,9 @@ class ArDroneEmulatorCore:
     def receive_at(self, data: bytes, now: float) -> None:
         """One AT datagram: each command is applied or counted as dropped with its reason."""
         self.advance_to(now)
+        if now < self._outage_until_s:
+            self.stats.at_dropped["link outage"] += 1
+            return
         self.stats.at_datagrams += 1
         commands, errors = codec.parse_at(data)
         for e in errors:

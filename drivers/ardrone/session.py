@@ -177,6 +177,8 @@ class ArDroneSession:
         self._seq = 0
         self._takeoff = False
         self._emergency_left = 0
+        self._emergency_requests = 0
+        self._last_ref_emergency = False
         self._pcmd: tuple[float, float, float, float] | None = None  # None: hover
         self._next_tick = now
         self._navdata: Navdata | None = None
@@ -221,7 +223,7 @@ class ArDroneSession:
 
     def emergency(self) -> None:
         """Toggle the emergency state: motors off when flying, reset when in emergency."""
-        self._emergency_left = self.config.emergency_refs
+        self._emergency_requests += 1  # the drone toggles on a rising edge: one burst each
         self._takeoff = False
         self._pcmd = None
 
@@ -317,9 +319,13 @@ class ArDroneSession:
         if self._watchdog:
             cmds.append(codec.at_comwdg(self._next_seq()))
         cmds.extend(self._config_commands(now))
+        if self._emergency_left == 0 and self._emergency_requests and not self._last_ref_emergency:
+            self._emergency_requests -= 1
+            self._emergency_left = self.config.emergency_refs
         emergency = self._emergency_left > 0
         if emergency:
             self._emergency_left -= 1
+        self._last_ref_emergency = emergency
         cmds.append(codec.at_ref(self._next_seq(), takeoff=self._takeoff, emergency=emergency))
         if self._pcmd is None:
             cmds.append(codec.at_hover(self._next_seq()))
