@@ -236,7 +236,7 @@ def test_two_emergency_toggles_are_two_rising_edges() -> None:
     s.emergency()
     bits = []
     for k in range(12):
-        for c in _commands(s.at_datagrams(k * 0.03)):
+        for c in _commands(s.at_datagrams(k * 0.03 + 1e-9)):
             if c.name == "REF":
                 bits.append(int(c.args[0]) >> 8 & 1)
     assert bits == [1, 1, 1, 0, 1, 1, 1, 0, 0, 0, 0, 0]
