@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from types import TracebackType
+from typing import Self
 
 import numpy as np
 
@@ -96,3 +98,16 @@ class VehicleDriver(ABC):
     @abstractmethod
     async def next_telemetry(self, timeout_s: float) -> Telemetry:
         """Wait for the next state report; DriverError after timeout_s."""
+
+    async def __aenter__(self) -> Self:
+        await self.open()
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        """Leaving the block, on an error or a cancellation too: close() (hover, then land)."""
+        await self.close()

@@ -76,6 +76,48 @@ def _campaign(args: argparse.Namespace) -> int:
     return 0
 
 
+def _emulate(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from groundstation.emulate import make_ardrone, serve
+    from groundstation.worlds import WorldFileError
+
+    try:
+        drone = make_ardrone(args.world, args.start, seed=args.seed)
+    except (WorldFileError, ValueError) as exc:
+        print(f"groundstation emulate: {exc}", file=sys.stderr)
+        return 2
+    return asyncio.run(serve(drone, args.host, args.at_port, args.navdata_port))
+
+
+def _link(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from groundstation.link import run_link
+
+    try:
+        return asyncio.run(
+            run_link(args.uri, takeoff=args.takeoff, hover_s=args.hover_s, as_json=args.json)
+        )
+    except KeyboardInterrupt:
+        return 130
+
+
+def _xy(text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be X,Y in metres, got {text!r}") from None
+    return x, y
+
+
+def _port(text: str) -> int:
+    value = int(text)
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"must be a port in 0-65535 (0: any free), got {text}")
+    return value
+
+
 def _count(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -131,6 +173,24 @@ def build_parser() -> argparse.ArgumentParser:
     camp.add_argument("--json", action="store_true", help="print one JSON object")
     camp.add_argument("--quiet", action="store_true", help="no progress bar")
     camp.set_defaults(func=_campaign)
+
+    emu = sub.add_parser("emulate", help="run a pretend vehicle on local sockets")
+    emu_sub = emu.add_subparsers(dest="vehicle", required=True, metavar="VEHICLE")
+    ard = emu_sub.add_parser("ardrone", help="an AR.Drone 2.0 (AT commands and navdata on UDP)")
+    ard.add_argument("--host", default="127.0.0.1", help="address to listen on")
+    ard.add_argument("--at-port", type=_port, default=5556, help="AT command port (0: any)")
+    ard.add_argument("--navdata-port", type=_port, default=5554, help="navdata port (0: any)")
+    ard.add_argument("--world", default="lab", help="a shipped world, a .toml or a mesh file")
+    ard.add_argument("--start", type=_xy, default=None, help="X,Y on the floor (default: centre)")
+    ard.add_argument("--seed", type=int, default=0, help="seed of the simulated vehicle")
+    ard.set_defaults(func=_emulate)
+
+    link = sub.add_parser("link", help="connect to a vehicle, report it, optionally hover")
+    link.add_argument("uri", help="the vehicle, e.g. ardrone://192.168.1.1")
+    link.add_argument("--takeoff", action="store_true", help="take off, hover, then land")
+    link.add_argument("--hover-s", type=_positive, default=5.0, help="seconds to hover")
+    link.add_argument("--json", action="store_true", help="one JSON object per line")
+    link.set_defaults(func=_link)
     return parser
 
 

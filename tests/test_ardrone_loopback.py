@@ -116,6 +116,8 @@ async def test_leaving_on_an_error_hovers_then_lands(emulator: ArDroneEmulator) 
             await _until(drone, lambda t: core.ctrl == CtrlState.FLYING)
             raise RuntimeError("operator code failed")
     assert core.ctrl == CtrlState.LANDED and core.vehicle.on_ground
+    modes = [name for _, name in core.transitions]
+    assert modes[-4:] == ["FLYING", "HOVERING", "LANDING", "LANDED"]
 
 
 async def test_a_quiet_caller_gets_hover(emulator: ArDroneEmulator) -> None:

@@ -9,7 +9,8 @@ full navdata at 200 Hz instead of demo navdata at 15 Hz.
 The driver's input is the AR.Drone model's (vertical speed m/s, roll rad, pitch rad, heading
 frame; positive roll banks right, positive pitch noses down) and a yaw rate; the session turns
 it into PCMD. It streams the latest command every 30 ms, hovers when no new command came for
-`command_timeout_s`, and on close (or leaving `async with` on an error) hovers, then lands.
+`command_timeout_s`, and on close (or leaving `async with` on an error or Ctrl-C) hovers until
+the drone has stopped (at most 2 s), then lands.
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ import contextlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from types import TracebackType
 from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
@@ -299,6 +299,17 @@ class ArDroneDriver(VehicleDriver):
             lambda t: (t.flight_state == FlightState.EMERGENCY) != was, 2.0, "emergency toggle"
         )
 
+    async def _settle(self, timeout_s: float = 2.0, speed_m_s: float = 0.2) -> None:
+        """Hover until the drone says it hovers and has (nearly) stopped, at most timeout_s."""
+        self.hover()
+
+        def still(t: Telemetry) -> bool:
+            v = t.velocity_m_s
+            slow = v is None or float(np.hypot(v[0], v[1])) < speed_m_s
+            return t.flight_state != FlightState.FLYING and slow
+
+        await self._wait(still, timeout_s, "hover")
+
     def flat_trim(self) -> None:
         """Level the drone's sensors: on the ground only."""
         self.session.flat_trim()
@@ -312,18 +323,8 @@ class ArDroneDriver(VehicleDriver):
                 t = self.telemetry
                 if t is not None and t.flight_state.airborne:
                     with contextlib.suppress(DriverError):
+                        await self._settle()
+                    with contextlib.suppress(DriverError):
                         await self.land()
         finally:
             await self._release()
-
-    async def __aenter__(self) -> ArDroneDriver:
-        await self.open()
-        return self
-
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        await self.close()

@@ -107,6 +107,7 @@ class ArDroneEmulatorCore:
         self._last_command_s = now
         self.state = State(0)
         self.ctrl = CtrlState.LANDED
+        self.transitions: list[tuple[float, str]] = [(now, self.ctrl.name)]
         self.vehicle.motors_on = False
         self._ref_emergency = False
         self._pcmd: tuple[float, float, float, float] | None = None
@@ -117,6 +118,12 @@ class ArDroneEmulatorCore:
         self.battery_pct = 100.0
         self._now = now
         self._outage_until_s = -math.inf
+
+    def _set_ctrl(self, ctrl: CtrlState) -> None:
+        if ctrl != self.ctrl:
+            self.ctrl = ctrl
+            self.transitions.append((self._now, ctrl.name))
+            del self.transitions[:-100]  # the last 100 are kept
 
     def link_outage(self, until_s: float) -> None:
         """Lose every AT datagram until `until_s`, as a Wi-Fi dropout would."""
@@ -220,7 +227,7 @@ class ArDroneEmulatorCore:
                 self.state |= State.EMERGENCY
                 self.stats.emergencies += 1
                 self.vehicle.motors_on = False
-                self.ctrl = CtrlState.LANDED
+                self._set_ctrl(CtrlState.LANDED)
         self._ref_emergency = emergency
         if self.state & State.EMERGENCY:
             return
@@ -229,14 +236,14 @@ class ArDroneEmulatorCore:
             (self.ctrl == CtrlState.LANDED and self.vehicle.on_ground)
             or self.ctrl == CtrlState.LANDING  # taken back up: climb to take-off height
         ):
-            self.ctrl = CtrlState.TAKING_OFF
+            self._set_ctrl(CtrlState.TAKING_OFF)
             self.vehicle.motors_on = True
         elif not takeoff and self.ctrl in (
             CtrlState.TAKING_OFF,
             CtrlState.FLYING,
             CtrlState.HOVERING,
         ):
-            self.ctrl = CtrlState.LANDING
+            self._set_ctrl(CtrlState.LANDING)
 
     def receive_navdata_request(self, data: bytes, now: float) -> None:
         """Anything on the navdata port starts navdata (bootstrap until configured)."""
@@ -268,7 +275,7 @@ class ArDroneEmulatorCore:
             self.battery_pct = max(0.0, self.battery_pct - cfg.battery_drain_pct_s * dt)
         v.command(self._input(), v.t_s, self._yaw_rate())
         v.advance_to(now)
-        if self.ctrl == CtrlState.FLYING:
+        if self.ctrl in (CtrlState.FLYING, CtrlState.HOVERING):
             clearance = v.clearance_now()
             if clearance is not None:
                 self.stats.min_flying_clearance_m = min(
@@ -276,12 +283,12 @@ class ArDroneEmulatorCore:
                 )
         altitude = v.state[2] - (v.config.floor_z_m or 0.0)
         if self.ctrl == CtrlState.TAKING_OFF and altitude >= cfg.takeoff_altitude_m:
-            self.ctrl = CtrlState.HOVERING
+            self._set_ctrl(CtrlState.HOVERING)
             self._pcmd = None
         elif self.ctrl in (CtrlState.FLYING, CtrlState.HOVERING):
-            self.ctrl = CtrlState.HOVERING if self._pcmd is None else CtrlState.FLYING
+            self._set_ctrl(CtrlState.HOVERING if self._pcmd is None else CtrlState.FLYING)
         elif self.ctrl == CtrlState.LANDING and v.on_ground:
-            self.ctrl = CtrlState.LANDED
+            self._set_ctrl(CtrlState.LANDED)
             v.motors_on = False
             self._pcmd = None
 

@@ -1,0 +1,37 @@
+"""Vehicle drivers chosen by URI scheme, from one registry.
+
+Parsing a URI is pure; nothing is opened until `await driver.open()`. Known schemes:
+`ardrone://HOST[?...]` (see `drivers.ardrone.driver`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from drivers.base import VehicleDriver
+from drivers.errors import UriError
+
+
+def _ardrone(uri: str) -> VehicleDriver:
+    from drivers.ardrone.driver import ArDroneDriver
+
+    return ArDroneDriver.from_uri(uri)
+
+
+VEHICLES: dict[str, Callable[[str], VehicleDriver]] = {"ardrone": _ardrone}
+
+
+def scheme_of(uri: str) -> str:
+    return uri.partition(":")[0].lower()
+
+
+def vehicle_driver(uri: str) -> VehicleDriver:
+    """The driver for `uri`, not yet open; UriError naming the known schemes otherwise."""
+    scheme = scheme_of(uri)
+    factory = VEHICLES.get(scheme)
+    if factory is None or ":" not in uri:
+        raise UriError(
+            f"unknown vehicle URI {uri!r}: known schemes are "
+            + ", ".join(f"{s}://" for s in sorted(VEHICLES))
+        )
+    return factory(uri)

@@ -1,0 +1,138 @@
+"""`groundstation emulate ardrone`: a pretend AR.Drone on UDP, flying the simulated vehicle in a
+world, until interrupted."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import signal
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+from avoidance import ArDroneModel, ArDroneParams, World
+from drivers.ardrone.emulator import ArDroneEmulatorCore, EmulatorConfig
+from drivers.ardrone.server import ArDroneEmulator
+from drivers.sim import SimConfig, SimVehicle
+from groundstation.worlds import load_world
+
+FloatArray = np.ndarray
+HULL_RADIUS_M = 0.26  # half the width of the AR.Drone 2.0 with its indoor hull (0.517 m)
+
+
+def surfaces_below(world: World, x: float, y: float) -> FloatArray:
+    """The heights (sorted) where the vertical line through (x, y) meets the world."""
+    tris = world.triangles
+    a, b, c = tris[:, 0], tris[:, 1], tris[:, 2]
+    v0, v1 = b[:, :2] - a[:, :2], c[:, :2] - a[:, :2]
+    den = v0[:, 0] * v1[:, 1] - v0[:, 1] * v1[:, 0]
+    ok = np.abs(den) > 1e-12  # vertical triangles have no height of their own here
+    a, b, c, v0, v1, den = a[ok], b[ok], c[ok], v0[ok], v1[ok], den[ok]
+    d = np.array([x, y]) - a[:, :2]
+    s = (d[:, 0] * v1[:, 1] - d[:, 1] * v1[:, 0]) / den
+    t = (v0[:, 0] * d[:, 1] - v0[:, 1] * d[:, 0]) / den
+    inside = (s >= -1e-9) & (t >= -1e-9) & (s + t <= 1 + 1e-9)
+    z = a[:, 2] + s * (b[:, 2] - a[:, 2]) + t * (c[:, 2] - a[:, 2])
+    return np.sort(z[inside])
+
+
+def floor_under(world: World, x: float, y: float, z_probe: float | None = None) -> float:
+    """The surface the drone stands on at (x, y): the highest one below z_probe (default 1 m
+    above the lowest surface there); 0 when nothing is under (x, y)."""
+    zs = surfaces_below(world, x, y)
+    if len(zs) == 0:
+        return 0.0
+    probe = float(zs[0]) + 1.0 if z_probe is None else z_probe
+    below = zs[zs <= probe]
+    return float(below[-1]) if len(below) else 0.0
+
+
+@dataclass(frozen=True)
+class EmulatedDrone:
+    core: ArDroneEmulatorCore
+    world: World
+    start_m: FloatArray
+
+
+def make_ardrone(
+    world_spec: str = "lab",
+    start_xy: tuple[float, float] | None = None,
+    *,
+    seed: int = 0,
+    config: EmulatorConfig | None = None,
+) -> EmulatedDrone:
+    """An emulated AR.Drone on the floor of a world (at start_xy, default the centre of the
+    world's bounds; see floor_under), its plant the AR.Drone model with the drone's widest
+    limits (0.52 rad of tilt, 2 m/s vertical)."""
+    world = load_world(world_spec)
+    lo, hi = world.bounds()
+    x, y = start_xy if start_xy is not None else ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2)
+    floor = floor_under(world, x, y)
+    x0 = np.zeros(12)
+    x0[:3] = (x, y, floor)
+    plant = ArDroneModel(ArDroneParams(max_tilt_rad=0.52, max_vz_m_s=2.0))
+
+    def clearance(p: FloatArray) -> float:
+        return world.distance(p, 2.0) - HULL_RADIUS_M
+
+    vehicle = SimVehicle(
+        plant,
+        x0,
+        config=SimConfig(floor_z_m=floor),
+        rng=np.random.default_rng(seed),
+        clearance=clearance,
+    )
+    return EmulatedDrone(ArDroneEmulatorCore(vehicle, config), world, x0[:3].copy())
+
+
+def summary(drone: EmulatedDrone) -> dict[str, object]:
+    core = drone.core
+    st = core.stats
+    clear = st.min_flying_clearance_m
+    return {
+        "emulator": "ardrone",
+        "state": core.ctrl.name,
+        "position_m": [round(float(v), 4) for v in core.vehicle.state[:3]],
+        "at_datagrams": st.at_datagrams,
+        "at_commands": st.at_commands,
+        "at_dropped": dict(st.at_dropped),
+        "stale_sequence": st.stale_sequence,
+        "pcmd": st.pcmd,
+        "configs": st.configs,
+        "configs_rejected": st.configs_rejected,
+        "ftrims": st.ftrims,
+        "watchdog_trips": st.watchdog_trips,
+        "emergencies": st.emergencies,
+        "navdata_sent": st.navdata_sent,
+        "min_flying_clearance_m": None if math.isinf(clear) else round(clear, 4),
+    }
+
+
+async def serve(drone: EmulatedDrone, host: str, at_port: int, navdata_port: int) -> int:
+    server = ArDroneEmulator(drone.core, host, at_port, navdata_port)
+    try:
+        at, nav = await server.start()
+    except OSError as exc:
+        print(f"groundstation emulate ardrone: cannot bind {host}: {exc}", file=sys.stderr)
+        return 2
+    ready = {
+        "emulator": "ardrone",
+        "host": host,
+        "at_port": at,
+        "navdata_port": nav,
+        "world": drone.world.name,
+        "start_m": [round(float(v), 4) for v in drone.start_m],
+    }
+    print(json.dumps(ready), flush=True)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    try:
+        await stop.wait()
+    finally:
+        await server.close()
+    print(json.dumps(summary(drone)), flush=True)
+    return 0
