@@ -164,3 +164,26 @@ async def test_no_drone_is_a_clear_error() -> None:
         )
         with pytest.raises(LinkLost, match=r"ardrone://127\.0\.0\.1: no navdata within 0\.3 s"):
             await drone.open()
+
+
+async def test_navdata_restarts_after_the_drone_goes_quiet(emulator: ArDroneEmulator) -> None:
+    async with _driver(emulator) as drone:
+        emulator.core.navdata_active = False  # the drone forgot its client (e.g. rebooted)
+        await drone.next_telemetry(3.0)  # after 1 s of silence: woken again by 01 00 00 00
+        assert drone.stats.link_losses == 1
+        assert drone.session.link_up and emulator.core.navdata_active
+
+
+async def test_full_navdata_when_demo_is_off(emulator: ArDroneEmulator) -> None:
+    uri = (
+        f"ardrone://127.0.0.1?at_port={emulator.at_port}&navdata_port={emulator.navdata_port}"
+        "&local_navdata_port=0&demo=false"
+    )
+    async with ArDroneDriver(parse_uri(uri)) as drone:
+        assert emulator.core.settings["general:navdata_demo"] == "FALSE"
+        await drone.next_telemetry(1.0)
+        nav = drone.session.navdata
+        assert nav is not None and not nav.state & State.NAVDATA_DEMO
+        assert [o.tag for o in nav.options] == [0, 1]  # demo and time
+        assert drone.telemetry is not None
+        assert drone.telemetry.flight_state == FlightState.LANDED

@@ -3,8 +3,8 @@
 URI: ``ardrone://HOST[?at_port=5556&navdata_port=5554&local_navdata_port=5554&demo=true]``.
 HOST is the drone (192.168.1.1 on its own Wi-Fi). AT commands go to HOST:at_port; navdata is
 asked for from HOST:navdata_port, from the local port local_navdata_port (default 5554, the
-port the SDK binds; 0 picks a free one, which the emulator answers; not checked with a drone). demo=false asks for
-full navdata at 200 Hz instead of demo navdata at 15 Hz.
+port the SDK binds; 0 picks a free one, which the emulator answers; not checked with a drone).
+demo=false asks for full navdata at 200 Hz instead of demo navdata at 15 Hz.
 
 The driver's input is the AR.Drone model's (vertical speed m/s, roll rad, pitch rad, heading
 frame; positive roll banks right, positive pitch noses down) and a yaw rate; the session turns
