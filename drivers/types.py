@@ -44,7 +44,8 @@ class Telemetry:
     when the vehicle does not know it (an AR.Drone does not: mocap gives it); velocity_m_s (3,)
     world ENU; attitude_xyzw (4,) the body (FLU) to world (ENU) rotation, [x, y, z, w];
     yaw_rad the heading about world z, counter-clockwise from east; altitude_m above the
-    ground under the vehicle; battery_pct 0-100.
+    ground under the vehicle; battery_pct 0-100; armed and mode where the vehicle has them
+    (MAVLink: the autopilot's flight mode by name).
     """
 
     t_s: float
@@ -55,6 +56,8 @@ class Telemetry:
     yaw_rad: float | None = None
     altitude_m: float | None = None
     battery_pct: float | None = None
+    armed: bool | None = None
+    mode: str | None = None
 
 
 def quaternion_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> FloatArray:

@@ -1,0 +1,354 @@
+"""The MAVLink driver: the session core over a UDP or TCP link.
+
+URI: ``mavlink:LINK[?key=FILE&control=velocity|attitude&sysid=255&takeoff_m=1.0]``, where LINK
+is a pymavlink connection string: ``udpin:0.0.0.0:14550`` (listen, as a GCS usually does),
+``udpout:HOST:PORT`` or ``tcp:HOST:PORT`` (ArduPilot SITL: ``tcp:127.0.0.1:5760``). ``key``
+names a signing key file (64 hex digits, or a passphrase hashed with SHA-256 as MAVProxy does):
+every message we send is signed, and unsigned or wrongly signed messages are rejected and
+counted. ``control`` picks the filter's input: ``velocity`` (default) takes the velocity model's
+input, a velocity setpoint (forward, left, up; m/s) in the heading frame, sent as
+SET_POSITION_TARGET_LOCAL_NED with type_mask 3527; ``attitude`` takes the AR.Drone model's
+input (vertical speed m/s, roll rad, pitch rad) and sends SET_ATTITUDE_TARGET (type_mask 7,
+a unit quaternion holding the current heading, thrust 0.5 + vz / (2 PILOT_SPEED_UP)).
+NED/FRD is converted to ENU/FLU in this package only.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from urllib.parse import parse_qs
+
+import numpy as np
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
+from scipy.spatial.transform import Rotation
+
+from drivers.base import VehicleDriver
+from drivers.errors import CommandRejected, DriverError, LinkLost, UriError
+from drivers.mavlink.codec import MavCodec, enu_to_ned, load_key, rotation_enu_to_quaternion_wxyz
+from drivers.mavlink.session import (
+    FORCE_DISARM,
+    CommandResult,
+    Event,
+    MavlinkConfig,
+    MavlinkSession,
+    SessionStats,
+    StatusText,
+    VehicleLost,
+    command_name,
+)
+from drivers.mavlink.transport import Endpoint, Link, parse_endpoint
+from drivers.types import FlightState, Telemetry, rotate_z
+
+FloatArray = np.ndarray
+ARDUCOPTER_MODES = {name: num for num, name in mavutil.mode_mapping_acm.items()}
+
+
+@dataclass(frozen=True)
+class MavlinkAddress:
+    endpoint: Endpoint
+    key_file: Path | None = None
+    control: str = "velocity"
+    system_id: int = 255
+    takeoff_m: float = 1.0
+
+
+def parse_uri(uri: str) -> MavlinkAddress:
+    """The parts of a ``mavlink:`` URI (pure; see the module docstring)."""
+    if not uri.startswith("mavlink:"):
+        raise UriError(f"{uri}: not a mavlink: URI")
+    body, _, query_text = uri[len("mavlink:") :].partition("?")
+    endpoint = parse_endpoint(body)
+    query = parse_qs(query_text, keep_blank_values=True)
+    known = {"key", "control", "sysid", "takeoff_m"}
+    unknown = sorted(set(query) - known)
+    if unknown:
+        raise UriError(
+            f"{uri}: unknown parameter {unknown[0]!r}; known: {', '.join(sorted(known))}"
+        )
+    control = query.get("control", ["velocity"])[-1]
+    if control not in ("velocity", "attitude"):
+        raise UriError(f"{uri}: control must be velocity or attitude, got {control!r}")
+    try:
+        sysid = int(query.get("sysid", ["255"])[-1])
+        takeoff = float(query.get("takeoff_m", ["1.0"])[-1])
+    except ValueError as exc:
+        raise UriError(f"{uri}: {exc}") from None
+    if not 1 <= sysid <= 255:
+        raise UriError(f"{uri}: sysid must be in 1-255, got {sysid}")
+    if not (0.5 <= takeoff <= 50.0):
+        raise UriError(f"{uri}: takeoff_m must be in [0.5, 50], got {takeoff}")
+    key = query.get("key", [None])[-1]
+    return MavlinkAddress(endpoint, Path(key) if key else None, control, sysid, takeoff)
+
+
+class MavlinkDriver(VehicleDriver):
+    """A MAVLink vehicle (ArduCopter's semantics; see the module docstring)."""
+
+    scheme = "mavlink"
+
+    def __init__(
+        self,
+        address: MavlinkAddress,
+        config: MavlinkConfig | None = None,
+        *,
+        max_speed_xy_m_s: float = 2.0,
+        max_speed_z_m_s: float = 1.0,
+        max_tilt_rad: float = 0.35,
+        climb_rate_full_thrust_m_s: float = 2.5,
+        open_timeout_s: float = 5.0,
+        command_timeout_s: float = 0.5,
+        maneuver_timeout_s: float = 30.0,
+    ) -> None:
+        self.address = address
+        self.config = config or MavlinkConfig(system_id=address.system_id)
+        self.key = load_key(address.key_file) if address.key_file is not None else None
+        if address.control == "velocity":
+            self.input_names = ("vx_cmd_m_s", "vy_cmd_m_s", "vz_cmd_m_s")
+            self.u_max = np.array([max_speed_xy_m_s, max_speed_xy_m_s, max_speed_z_m_s])
+        else:
+            self.input_names = ("vz_cmd_m_s", "roll_rad", "pitch_rad")
+            self.u_max = np.array([max_speed_z_m_s, max_tilt_rad, max_tilt_rad])
+        self.u_min = -self.u_max
+        self.climb_rate_full_thrust_m_s = climb_rate_full_thrust_m_s
+        self.open_timeout_s = open_timeout_s
+        self.command_timeout_s = command_timeout_s
+        self.maneuver_timeout_s = maneuver_timeout_s
+        self._session: MavlinkSession | None = None
+        self._link: Link | None = None
+        self._task: asyncio.Task[None] | None = None
+        self._changed = asyncio.Event()
+        self._results: dict[int, asyncio.Future[CommandResult]] = {}
+        self._last_send_s = -math.inf
+        self._streaming = False
+        self._hold_yaw: float | None = None
+        self.events: list[Event] = []
+
+    @classmethod
+    def from_uri(cls, uri: str) -> MavlinkDriver:
+        return cls(parse_uri(uri))
+
+    @property
+    def session(self) -> MavlinkSession:
+        if self._session is None:
+            raise DriverError("mavlink: not open")
+        return self._session
+
+    @property
+    def stats(self) -> SessionStats:
+        return self.session.stats
+
+    @property
+    def dropped(self) -> dict[str, int]:
+        """Messages rejected by the codec, by reason (bad CRC, invalid signature, ...)."""
+        return dict(self.session.codec.dropped)
+
+    def _now(self) -> float:
+        return asyncio.get_running_loop().time()
+
+    def _on_events(self, events: list[Event]) -> None:
+        for e in events:
+            if isinstance(e, CommandResult):
+                fut = self._results.pop(e.command, None)
+                if fut is not None and not fut.done():
+                    fut.set_result(e)
+            elif isinstance(e, (StatusText, VehicleLost)):
+                self.events.append(e)
+                del self.events[:-100]
+        if events:
+            self._changed.set()
+
+    def _on_data(self, data: bytes, _peer: object) -> None:
+        if self._session is not None:
+            self._on_events(self._session.receive(data, self._now()))
+
+    # -- open / close -------------------------------------------------------------------------
+    async def open(self) -> None:
+        codec = MavCodec(
+            self.config.system_id, self.config.component_id, key=self.key, wall_time_s=time.time()
+        )
+        self._session = MavlinkSession(codec, self.config, now=self._now())
+        self._link = Link(self.address.endpoint, self._on_data)
+        await self._link.open()
+        self._task = asyncio.create_task(self._run(), name="mavlink-link")
+        try:
+            await self._wait(lambda t: True, self.open_timeout_s, "heartbeat")
+        except BaseException:
+            await self._release()
+            raise
+
+    async def _run(self) -> None:
+        s = self.session
+        assert self._link is not None
+        while True:
+            now = self._now()
+            s.codec.set_time(time.time())
+            if self._streaming and now - self._last_send_s > self.command_timeout_s:
+                self.hover()  # the caller went quiet: hold still
+            self._on_events(s.handle_timer(now))
+            for d in s.datagrams_to_send(now):
+                self._link.send(d)
+            await asyncio.sleep(max(0.0, min(s.get_timer(), now + 0.05) - self._now()))
+
+    async def _wait(
+        self, done: Callable[[Telemetry], bool], timeout_s: float, what: str
+    ) -> Telemetry:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while True:
+            t = self.session.telemetry
+            if t is not None and self.session.link_up and done(t):
+                return t
+            if self._task is not None and self._task.done() and not self._task.cancelled():
+                raise DriverError(f"mavlink: the link task stopped: {self._task.exception()!r}")
+            self._changed.clear()
+            left = deadline - loop.time()
+            if left <= 0:
+                e = self.address.endpoint
+                raise LinkLost(
+                    f"mavlink:{e.kind}:{e.host}:{e.port}: no {what} within {timeout_s:g} s "
+                    f"(messages {self.session.stats.messages}, rejected {self.dropped})"
+                )
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._changed.wait(), min(left, 0.1))
+
+    async def _release(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+        if self._link is not None:
+            await self._link.close()
+            self._link = None
+
+    async def close(self) -> None:
+        if self._session is None:
+            return
+        try:
+            if self._task is not None and not self._task.done():
+                t = self.telemetry
+                if t is not None and t.armed and t.flight_state.airborne:
+                    self.hover()
+                    with contextlib.suppress(DriverError):
+                        await self.land()
+        finally:
+            await self._release()
+
+    # -- commands -----------------------------------------------------------------------------
+    async def command(self, command: int, *params: float, timeout_s: float = 5.0) -> None:
+        """COMMAND_LONG, awaited until its COMMAND_ACK: CommandRejected unless accepted."""
+        s = self.session
+        fut: asyncio.Future[CommandResult] = asyncio.get_running_loop().create_future()
+        old = self._results.get(command)
+        if old is not None and not old.done():
+            old.cancel()
+        self._results[command] = fut
+        s.command(command, params, self._now())
+        for d in s.datagrams_to_send(self._now()):
+            assert self._link is not None
+            self._link.send(d)
+        try:
+            result = await asyncio.wait_for(fut, timeout_s)
+        except TimeoutError:
+            raise CommandRejected(
+                command_name(command), f"no COMMAND_ACK in {timeout_s} s"
+            ) from None
+        if not result.accepted:
+            raise CommandRejected(command_name(command), result.describe())
+
+    async def set_mode(self, mode: str | int) -> None:
+        """Switch flight mode (ArduCopter names: GUIDED, LOITER, LAND, ...) and wait until the
+        heartbeat shows it."""
+        number = ARDUCOPTER_MODES.get(str(mode).upper()) if isinstance(mode, str) else mode
+        if number is None:
+            raise CommandRejected("set mode", f"unknown mode {mode!r}")
+        await self.command(
+            mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, float(number)
+        )
+        name = mavutil.mode_mapping_acm.get(number, str(number))
+        await self._wait(lambda t: t.mode == name, 3.0, f"mode {name}")
+
+    async def arm(self) -> None:
+        await self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        await self._wait(lambda t: bool(t.armed), 3.0, "armed heartbeat")
+
+    async def disarm(self, *, force: bool = False) -> None:
+        await self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, FORCE_DISARM if force else 0.0)
+        await self._wait(lambda t: t.armed is False, 3.0, "disarmed heartbeat")
+
+    async def takeoff(self, altitude_m: float | None = None) -> None:
+        """GUIDED, arm, NAV_TAKEOFF to altitude_m (default the URI's takeoff_m), and wait
+        until it is within 10 cm of it."""
+        alt = self.address.takeoff_m if altitude_m is None else altitude_m
+        await self.set_mode("GUIDED")
+        await self.arm()
+        await self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, alt)
+        await self._wait(
+            lambda t: t.position_m is not None and t.position_m[2] >= alt - 0.1,
+            self.maneuver_timeout_s,
+            f"take-off to {alt} m",
+        )
+
+    async def land(self) -> None:
+        """LAND mode, and wait until the vehicle has disarmed on the ground."""
+        self.session.stop_setpoints()
+        self._streaming = False
+        await self.set_mode("LAND")
+        await self._wait(lambda t: t.armed is False, self.maneuver_timeout_s, "landing")
+
+    async def emergency(self) -> None:
+        """Force the motors off, in flight too."""
+        await self.disarm(force=True)
+
+    # -- setpoints ----------------------------------------------------------------------------
+    @property
+    def telemetry(self) -> Telemetry | None:
+        return None if self._session is None else self._session.telemetry
+
+    async def next_telemetry(self, timeout_s: float) -> Telemetry:
+        before = self.telemetry
+        return await self._wait(lambda t: t is not before, timeout_s, "telemetry")
+
+    def _yaw(self) -> float:
+        t = self.telemetry
+        return 0.0 if t is None or t.yaw_rad is None else t.yaw_rad
+
+    def send(self, u: object, yaw_rate_rad_s: float = 0.0) -> None:
+        cmd = self.checked(u, yaw_rate_rad_s, self._now())
+        s = self.session
+        yaw = self._yaw()
+        if self.address.control == "velocity":
+            v_enu = rotate_z(cmd.u, yaw)  # heading frame -> world ENU
+            s.set_velocity_ned(enu_to_ned(v_enu), -cmd.yaw_rate_rad_s, cmd.t_s)
+        else:
+            if cmd.yaw_rate_rad_s != 0.0 or self._hold_yaw is None:
+                self._hold_yaw = yaw
+            vz, roll, pitch = (float(v) for v in cmd.u)
+            r = Rotation.from_euler("ZYX", [self._hold_yaw, pitch, roll])
+            thrust = 0.5 + vz / (2.0 * self.climb_rate_full_thrust_m_s)
+            s.set_attitude(rotation_enu_to_quaternion_wxyz(r), thrust, cmd.t_s)
+        self._last_send_s = cmd.t_s
+        self._streaming = True
+
+    def hover(self) -> None:
+        """Stream zero velocity (or a level attitude holding the climb rate at zero)."""
+        s = self.session
+        now = self._now()
+        if self.address.control == "velocity":
+            s.set_velocity_ned(np.zeros(3), 0.0, now)
+        else:
+            r = Rotation.from_euler("ZYX", [self._yaw(), 0.0, 0.0])
+            s.set_attitude(rotation_enu_to_quaternion_wxyz(r), 0.5, now)
+        self._streaming = False
+
+    @property
+    def flight_state(self) -> FlightState:
+        t = self.telemetry
+        return FlightState.UNKNOWN if t is None else t.flight_state

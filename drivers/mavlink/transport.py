@@ -1,0 +1,155 @@
+"""Byte links for MAVLink, in pymavlink's connection-string grammar, over asyncio.
+
+`udpin:HOST:PORT` listens on HOST:PORT and answers whoever last sent to it; `udpout:HOST:PORT`
+sends to HOST:PORT from a free local port and takes the replies; `tcp:HOST:PORT` connects to a
+TCP server (as a ground station connects to ArduPilot's SITL on 5760) or, for a vehicle,
+listens there for any number of ground stations (`tcpin:` always listens). Serial ports
+(`/dev/ttyUSB0,57600`, `COM3`) are not supported yet.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from drivers.errors import DriverError, UriError
+
+OnData = Callable[[bytes, object], None]  # (bytes, peer) -> None; peer identifies a stream
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    kind: str  # udpin, udpout, tcp, tcpin
+    host: str
+    port: int
+
+
+def parse_endpoint(spec: str) -> Endpoint:
+    """`udpin:HOST:PORT`, `udpout:HOST:PORT`, `tcp:HOST:PORT`, `tcpin:HOST:PORT` (pure)."""
+    kind, _, rest = spec.partition(":")
+    kind = kind.lower()
+    if kind in ("udp", "udpbcast"):
+        kind = "udpin"
+    if kind not in ("udpin", "udpout", "tcp", "tcpin"):
+        if spec.startswith(("/dev/", "COM")) or "," in spec:
+            raise UriError(f"{spec!r}: serial links are not supported yet (use udp or tcp)")
+        raise UriError(
+            f"{spec!r}: unknown link; known: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "
+            "tcpin:HOST:PORT"
+        )
+    host, sep, port_text = rest.rpartition(":")
+    if not sep or not host:
+        raise UriError(f"{spec!r}: expected {kind}:HOST:PORT")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise UriError(f"{spec!r}: port {port_text!r} is not a number") from None
+    if not 0 <= port <= 65535:
+        raise UriError(f"{spec!r}: port {port} is not in 0-65535")
+    return Endpoint(kind, host.strip("[]"), port)
+
+
+class _Udp(asyncio.DatagramProtocol):
+    def __init__(self, link: Link) -> None:
+        self.link = link
+
+    def datagram_received(self, data: bytes, addr: tuple[str | int, ...]) -> None:
+        self.link.peer_addr = (str(addr[0]), int(addr[1]))
+        self.link.on_data(data, self.link.peer_addr)
+
+    def error_received(self, exc: Exception) -> None:
+        self.link.errors += 1
+
+
+class Link:
+    """An open byte link: `send(bytes)` to the peer(s), incoming bytes to `on_data`."""
+
+    def __init__(self, endpoint: Endpoint, on_data: OnData) -> None:
+        self.endpoint = endpoint
+        self.on_data = on_data
+        self.peer_addr: tuple[str, int] | None = None
+        self.errors = 0
+        self.local_port = 0
+        self._udp: asyncio.DatagramTransport | None = None
+        self._server: asyncio.Server | None = None
+        self._writers: set[asyncio.StreamWriter] = set()
+        self._tasks: set[asyncio.Task[None]] = set()
+
+    @property
+    def connected(self) -> bool:
+        return bool(self._writers) or (self._udp is not None and self.peer_addr is not None)
+
+    async def open(self, *, listen_tcp: bool = False) -> None:
+        loop = asyncio.get_running_loop()
+        e = self.endpoint
+        try:
+            if e.kind == "udpin":
+                self._udp, _ = await loop.create_datagram_endpoint(
+                    lambda: _Udp(self), local_addr=(e.host, e.port)
+                )
+                self.local_port = int(self._udp.get_extra_info("sockname")[1])
+            elif e.kind == "udpout":
+                self._udp, _ = await loop.create_datagram_endpoint(
+                    lambda: _Udp(self), remote_addr=(e.host, e.port)
+                )
+                self.peer_addr = (e.host, e.port)
+                self.local_port = int(self._udp.get_extra_info("sockname")[1])
+            elif e.kind == "tcpin" or listen_tcp:
+                self._server = await asyncio.start_server(self._serve, e.host, e.port)
+                self.local_port = int(self._server.sockets[0].getsockname()[1])
+            else:
+                reader, writer = await asyncio.open_connection(e.host, e.port)
+                self._adopt(reader, writer)
+        except OSError as exc:
+            raise DriverError(f"{e.kind}:{e.host}:{e.port}: {exc.strerror or exc}") from exc
+
+    def _adopt(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self._writers.add(writer)
+        task = asyncio.create_task(self._read(reader, writer), name="mavlink-tcp-read")
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self._adopt(reader, writer)
+
+    async def _read(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        try:
+            while data := await reader.read(4096):
+                self.on_data(data, writer)
+        except (ConnectionError, OSError):
+            self.errors += 1
+        finally:
+            self._writers.discard(writer)
+            writer.close()
+
+    def send(self, data: bytes) -> None:
+        if self._udp is not None:
+            if self.endpoint.kind == "udpout":
+                self._udp.sendto(data)
+            elif self.peer_addr is not None:
+                self._udp.sendto(data, self.peer_addr)
+            return
+        for w in list(self._writers):
+            if w.is_closing():
+                self._writers.discard(w)
+            else:
+                w.write(data)
+
+    async def close(self) -> None:
+        for t in list(self._tasks):
+            t.cancel()
+        for t in list(self._tasks):
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+        for w in list(self._writers):
+            w.close()
+        self._writers.clear()
+        if self._server is not None:
+            self._server.close()
+            await self._server.wait_closed()
+            self._server = None
+        if self._udp is not None:
+            self._udp.close()
+            self._udp = None
