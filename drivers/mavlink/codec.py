@@ -102,15 +102,17 @@ class MavCodec:
         self._sink.data.clear()
         return out
 
-    def decode(self, data: bytes) -> list[Message]:
-        """The messages in `data` (any split across calls is fine on a stream)."""
+    def decode(self, data: bytes, *, datagram: bool = False) -> list[Message]:
+        """The messages in `data`. On a stream a message may be split across calls; a datagram
+        holds whole messages, so what is left of one is dropped as truncated."""
         out: list[Message] = []
+        if datagram:
+            self._reset()
         try:
             msgs = self.mav.parse_buffer(data) or []
         except Exception as exc:  # pymavlink raises a few kinds on garbage; count, go on
             self.dropped[type(exc).__name__] += 1
-            self.mav.buf = bytearray()
-            self.mav.buf_index = 0
+            self._reset()
             return out
         for m in msgs:
             if m.get_type() == "BAD_DATA":
@@ -120,7 +122,15 @@ class MavCodec:
                 continue
             self.received += 1
             out.append(m)
+        if datagram and self.mav.buf_len() > 0:
+            self.dropped["truncated"] += 1
+            self._reset()
         return out
+
+    def _reset(self) -> None:
+        self.mav.buf = bytearray()
+        self.mav.buf_index = 0
+        self.mav.expected_length = mav.HEADER_LEN_V1 + 2
 
 
 # -- frames ----------------------------------------------------------------------------------

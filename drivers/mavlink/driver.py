@@ -164,9 +164,13 @@ class MavlinkDriver(VehicleDriver):
         if events:
             self._changed.set()
 
-    def _on_data(self, data: bytes, _peer: object) -> None:
-        if self._session is not None:
-            self._on_events(self._session.receive(data, self._now()))
+    def _on_data(self, data: bytes, _peer: object) -> bool:
+        if self._session is None:
+            return False
+        before = self._session.codec.received
+        udp = self.address.endpoint.kind in ("udpin", "udpout")
+        self._on_events(self._session.receive(data, self._now(), datagram=udp))
+        return self._session.codec.received > before
 
     # -- open / close -------------------------------------------------------------------------
     async def open(self) -> None:

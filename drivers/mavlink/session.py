@@ -271,9 +271,10 @@ class MavlinkSession:
         return int((now - self._boot_ms0) * 1000) & 0xFFFFFFFF
 
     # -- input -----------------------------------------------------------------------------------
-    def receive(self, data: bytes, now: float) -> list[Event]:
+    def receive(self, data: bytes, now: float, *, datagram: bool = False) -> list[Event]:
+        """Bytes from the link (`datagram`: one whole UDP datagram) -> events."""
         events: list[Event] = []
-        for msg in self.codec.decode(data):
+        for msg in self.codec.decode(data, datagram=datagram):
             events.extend(self._handle(msg, now))
         return events
 

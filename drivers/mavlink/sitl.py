@@ -56,16 +56,18 @@ class SitlServer:
     def port(self) -> int:
         return self._link.local_port
 
-    def _on_data(self, data: bytes, peer: object) -> None:
-        key = peer if self.endpoint.kind != "udpin" else "udp"
+    def _on_data(self, data: bytes, peer: object) -> bool:
+        key = peer  # one decoder per TCP connection or UDP address
         dec = self._decoders.get(key)
         if dec is None:
             cfg = self.core.config
             dec = MavCodec(cfg.system_id, cfg.component_id, key=self.key, wall_time_s=time.time())
             self._decoders[key] = dec
         now = self.now()
-        for msg in dec.decode(data):
+        msgs = dec.decode(data, datagram=self.endpoint.kind in ("udpin", "udpout"))
+        for msg in msgs:
             self.core.handle(msg, now)
+        return bool(msgs)
 
     async def start(self) -> int:
         loop = asyncio.get_running_loop()

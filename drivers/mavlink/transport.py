@@ -1,10 +1,10 @@
 """Byte links for MAVLink, in pymavlink's connection-string grammar, over asyncio.
 
-`udpin:HOST:PORT` listens on HOST:PORT and answers whoever last sent to it; `udpout:HOST:PORT`
-sends to HOST:PORT from a free local port and takes the replies; `tcp:HOST:PORT` connects to a
-TCP server (as a ground station connects to ArduPilot's SITL on 5760) or, for a vehicle,
-listens there for any number of ground stations (`tcpin:` always listens). Serial ports
-(`/dev/ttyUSB0,57600`, `COM3`) are not supported yet.
+`udpin:HOST:PORT` listens on HOST:PORT and answers whoever last sent valid MAVLink to it;
+`udpout:HOST:PORT` sends to HOST:PORT from a free local port and takes the replies;
+`tcp:HOST:PORT` connects to a TCP server (as a ground station connects to ArduPilot's SITL on
+5760) or, for a vehicle, listens there for any number of ground stations (`tcpin:` always
+listens). Serial ports (`/dev/ttyUSB0,57600`, `COM3`) are not supported yet.
 """
 
 from __future__ import annotations
@@ -16,7 +16,9 @@ from dataclasses import dataclass
 
 from drivers.errors import DriverError, UriError
 
-OnData = Callable[[bytes, object], None]  # (bytes, peer) -> None; peer identifies a stream
+# (bytes, peer) -> whether they held valid MAVLink; peer identifies a stream. A UDP listener
+# answers the last peer that sent valid MAVLink, so junk from elsewhere cannot steal the link.
+OnData = Callable[[bytes, object], bool]
 
 
 @dataclass(frozen=True)
@@ -56,8 +58,9 @@ class _Udp(asyncio.DatagramProtocol):
         self.link = link
 
     def datagram_received(self, data: bytes, addr: tuple[str | int, ...]) -> None:
-        self.link.peer_addr = (str(addr[0]), int(addr[1]))
-        self.link.on_data(data, self.link.peer_addr)
+        peer = (str(addr[0]), int(addr[1]))
+        if self.link.on_data(data, peer) and self.link.endpoint.kind == "udpin":
+            self.link.peer_addr = peer
 
     def error_received(self, exc: Exception) -> None:
         self.link.errors += 1

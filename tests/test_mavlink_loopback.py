@@ -1,0 +1,181 @@
+"""The MAVLink driver against the built-in SITL vehicle over real UDP and TCP on 127.0.0.1."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+from collections.abc import AsyncIterator, Awaitable, Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+import pytest_asyncio
+from pymavlink.dialects.v20 import ardupilotmega as mav
+from scipy.spatial.transform import Rotation
+
+from avoidance import ArDroneModel, ArDroneParams, VelocityModel
+from drivers.errors import CommandRejected, LinkLost
+from drivers.mavlink.codec import load_key
+from drivers.mavlink.driver import MavlinkDriver, parse_uri
+from drivers.mavlink.session import VehicleLost
+from drivers.mavlink.sitl import SitlServer
+from drivers.mavlink.vehicle import SitlConfig, SitlVehicleCore
+from drivers.sim import SimVehicle
+from drivers.types import FlightState, Telemetry
+
+Factory = Callable[..., Awaitable[SitlServer]]
+
+
+@pytest_asyncio.fixture
+async def sitl() -> AsyncIterator[Factory]:
+    servers: list[SitlServer] = []
+
+    async def make(
+        link: str = "tcp", kind: str = "velocity", key: bytes | None = None, speedup: float = 1.0
+    ) -> SitlServer:
+        plant = (
+            VelocityModel()
+            if kind == "velocity"
+            else ArDroneModel(ArDroneParams(max_tilt_rad=0.52, max_vz_m_s=2.5))
+        )
+        core = SitlVehicleCore(
+            SimVehicle(plant, np.zeros(plant.n_x)),
+            kind,  # type: ignore[arg-type]
+            SitlConfig(ready_s=0.5),
+        )
+        server = SitlServer(core, f"{link}:127.0.0.1:0", key=key, speedup=speedup)
+        await server.start()
+        servers.append(server)
+        return server
+
+    yield make
+    for s in servers:
+        await s.close()
+
+
+def _uri(server: SitlServer, extra: str = "") -> str:
+    kind = "tcp" if server.endpoint.kind == "tcp" else "udpout"
+    return f"mavlink:{kind}:127.0.0.1:{server.port}{extra}"
+
+
+async def _until(
+    drone: MavlinkDriver, done: Callable[[Telemetry], bool], timeout_s: float = 10.0
+) -> Telemetry:
+    async with asyncio.timeout(timeout_s):
+        while True:
+            t = await drone.next_telemetry(timeout_s)
+            if done(t):
+                return t
+
+
+async def _fly(
+    drone: MavlinkDriver, u: np.ndarray, done: Callable[[Telemetry], bool], timeout_s: float = 5.0
+) -> Telemetry:
+    """Hold the stick at u until done(telemetry)."""
+    async with asyncio.timeout(timeout_s):
+        while True:
+            drone.send(u)
+            t = await drone.next_telemetry(1.0)
+            if t.velocity_m_s is not None and done(t):
+                return t
+
+
+@pytest.mark.asyncio
+@pytest.mark.parametrize("link", ["tcp", "udpin"])
+async def test_connect_stream_take_off_fly_land(sitl: Factory, link: str) -> None:
+    server = await sitl(link)
+    async with MavlinkDriver(parse_uri(_uri(server))) as drone:
+        t = await _until(drone, lambda t: t.position_m is not None and t.attitude_xyzw is not None)
+        assert t.mode == "STABILIZE" and t.armed is False
+        assert server.core._streams[mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED][0] == pytest.approx(0.05)
+        await drone.takeoff(1.5)
+        t = drone.telemetry
+        assert t is not None and t.mode == "GUIDED" and t.armed and t.position_m is not None
+        assert t.position_m[2] == pytest.approx(1.5, abs=0.15)
+        # the operator's velocity (heading frame: forward, left, up) moves the vehicle
+        t = await _fly(drone, np.array([1.0, 0.0, 0.0]), lambda t: t.velocity_m_s[0] > 0.9)
+        assert t.flight_state == FlightState.FLYING
+        await drone.land()
+        assert drone.telemetry is not None and drone.telemetry.armed is False
+    assert server.dropped == {}
+    assert server.core.vehicle.on_ground and server.core.vehicle.state[0] > 0.5
+
+
+@pytest.mark.asyncio
+async def test_attitude_setpoints_tilt_the_vehicle(sitl: Factory) -> None:
+    server = await sitl("tcp", kind="ardrone")
+    async with MavlinkDriver(parse_uri(_uri(server, "?control=attitude"))) as drone:
+        await drone.takeoff(1.0)
+        # 0.2 rad nose down: forward
+        t = await _fly(drone, np.array([0.0, 0.0, 0.2]), lambda t: t.velocity_m_s[0] > 0.5)
+        assert t.attitude_xyzw is not None and t.velocity_m_s is not None
+        _, pitch, roll = Rotation.from_quat(t.attitude_xyzw).as_euler("ZYX")
+        assert pitch == pytest.approx(0.2, abs=0.03) and abs(roll) < 0.03
+        assert t.velocity_m_s[0] > 0.5
+        assert server.core.stats.attitude_targets > 10
+
+
+@pytest.mark.asyncio
+async def test_a_denied_command_raises_with_its_result(sitl: Factory) -> None:
+    server = await sitl("tcp")
+    async with MavlinkDriver(parse_uri(_uri(server))) as drone:
+        with pytest.raises(CommandRejected, match="denied"):
+            await drone.set_mode("RTL")  # not simulated: denied
+        await drone.set_mode("LAND")
+        with pytest.raises(CommandRejected, match="MAV_CMD_COMPONENT_ARM_DISARM: failed"):
+            await drone.arm()  # LAND is not armable
+        with pytest.raises(CommandRejected, match="unsupported"):
+            await drone.command(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+        assert any("Mode not armable" in s for s in drone.stats.status_texts)
+
+
+@pytest.mark.asyncio
+async def test_heartbeat_loss_is_detected_and_reported(sitl: Factory) -> None:
+    server = await sitl("udpin")
+    async with MavlinkDriver(parse_uri(_uri(server))) as drone:
+        await server.close()  # the vehicle goes silent
+        async with asyncio.timeout(6.0):
+            while not any(isinstance(e, VehicleLost) for e in drone.events):
+                await drone._changed.wait()
+                drone._changed.clear()
+        assert not drone.session.link_up and drone.stats.vehicle_losses == 1
+        with pytest.raises(LinkLost):
+            await drone.next_telemetry(0.3)
+
+
+@pytest.mark.asyncio
+async def test_signing_right_key_wrong_key_and_none(sitl: Factory, tmp_path: Path) -> None:
+    right, wrong = tmp_path / "right.key", tmp_path / "wrong.key"
+    right.write_text("our secret passphrase")
+    wrong.write_text("an impostor's passphrase")
+    server = await sitl("tcp", key=load_key(right))
+    async with MavlinkDriver(parse_uri(_uri(server, f"?key={right}"))) as drone:
+        await drone.set_mode("GUIDED")
+        assert drone.dropped == {}
+    # a wrong key: each side rejects the other's messages
+    before = server.dropped.get("invalid signature", 0)
+    impostor = MavlinkDriver(parse_uri(_uri(server, f"?key={wrong}")), open_timeout_s=1.5)
+    with pytest.raises(LinkLost):
+        await impostor.open()
+    assert impostor.dropped.get("invalid signature", 0) > 0
+    assert server.dropped.get("invalid signature", 0) > before
+    # no key: it can read the vehicle (signing authenticates, it does not encrypt), but the
+    # vehicle takes none of its commands
+    before = server.dropped.get("invalid signature", 0)
+    async with MavlinkDriver(parse_uri(_uri(server))) as unsigned:
+        with pytest.raises(CommandRejected, match="no COMMAND_ACK"):
+            await unsigned.command(mav.MAV_CMD_DO_SET_MODE, 1, 9, timeout_s=1.5)  # LAND
+    assert server.dropped.get("invalid signature", 0) > before
+    assert server.core.mode == "GUIDED"  # set by the right key only
+
+
+@pytest.mark.asyncio
+async def test_garbage_on_the_link_is_counted_and_ignored(sitl: Factory) -> None:
+    server = await sitl("udpin")
+    async with MavlinkDriver(parse_uri(_uri(server))) as drone:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for junk in (b"\xfd\x09\x00\x00\x00" + b"\x00" * 20, b"hello", bytes(range(256))):
+                s.sendto(junk, ("127.0.0.1", server.port))
+        await drone.set_mode("GUIDED")  # still flying the link
+        assert sum(server.dropped.values()) >= 2
+        assert server.core.mode == "GUIDED"
