@@ -1,7 +1,8 @@
 """Vehicle drivers chosen by URI scheme, from one registry.
 
 Parsing a URI is pure; nothing is opened until `await driver.open()`. Known schemes:
-`ardrone://HOST[?...]` (see `drivers.ardrone.driver`).
+`ardrone://HOST[?...]` (see `drivers.ardrone.driver`) and `mavlink:LINK[?...]` (see
+`drivers.mavlink.driver`).
 """
 
 from __future__ import annotations
@@ -18,7 +19,13 @@ def _ardrone(uri: str) -> VehicleDriver:
     return ArDroneDriver.from_uri(uri)
 
 
-VEHICLES: dict[str, Callable[[str], VehicleDriver]] = {"ardrone": _ardrone}
+def _mavlink(uri: str) -> VehicleDriver:
+    from drivers.mavlink.driver import MavlinkDriver
+
+    return MavlinkDriver.from_uri(uri)
+
+
+VEHICLES: dict[str, Callable[[str], VehicleDriver]] = {"ardrone": _ardrone, "mavlink": _mavlink}
 
 
 def scheme_of(uri: str) -> str:
@@ -32,6 +39,6 @@ def vehicle_driver(uri: str) -> VehicleDriver:
     if factory is None or ":" not in uri:
         raise UriError(
             f"unknown vehicle URI {uri!r}: known schemes are "
-            + ", ".join(f"{s}://" for s in sorted(VEHICLES))
+            + ", ".join(f"{s}:" for s in sorted(VEHICLES))
         )
     return factory(uri)

@@ -90,6 +90,32 @@ def _emulate(args: argparse.Namespace) -> int:
     return asyncio.run(serve(drone, args.host, args.at_port, args.navdata_port))
 
 
+def _sitl(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from drivers.errors import DriverError
+    from drivers.mavlink.codec import load_key
+    from drivers.mavlink.transport import parse_endpoint
+    from drivers.mavlink.vehicle import SitlConfig
+    from groundstation.emulate import make_sitl, serve_sitl
+    from groundstation.worlds import WorldFileError
+
+    try:
+        parse_endpoint(args.listen)
+        key = load_key(args.key) if args.key else None
+        core, world = make_sitl(
+            args.world,
+            args.model,
+            args.start,
+            seed=args.seed,
+            config=SitlConfig(system_id=args.sysid, ready_s=args.ready_s),
+        )
+    except (WorldFileError, DriverError, ValueError) as exc:
+        print(f"groundstation sitl: {exc}", file=sys.stderr)
+        return 2
+    return asyncio.run(serve_sitl(core, world, args.listen, key, args.speedup))
+
+
 def _link(args: argparse.Namespace) -> int:
     import asyncio
 
@@ -185,8 +211,38 @@ def build_parser() -> argparse.ArgumentParser:
     ard.add_argument("--seed", type=int, default=0, help="seed of the simulated vehicle")
     ard.set_defaults(func=_emulate)
 
+    sitl = sub.add_parser("sitl", help="run an ArduCopter-like MAVLink vehicle for SITL tests")
+    sitl.add_argument(
+        "--listen",
+        default="tcp:127.0.0.1:5760",
+        help="tcp:HOST:PORT (a server, as ArduPilot's SITL), udpout:HOST:PORT or udpin:HOST:PORT",
+    )
+    sitl.add_argument(
+        "--model",
+        choices=("velocity", "ardrone"),
+        default="velocity",
+        help="the plant: a velocity-loop copter, or the AR.Drone model",
+    )
+    sitl.add_argument("--world", default="lab", help="a shipped world, a .toml or a mesh file")
+    sitl.add_argument("--start", type=_xy, default=None, help="X,Y on the floor (default: centre)")
+    sitl.add_argument("--speedup", type=_positive, default=1.0, help="simulated time per second")
+    sitl.add_argument(
+        "--key", default=None, help="signing key file (64 hex digits or a passphrase)"
+    )
+    sitl.add_argument("--sysid", type=int, default=1, help="the vehicle's MAVLink system id")
+    sitl.add_argument(
+        "--ready-s",
+        type=float,
+        default=1.0,
+        help="seconds until the position estimate and GPS fix are ready",
+    )
+    sitl.add_argument("--seed", type=int, default=0, help="seed of the simulated vehicle")
+    sitl.set_defaults(func=_sitl)
+
     link = sub.add_parser("link", help="connect to a vehicle, report it, optionally hover")
-    link.add_argument("uri", help="the vehicle, e.g. ardrone://192.168.1.1")
+    link.add_argument(
+        "uri", help="the vehicle, e.g. ardrone://192.168.1.1 or mavlink:tcp:127.0.0.1:5760"
+    )
     link.add_argument("--takeoff", action="store_true", help="take off, hover, then land")
     link.add_argument("--hover-s", type=_positive, default=5.0, help="seconds to hover")
     link.add_argument("--json", action="store_true", help="one JSON object per line")

@@ -1,5 +1,6 @@
-"""`groundstation emulate ardrone`: a pretend AR.Drone on UDP, flying the simulated vehicle in a
-world, until interrupted."""
+"""The pretend vehicles, until interrupted: `groundstation emulate ardrone` (an AR.Drone on UDP)
+and `groundstation sitl` (an ArduCopter-like MAVLink vehicle), each flying the simulated
+vehicle in a world."""
 
 from __future__ import annotations
 
@@ -12,9 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from avoidance import ArDroneModel, ArDroneParams, World
+from avoidance import ArDroneModel, ArDroneParams, VelocityModel, World
 from drivers.ardrone.emulator import ArDroneEmulatorCore, EmulatorConfig
 from drivers.ardrone.server import ArDroneEmulator
+from drivers.mavlink.sitl import SitlServer
+from drivers.mavlink.vehicle import PlantKind, SitlConfig, SitlVehicleCore
 from drivers.sim import SimConfig, SimVehicle
 from groundstation.worlds import load_world
 
@@ -56,6 +59,29 @@ class EmulatedDrone:
     start_m: FloatArray
 
 
+def _vehicle(
+    world_spec: str, start_xy: tuple[float, float] | None, plant: object, n_x: int, seed: int
+) -> tuple[World, SimVehicle]:
+    world = load_world(world_spec)
+    lo, hi = world.bounds()
+    x, y = start_xy if start_xy is not None else ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2)
+    floor = floor_under(world, x, y)
+    x0 = np.zeros(n_x)
+    x0[:3] = (x, y, floor)
+
+    def clearance(p: FloatArray) -> float:
+        return world.distance(p, 2.0) - HULL_RADIUS_M
+
+    vehicle = SimVehicle(
+        plant,  # type: ignore[arg-type]
+        x0,
+        config=SimConfig(floor_z_m=floor),
+        rng=np.random.default_rng(seed),
+        clearance=clearance,
+    )
+    return world, vehicle
+
+
 def make_ardrone(
     world_spec: str = "lab",
     start_xy: tuple[float, float] | None = None,
@@ -66,25 +92,29 @@ def make_ardrone(
     """An emulated AR.Drone on the floor of a world (at start_xy, default the centre of the
     world's bounds; see floor_under), its plant the AR.Drone model with the drone's widest
     limits (0.52 rad of tilt, 2 m/s vertical)."""
-    world = load_world(world_spec)
-    lo, hi = world.bounds()
-    x, y = start_xy if start_xy is not None else ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2)
-    floor = floor_under(world, x, y)
-    x0 = np.zeros(12)
-    x0[:3] = (x, y, floor)
     plant = ArDroneModel(ArDroneParams(max_tilt_rad=0.52, max_vz_m_s=2.0))
+    world, vehicle = _vehicle(world_spec, start_xy, plant, plant.n_x, seed)
+    return EmulatedDrone(ArDroneEmulatorCore(vehicle, config), world, vehicle.state[:3].copy())
 
-    def clearance(p: FloatArray) -> float:
-        return world.distance(p, 2.0) - HULL_RADIUS_M
 
-    vehicle = SimVehicle(
-        plant,
-        x0,
-        config=SimConfig(floor_z_m=floor),
-        rng=np.random.default_rng(seed),
-        clearance=clearance,
-    )
-    return EmulatedDrone(ArDroneEmulatorCore(vehicle, config), world, x0[:3].copy())
+def make_sitl(
+    world_spec: str = "lab",
+    model: PlantKind = "velocity",
+    start_xy: tuple[float, float] | None = None,
+    *,
+    seed: int = 0,
+    config: SitlConfig | None = None,
+) -> tuple[SitlVehicleCore, World]:
+    """The SITL vehicle on the floor of a world: the velocity model (a GUIDED copter's
+    velocity loop) or the AR.Drone model flown by attitude, with ArduCopter's 30 degrees of
+    tilt and 2.5 m/s climb."""
+    plant: VelocityModel | ArDroneModel
+    if model == "velocity":
+        plant = VelocityModel()
+    else:
+        plant = ArDroneModel(ArDroneParams(max_tilt_rad=0.52, max_vz_m_s=2.5))
+    world, vehicle = _vehicle(world_spec, start_xy, plant, plant.n_x, seed)
+    return SitlVehicleCore(vehicle, model, config), world
 
 
 def summary(drone: EmulatedDrone) -> dict[str, object]:
@@ -135,4 +165,58 @@ async def serve(drone: EmulatedDrone, host: str, at_port: int, navdata_port: int
     finally:
         await server.close()
     print(json.dumps(summary(drone)), flush=True)
+    return 0
+
+
+def sitl_summary(core: SitlVehicleCore, server: SitlServer) -> dict[str, object]:
+    v = core.vehicle
+    st = core.stats
+    return {
+        "sitl": "arducopter",
+        "mode": core.mode,
+        "armed": core.armed,
+        "position_m": [round(float(x), 4) for x in v.state[:3]],
+        "messages": dict(st.messages),
+        "rejected": server.dropped,
+        "commands": dict(st.commands),
+        "velocity_targets": st.velocity_targets,
+        "attitude_targets": st.attitude_targets,
+        "ignored_targets": st.ignored_targets,
+        "target_timeouts": st.target_timeouts,
+        "min_flying_clearance_m": None
+        if math.isinf(core.min_air_clearance_m)
+        else round(core.min_air_clearance_m, 4),
+    }
+
+
+async def serve_sitl(
+    core: SitlVehicleCore, world: World, listen: str, key: bytes | None, speedup: float
+) -> int:
+    server = SitlServer(core, listen, key=key, speedup=speedup)
+    try:
+        port = await server.start()
+    except Exception as exc:  # a bad address or a busy port: say which
+        print(f"groundstation sitl: cannot listen on {listen}: {exc}", file=sys.stderr)
+        return 2
+    e = server.endpoint
+    ready = {
+        "sitl": "arducopter",
+        "listen": f"{e.kind}:{e.host}:{port}",
+        "system_id": core.config.system_id,
+        "model": core.kind,
+        "world": world.name,
+        "start_m": [round(float(x), 4) for x in core.vehicle.state[:3]],
+        "signed": key is not None,
+        "speedup": speedup,
+    }
+    print(json.dumps(ready), flush=True)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    try:
+        await stop.wait()
+    finally:
+        await server.close()
+    print(json.dumps(sitl_summary(core, server)), flush=True)
     return 0

@@ -24,6 +24,8 @@ def _describe(t: Telemetry | None) -> dict[str, object]:
         else [round(float(v), 3) for v in t.velocity_m_s],
         "yaw_rad": None if t.yaw_rad is None else round(t.yaw_rad, 4),
         "battery_pct": t.battery_pct,
+        "armed": t.armed,
+        "mode": t.mode,
     }
 
 

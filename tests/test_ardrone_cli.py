@@ -84,7 +84,8 @@ def test_unknown_vehicle_scheme_names_the_known_ones() -> None:
         timeout=60,
     )
     assert out.returncode == 2
-    assert "unknown vehicle URI 'parrot://1.2.3.4'" in out.stderr and "ardrone://" in out.stderr
+    assert "unknown vehicle URI 'parrot://1.2.3.4'" in out.stderr
+    assert "ardrone:" in out.stderr and "mavlink:" in out.stderr
 
 
 @pytest.mark.parametrize("world", ["no-such-world", "missing.toml"])

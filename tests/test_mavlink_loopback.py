@@ -179,3 +179,14 @@ async def test_garbage_on_the_link_is_counted_and_ignored(sitl: Factory) -> None
         await drone.set_mode("GUIDED")  # still flying the link
         assert sum(server.dropped.values()) >= 2
         assert server.core.mode == "GUIDED"
+
+
+@pytest.mark.asyncio
+async def test_parameters_over_the_link(sitl: Factory) -> None:
+    server = await sitl("tcp")
+    async with MavlinkDriver(parse_uri(_uri(server))) as drone:
+        assert await drone.get_param("GUID_TIMEOUT") == 3.0
+        assert await drone.set_param("DISARM_DELAY", 4.0) == 4.0
+        assert server.core.params["DISARM_DELAY"] == 4.0
+        with pytest.raises(CommandRejected, match="no PARAM_VALUE"):
+            await drone.get_param("NO_SUCH_PARAM", timeout_s=0.5)

@@ -38,6 +38,7 @@ from drivers.mavlink.session import (
     Event,
     MavlinkConfig,
     MavlinkSession,
+    ParamValue,
     SessionStats,
     StatusText,
     VehicleLost,
@@ -125,6 +126,7 @@ class MavlinkDriver(VehicleDriver):
         self._task: asyncio.Task[None] | None = None
         self._changed = asyncio.Event()
         self._results: dict[int, asyncio.Future[CommandResult]] = {}
+        self._params: dict[str, list[asyncio.Future[float]]] = {}
         self._last_send_s = -math.inf
         self._streaming = False
         self._hold_yaw: float | None = None
@@ -158,6 +160,10 @@ class MavlinkDriver(VehicleDriver):
                 fut = self._results.pop(e.command, None)
                 if fut is not None and not fut.done():
                     fut.set_result(e)
+            elif isinstance(e, ParamValue):
+                for fut in self._params.pop(e.name, []):
+                    if not fut.done():
+                        fut.set_result(e.value)
             elif isinstance(e, (StatusText, VehicleLost)):
                 self.events.append(e)
                 del self.events[:-100]
@@ -266,6 +272,26 @@ class MavlinkDriver(VehicleDriver):
             ) from None
         if not result.accepted:
             raise CommandRejected(command_name(command), result.describe())
+
+    async def _param(self, name: str, send: Callable[[], None], timeout_s: float) -> float:
+        fut: asyncio.Future[float] = asyncio.get_running_loop().create_future()
+        self._params.setdefault(name, []).append(fut)
+        send()
+        try:
+            return await asyncio.wait_for(fut, timeout_s)
+        except TimeoutError:
+            raise CommandRejected(f"parameter {name}", f"no PARAM_VALUE in {timeout_s} s") from None
+
+    async def get_param(self, name: str, timeout_s: float = 3.0) -> float:
+        """A parameter's value (PARAM_REQUEST_READ)."""
+        return await self._param(name, lambda: self.session.param_request(name), timeout_s)
+
+    async def set_param(self, name: str, value: float, timeout_s: float = 3.0) -> float:
+        """Set a parameter (PARAM_SET) and return the value the vehicle reports back."""
+        got = await self._param(name, lambda: self.session.param_set(name, value), timeout_s)
+        if not math.isclose(got, value, rel_tol=1e-6, abs_tol=1e-6):
+            raise CommandRejected(f"parameter {name}", f"set {value}, vehicle has {got}")
+        return got
 
     async def set_mode(self, mode: str | int) -> None:
         """Switch flight mode (ArduCopter names: GUIDED, LOITER, LAND, ...) and wait until the

@@ -114,11 +114,17 @@ class StatusText:
 
 
 @dataclass(frozen=True)
+class ParamValue:
+    name: str
+    value: float
+
+
+@dataclass(frozen=True)
 class TelemetryUpdated:
     telemetry: Telemetry
 
 
-Event = VehicleFound | VehicleLost | CommandResult | StatusText | TelemetryUpdated
+Event = VehicleFound | VehicleLost | CommandResult | StatusText | ParamValue | TelemetryUpdated
 
 
 @dataclass(frozen=True)
@@ -260,6 +266,26 @@ class MavlinkSession:
         )
         self._next_setpoint_s = now
 
+    def param_request(self, name: str) -> None:
+        """PARAM_REQUEST_READ by name; the answer comes as a ParamValue event."""
+        sys_id, comp_id = self._target()
+        msg = self.codec.mav.param_request_read_encode(
+            target_system=sys_id, target_component=comp_id, param_id=name.encode(), param_index=-1
+        )
+        self._queue.append(self.codec.encode(msg))
+
+    def param_set(self, name: str, value: float) -> None:
+        """PARAM_SET (as a float); the vehicle answers with PARAM_VALUE."""
+        sys_id, comp_id = self._target()
+        msg = self.codec.mav.param_set_encode(
+            target_system=sys_id,
+            target_component=comp_id,
+            param_id=name.encode(),
+            param_value=float(value),
+            param_type=mav.MAV_PARAM_TYPE_REAL32,
+        )
+        self._queue.append(self.codec.encode(msg))
+
     def stop_setpoints(self) -> None:
         self._setpoint = None
 
@@ -335,15 +361,21 @@ class MavlinkSession:
         elif kind == "EXTENDED_SYS_STATE":
             self._landed = _LANDED.get(msg.landed_state, FlightState.UNKNOWN)
             updated = True
+        elif kind == "PARAM_VALUE":
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            events.append(ParamValue(name.rstrip("\x00"), float(msg.param_value)))
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
             self.stats.status_texts.append(text)
             del self.stats.status_texts[:-50]
             events.append(StatusText(msg.severity, text))
         if updated:
+            state = self._landed
+            if state == FlightState.UNKNOWN and self._armed is False:
+                state = FlightState.LANDED  # disarmed: on the ground (until EXTENDED_SYS_STATE)
             self.telemetry = Telemetry(
                 t_s=now,
-                flight_state=self._landed,
+                flight_state=state,
                 position_m=self._position,
                 velocity_m_s=self._velocity,
                 attitude_xyzw=self._attitude,

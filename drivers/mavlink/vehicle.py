@@ -149,6 +149,7 @@ class SitlVehicleCore:
         self._outbox: list[Message] = []
         self._next_heartbeat_s = now
         self._ready_announced = False
+        self.min_air_clearance_m = math.inf  # while flying, take-off and landing aside
         self.floor_z_m = vehicle.config.floor_z_m or 0.0
         vehicle.motors_on = False
 
@@ -472,6 +473,10 @@ class SitlVehicleCore:
         v = self.vehicle
         if not self.armed:
             return
+        if self._phase == "air" and self.mode != "LAND":
+            c = v.clearance_now()
+            if c is not None:
+                self.min_air_clearance_m = min(self.min_air_clearance_m, c)
         alt = v.state[2] - self.floor_z_m
         if self._phase == "ground":
             if self._now - self._armed_on_ground_s > self.params["DISARM_DELAY"] > 0:
