@@ -161,9 +161,9 @@ class MavlinkDriver(VehicleDriver):
                 if fut is not None and not fut.done():
                     fut.set_result(e)
             elif isinstance(e, ParamValue):
-                for fut in self._params.pop(e.name, []):
-                    if not fut.done():
-                        fut.set_result(e.value)
+                for waiting in self._params.pop(e.name, []):
+                    if not waiting.done():
+                        waiting.set_result(e.value)
             elif isinstance(e, (StatusText, VehicleLost)):
                 self.events.append(e)
                 del self.events[:-100]
