@@ -76,8 +76,11 @@ def test_uri_grammar() -> None:
         "k.key",
         250,
     )
-    with pytest.raises(UriError, match="serial links are not supported"):
-        parse_uri("mavlink:/dev/ttyUSB0,57600")
+    c = parse_uri("mavlink:/dev/ttyUSB0,57600")
+    assert (c.endpoint.kind, c.endpoint.host, c.endpoint.port) == ("serial", "/dev/ttyUSB0", 57600)
+    assert parse_uri("mavlink:/dev/ttyACM0").endpoint.port == 115200
+    with pytest.raises(UriError, match="baud rate 1234"):
+        parse_uri("mavlink:/dev/ttyUSB0,1234")
     with pytest.raises(UriError, match="unknown parameter 'rate'"):
         parse_uri("mavlink:tcp:127.0.0.1:5760?rate=3")
     with pytest.raises(UriError, match="control must be"):
@@ -314,3 +317,15 @@ def test_commands_with_one_id_go_one_at_a_time() -> None:
         mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
         mav.MAVLINK_MSG_ID_ODOMETRY,
     }
+
+
+def test_px4_modes_by_name() -> None:
+    from drivers.mavlink.session import mode_name, set_mode_params
+
+    # OFFBOARD is PX4 main mode 6: custom_mode = 6 << 16
+    assert mode_name(mav.MAV_AUTOPILOT_PX4, mav.MAV_TYPE_QUADROTOR, 6 << 16, 29) == "OFFBOARD"
+    assert set_mode_params(mav.MAV_AUTOPILOT_PX4, "offboard") == (29.0, 6.0, 0.0)
+    assert set_mode_params(mav.MAV_AUTOPILOT_PX4, "LAND") == (29.0, 4.0, 6.0)
+    assert set_mode_params(mav.MAV_AUTOPILOT_ARDUPILOTMEGA, "GUIDED") == (1.0, 4.0, 0.0)
+    assert set_mode_params(mav.MAV_AUTOPILOT_ARDUPILOTMEGA, "OFFBOARD") is None
+    assert mode_name(mav.MAV_AUTOPILOT_ARDUPILOTMEGA, mav.MAV_TYPE_QUADROTOR, 4) == "GUIDED"

@@ -190,3 +190,38 @@ async def test_parameters_over_the_link(sitl: Factory) -> None:
         assert server.core.params["DISARM_DELAY"] == 4.0
         with pytest.raises(CommandRejected, match="no PARAM_VALUE"):
             await drone.get_param("NO_SUCH_PARAM", timeout_s=0.5)
+
+
+@pytest.mark.asyncio
+async def test_a_serial_link_through_a_pseudo_terminal(sitl: Factory) -> None:
+    """The driver on a real tty (a pty pair), bridged to the SITL vehicle's UDP port, as a
+    telemetry radio would be."""
+    import os
+
+    server = await sitl("udpin")
+    master, slave = os.openpty()
+    loop = asyncio.get_running_loop()
+
+    class Bridge(asyncio.DatagramProtocol):
+        def datagram_received(self, data: bytes, addr: tuple[str | int, ...]) -> None:
+            os.write(master, data)  # vehicle -> radio -> ground station
+
+    udp, _ = await loop.create_datagram_endpoint(Bridge, remote_addr=("127.0.0.1", server.port))
+
+    def from_tty() -> None:
+        udp.sendto(os.read(master, 4096))  # ground station -> radio -> vehicle
+
+    loop.add_reader(master, from_tty)
+    try:
+        uri = f"mavlink:{os.ttyname(slave)},57600"
+        async with MavlinkDriver(parse_uri(uri)) as drone:
+            await drone.set_mode("GUIDED")
+            await drone.arm()
+            assert drone.telemetry is not None and drone.telemetry.armed
+            await drone.disarm()
+    finally:
+        loop.remove_reader(master)
+        udp.close()
+        os.close(master)
+        os.close(slave)
+    assert server.core.mode == "GUIDED" and not server.core.armed

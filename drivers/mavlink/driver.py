@@ -2,7 +2,8 @@
 
 URI: ``mavlink:LINK[?key=FILE&control=velocity|attitude&sysid=255&takeoff_m=1.0]``, where LINK
 is a pymavlink connection string: ``udpin:0.0.0.0:14550`` (listen, as a GCS usually does),
-``udpout:HOST:PORT`` or ``tcp:HOST:PORT`` (ArduPilot SITL: ``tcp:127.0.0.1:5760``). ``key``
+``udpout:HOST:PORT``, ``tcp:HOST:PORT`` (ArduPilot SITL: ``tcp:127.0.0.1:5760``) or a
+serial device ``/dev/ttyUSB0,57600``. ``key``
 names a signing key file (64 hex digits, or a passphrase hashed with SHA-256 as MAVProxy does):
 every message we send is signed, and unsigned or wrongly signed messages are rejected and
 counted. ``control`` picks the filter's input: ``velocity`` (default) takes the velocity model's
@@ -25,7 +26,6 @@ from pathlib import Path
 from urllib.parse import parse_qs
 
 import numpy as np
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from scipy.spatial.transform import Rotation
 
@@ -43,12 +43,12 @@ from drivers.mavlink.session import (
     StatusText,
     VehicleLost,
     command_name,
+    set_mode_params,
 )
 from drivers.mavlink.transport import Endpoint, Link, parse_endpoint
 from drivers.types import FlightState, Telemetry, rotate_z
 
 FloatArray = np.ndarray
-ARDUCOPTER_MODES = {name: num for num, name in mavutil.mode_mapping_acm.items()}
 
 
 @dataclass(frozen=True)
@@ -293,17 +293,17 @@ class MavlinkDriver(VehicleDriver):
             raise CommandRejected(f"parameter {name}", f"set {value}, vehicle has {got}")
         return got
 
-    async def set_mode(self, mode: str | int) -> None:
-        """Switch flight mode (ArduCopter names: GUIDED, LOITER, LAND, ...) and wait until the
-        heartbeat shows it."""
-        number = ARDUCOPTER_MODES.get(str(mode).upper()) if isinstance(mode, str) else mode
-        if number is None:
-            raise CommandRejected("set mode", f"unknown mode {mode!r}")
-        await self.command(
-            mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, float(number)
-        )
-        name = mavutil.mode_mapping_acm.get(number, str(number))
-        await self._wait(lambda t: t.mode == name, 3.0, f"mode {name}")
+    async def set_mode(self, mode: str) -> None:
+        """Switch flight mode by name and wait until the heartbeat shows it: ArduPilot's names
+        (GUIDED = custom mode 4, LOITER, LAND, ...) or, on PX4, PX4's (OFFBOARD, POSCTL, LAND,
+        ...). PX4 leaves OFFBOARD unless setpoints stream: send() or hover() first."""
+        vehicle = self.session.vehicle
+        autopilot = vehicle.autopilot if vehicle is not None else mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+        params = set_mode_params(autopilot, mode)
+        if params is None:
+            raise CommandRejected("set mode", f"unknown mode {mode!r} for this autopilot")
+        await self.command(mav.MAV_CMD_DO_SET_MODE, *params)
+        await self._wait(lambda t: t.mode == mode.upper(), 3.0, f"mode {mode.upper()}")
 
     async def arm(self) -> None:
         await self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)

@@ -67,13 +67,32 @@ def command_name(command: int) -> str:
     return entry.name if entry is not None else f"MAV_CMD {command}"
 
 
-def mode_name(autopilot: int, vehicle_type: int, custom_mode: int) -> str:
-    """ArduCopter's mode names for an ArduPilot copter; the number otherwise."""
+def mode_name(autopilot: int, vehicle_type: int, custom_mode: int, base_mode: int = 0) -> str:
+    """The flight mode by name: ArduPilot's names for an ArduPilot vehicle, PX4's (OFFBOARD,
+    POSCTL, LAND, ...) for PX4; the number otherwise."""
     if autopilot == mav.MAV_AUTOPILOT_ARDUPILOTMEGA:
         mapping = mavutil.mode_mapping_bynumber(vehicle_type) or {}
         if custom_mode in mapping:
             return str(mapping[custom_mode])
+    if autopilot == mav.MAV_AUTOPILOT_PX4:
+        return str(mavutil.interpret_px4_mode(base_mode, custom_mode))
     return str(custom_mode)
+
+
+def set_mode_params(autopilot: int, mode: str) -> tuple[float, float, float] | None:
+    """MAV_CMD_DO_SET_MODE's (param1, param2, param3) for a mode name, None when unknown:
+    ArduPilot (custom mode flag, mode number, 0) or PX4 (base mode, main mode, sub mode)."""
+    name = mode.upper()
+    if autopilot == mav.MAV_AUTOPILOT_PX4:
+        entry = mavutil.px4_map.get(name)
+        if entry is None:
+            return None
+        base, main, sub = entry
+        return float(base), float(main), float(sub)
+    numbers = {n: num for num, n in mavutil.mode_mapping_acm.items()}
+    if name not in numbers:
+        return None
+    return float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(numbers[name]), 0.0
 
 
 # -- events ------------------------------------------------------------------------------------
@@ -326,7 +345,7 @@ class MavlinkSession:
             if not self.link_up:
                 self.link_up = True
             self._armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-            self._mode = mode_name(msg.autopilot, msg.type, msg.custom_mode)
+            self._mode = mode_name(msg.autopilot, msg.type, msg.custom_mode, msg.base_mode)
             updated = True
         elif kind == "COMMAND_ACK":
             pending = self._pending.get(msg.command)

@@ -4,13 +4,17 @@
 `udpout:HOST:PORT` sends to HOST:PORT from a free local port and takes the replies;
 `tcp:HOST:PORT` connects to a TCP server (as a ground station connects to ArduPilot's SITL on
 5760) or, for a vehicle, listens there for any number of ground stations (`tcpin:` always
-listens). Serial ports (`/dev/ttyUSB0,57600`, `COM3`) are not supported yet.
+listens). A serial device `/dev/ttyUSB0,57600` (a telemetry radio, a flight controller's USB
+port; POSIX only, raw 8N1 at the baud given, 115200 by default) is read with the event loop.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
+import termios
+import tty
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -28,18 +32,31 @@ class Endpoint:
     port: int
 
 
+BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
+
+
 def parse_endpoint(spec: str) -> Endpoint:
-    """`udpin:HOST:PORT`, `udpout:HOST:PORT`, `tcp:HOST:PORT`, `tcpin:HOST:PORT` (pure)."""
+    """`udpin:HOST:PORT`, `udpout:HOST:PORT`, `tcp:HOST:PORT`, `tcpin:HOST:PORT`, or a serial
+    device `/dev/ttyUSB0[,BAUD]` (baud 115200 by default, as pymavlink's) (pure)."""
+    if spec.startswith("/"):
+        device, _, baud_text = spec.partition(",")
+        try:
+            baud = int(baud_text) if baud_text else 115200
+        except ValueError:
+            raise UriError(f"{spec!r}: baud rate {baud_text!r} is not a number") from None
+        if baud not in BAUD_RATES:
+            raise UriError(f"{spec!r}: baud rate {baud} not one of {BAUD_RATES}")
+        return Endpoint("serial", device, baud)
     kind, _, rest = spec.partition(":")
     kind = kind.lower()
     if kind in ("udp", "udpbcast"):
         kind = "udpin"
     if kind not in ("udpin", "udpout", "tcp", "tcpin"):
-        if spec.startswith(("/dev/", "COM")) or "," in spec:
-            raise UriError(f"{spec!r}: serial links are not supported yet (use udp or tcp)")
+        if spec.upper().startswith("COM"):
+            raise UriError(f"{spec!r}: Windows serial ports are not supported")
         raise UriError(
             f"{spec!r}: unknown link; known: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "
-            "tcpin:HOST:PORT"
+            "tcpin:HOST:PORT, /dev/DEVICE[,BAUD]"
         )
     host, sep, port_text = rest.rpartition(":")
     if not sep or not host:
@@ -79,10 +96,15 @@ class Link:
         self._server: asyncio.Server | None = None
         self._writers: set[asyncio.StreamWriter] = set()
         self._tasks: set[asyncio.Task[None]] = set()
+        self._fd: int | None = None
 
     @property
     def connected(self) -> bool:
-        return bool(self._writers) or (self._udp is not None and self.peer_addr is not None)
+        return (
+            bool(self._writers)
+            or self._fd is not None
+            or (self._udp is not None and self.peer_addr is not None)
+        )
 
     async def open(self, *, listen_tcp: bool = False) -> None:
         loop = asyncio.get_running_loop()
@@ -99,6 +121,8 @@ class Link:
                 )
                 self.peer_addr = (e.host, e.port)
                 self.local_port = int(self._udp.get_extra_info("sockname")[1])
+            elif e.kind == "serial":
+                self._open_serial()
             elif e.kind == "tcpin" or listen_tcp:
                 self._server = await asyncio.start_server(self._serve, e.host, e.port)
                 self.local_port = int(self._server.sockets[0].getsockname()[1])
@@ -107,6 +131,33 @@ class Link:
                 self._adopt(reader, writer)
         except OSError as exc:
             raise DriverError(f"{e.kind}:{e.host}:{e.port}: {exc.strerror or exc}") from exc
+
+    def _open_serial(self) -> None:
+        e = self.endpoint
+        fd = os.open(e.host, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            tty.setraw(fd)
+            attrs = termios.tcgetattr(fd)
+            speed = getattr(termios, f"B{e.port}")
+            attrs[4] = attrs[5] = speed  # input and output speed
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except (termios.error, OSError):
+            os.close(fd)
+            raise
+        self._fd = fd
+        asyncio.get_running_loop().add_reader(fd, self._serial_read)
+
+    def _serial_read(self) -> None:
+        assert self._fd is not None
+        try:
+            data = os.read(self._fd, 4096)
+        except BlockingIOError:
+            return
+        except OSError:
+            self.errors += 1
+            return
+        if data:
+            self.on_data(data, self.endpoint.host)
 
     def _adopt(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         self._writers.add(writer)
@@ -128,6 +179,12 @@ class Link:
             writer.close()
 
     def send(self, data: bytes) -> None:
+        if self._fd is not None:
+            try:
+                os.write(self._fd, data)
+            except (BlockingIOError, OSError):
+                self.errors += 1  # a full or gone port: this message is lost, the next goes
+            return
         if self._udp is not None:
             if self.endpoint.kind == "udpout":
                 self._udp.sendto(data)
@@ -156,3 +213,7 @@ class Link:
         if self._udp is not None:
             self._udp.close()
             self._udp = None
+        if self._fd is not None:
+            asyncio.get_running_loop().remove_reader(self._fd)
+            os.close(self._fd)
+            self._fd = None
