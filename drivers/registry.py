@@ -28,6 +28,12 @@ def _mavlink(uri: str) -> VehicleDriver:
 VEHICLES: dict[str, Callable[[str], VehicleDriver]] = {"ardrone": _ardrone, "mavlink": _mavlink}
 
 
+def register_vehicle(scheme: str, factory: Callable[[str], VehicleDriver]) -> None:
+    """Add a scheme whose driver needs what only the application has (the `sim` scheme needs
+    the avoidance models as its plant)."""
+    VEHICLES[scheme] = factory
+
+
 def scheme_of(uri: str) -> str:
     return uri.partition(":")[0].lower()
 

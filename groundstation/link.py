@@ -9,8 +9,8 @@ import sys
 
 from drivers.base import VehicleDriver
 from drivers.errors import DriverError
-from drivers.registry import vehicle_driver
 from drivers.types import Telemetry
+from groundstation.vehicles import open_vehicle
 
 
 def _describe(t: Telemetry | None) -> dict[str, object]:
@@ -44,7 +44,7 @@ class _Out:
 async def run_link(uri: str, *, takeoff: bool, hover_s: float, as_json: bool) -> int:
     out = _Out(as_json)
     try:
-        driver: VehicleDriver = vehicle_driver(uri)
+        driver: VehicleDriver = open_vehicle(uri)
     except DriverError as exc:
         print(f"groundstation link: {exc}", file=sys.stderr)
         return 2

@@ -118,3 +118,23 @@ def test_clearance_is_tracked_and_bad_input_is_refused() -> None:
         SimVehicle(VelocityModel(), np.zeros(5))
     with pytest.raises(DriverError, match="pose_dropout"):
         SimConfig(pose_dropout=1.5)
+
+
+def test_sim_uri_builds_a_wrong_noisy_plant_and_names_bad_parts() -> None:
+    from drivers.errors import UriError
+    from groundstation.vehicles import sim_driver
+
+    d = sim_driver("sim://lab?model=velocity&mismatch=0.3&noise_m=0.01&seed=4&x=-1&y=0.5")
+    assert d.kind == "velocity" and d.input_names[0] == "vx_cmd_m_s"
+    assert d.vehicle.plant.params.time_constant_s == pytest.approx(0.52)  # type: ignore[attr-defined]
+    assert d.vehicle.config.pose_noise_m == 0.01
+    assert d.vehicle.state[:3] == pytest.approx([-1.0, 0.5, 0.0])
+    for uri, message in (
+        ("sim://lab?colour=red", "unknown parameter 'colour'"),
+        ("sim://lab?model=blimp", "model must be"),
+        ("sim://no-such-world", "no-such-world"),
+        ("sim://lab?x=1", "both x and y"),
+        ("sim://lab?dropout=2", "pose_dropout"),
+    ):
+        with pytest.raises(UriError, match=message):
+            sim_driver(uri)

@@ -189,6 +189,10 @@ class MavlinkDriver(VehicleDriver):
         self._task = asyncio.create_task(self._run(), name="mavlink-link")
         try:
             await self._wait(lambda t: True, self.open_timeout_s, "heartbeat")
+            # then the streams asked for; the attitude comes at once, the position only once
+            # the vehicle's estimator has an origin (ArduPilot: after a GPS fix)
+            with contextlib.suppress(LinkLost):
+                await self._wait(lambda t: t.attitude_xyzw is not None, 2.0, "attitude")
         except BaseException:
             await self._release()
             raise

@@ -390,8 +390,10 @@ class MavlinkSession:
             events.append(StatusText(msg.severity, text))
         if updated:
             state = self._landed
-            if state == FlightState.UNKNOWN and self._armed is False:
-                state = FlightState.LANDED  # disarmed: on the ground (until EXTENDED_SYS_STATE)
+            if self._armed is False and state != FlightState.FLYING:
+                # disarmed is on the ground, whatever a late EXTENDED_SYS_STATE still says;
+                # disarmed in the air (a forced disarm) stays FLYING until it reports landing
+                state = FlightState.LANDED
             self.telemetry = Telemetry(
                 t_s=now,
                 flight_state=state,
