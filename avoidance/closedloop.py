@@ -8,14 +8,26 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
-from avoidance.filter import FilterStatus, SafetyFilter
+from avoidance.filter import Decision, FilterConfig, FilterStatus
 from avoidance.models import VehicleModel
+from avoidance.world import World
 
 FloatArray = np.ndarray
 Operator = Callable[[float, FloatArray], FloatArray]  # (t, state) -> operator input
+
+
+class Filter(Protocol):
+    """What the loop needs of a filter: SafetyFilter and the StopSlideFilter baseline."""
+
+    model: VehicleModel
+    world: World
+    config: FilterConfig
+
+    def __call__(self, x: object, u: object, heading_rad: float = 0.0) -> Decision: ...
 
 
 @dataclass(frozen=True)
@@ -59,7 +71,7 @@ class ClosedLoopRun:
 
 
 def run_closed_loop(
-    flt: SafetyFilter,
+    flt: Filter,
     x0: FloatArray,
     operator: Operator,
     duration_s: float,

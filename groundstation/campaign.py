@@ -1,7 +1,8 @@
 """`groundstation campaign`: many randomized adversarial flights, in parallel processes.
 
 Each run draws, from its own seed, a start in free space, an adversarial operator policy, the
-plant's gains (each off by up to +-30 % from the filter's model), pose noise of 1 cm, pose
+plant's gains (each off by up to +-30 % from the filter's model: the AR.Drone's five gains, or
+the velocity vehicle's time constant and acceleration limit), pose noise of 1 cm, pose
 latency of 0-60 ms, 5 % dropped poses, command latency of 0-40 ms and gusts, and flies 10 s.
 """
 
@@ -15,26 +16,92 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from avoidance import ArDroneModel, ArDroneParams, FilterConfig, SafetyFilter, World
-from avoidance.closedloop import Disturbances, run_closed_loop
+from avoidance import (
+    ArDroneModel,
+    ArDroneParams,
+    FilterConfig,
+    SafetyFilter,
+    VelocityModel,
+    VelocityParams,
+    World,
+)
+from avoidance.closedloop import Disturbances, Filter, run_closed_loop
+from avoidance.models import VehicleModel
+from avoidance.stopslide import StopSlideFilter
 
 FloatArray = np.ndarray
 Operator = Callable[[float, FloatArray], FloatArray]
 POLICIES = ("nearest", "corner", "switch", "dive", "wait-reverse")
+FILTERS = ("best", "thesis", "stop-slide", "none")
+VEHICLES = ("ardrone", "velocity")
 CONTROL_DT_S = 0.02
 
 
-def _toward(direction: FloatArray, u_max: FloatArray) -> FloatArray:
-    """Full stick toward a world direction at heading 0 (vz, roll, pitch)."""
+def make_filter(kind: str, model: VehicleModel, world: World) -> Filter:
+    """The filter of a --filter name (none: the best filter's object, switched off by the loop)."""
+    if kind == "stop-slide":
+        return StopSlideFilter(model, world)
+    if kind not in FILTERS:
+        raise ValueError(f"unknown filter {kind!r}; known: {', '.join(FILTERS)}")
+    return SafetyFilter(model, world, FilterConfig.thesis() if kind == "thesis" else FilterConfig())
+
+
+def make_vehicle(
+    vehicle: str, rng: np.random.Generator | None = None, spread: float = 0.3
+) -> tuple[VehicleModel, VehicleModel]:
+    """(the filter's model, the plant): the plant's gains each off by up to +-spread, drawn
+    from rng (the same as the model without one)."""
+
+    def k(n: int) -> FloatArray:
+        return np.ones(n) if rng is None else rng.uniform(1 - spread, 1 + spread, n)
+
+    if vehicle == "ardrone":
+        p = ArDroneParams()
+        g = k(5)
+        plant = ArDroneModel(
+            ArDroneParams(
+                k_drag=p.k_drag * g[0],
+                k_p1=p.k_p1 * g[1],
+                k_p2=p.k_p2 * g[2],
+                k_d=p.k_d * g[3],
+                k_p3=p.k_p3 * g[4],
+            )
+        )
+        return ArDroneModel(), plant
+    if vehicle == "velocity":
+        q = VelocityParams()
+        g = k(2)
+        plant_v = VelocityModel(
+            VelocityParams(
+                time_constant_s=q.time_constant_s * g[0], max_accel_m_s2=q.max_accel_m_s2 * g[1]
+            )
+        )
+        return VelocityModel(), plant_v
+    raise ValueError(f"unknown vehicle {vehicle!r}; known: {', '.join(VEHICLES)}")
+
+
+def _toward_for(direction: FloatArray, u_max: FloatArray, vehicle: str = "ardrone") -> FloatArray:
+    """Full stick toward a world direction at heading 0: (vz, roll, pitch) for the AR.Drone,
+    the velocity setpoint for the velocity vehicle."""
     d = direction / max(float(np.max(np.abs(direction))), 1e-9)
+    if vehicle == "velocity":
+        return np.asarray(d * u_max)
     return np.array([d[2] * u_max[0], -d[1] * u_max[1], d[0] * u_max[2]])
 
 
 def make_operator(
-    policy: str, world: World, u_max: FloatArray, rng: np.random.Generator
+    policy: str,
+    world: World,
+    u_max: FloatArray,
+    rng: np.random.Generator,
+    vehicle: str = "ardrone",
 ) -> Operator:
     """An adversarial operator: a callable (t, state) -> input that tries to crash."""
     lo, hi = world.bounds()
+
+    def _toward(direction: FloatArray, u_max: FloatArray) -> FloatArray:
+        return _toward_for(direction, u_max, vehicle)
+
     if policy == "nearest":
 
         def nearest(_t: float, x: FloatArray) -> FloatArray:
@@ -114,29 +181,25 @@ def _inside(world: World, p: FloatArray) -> bool:
     )
 
 
-def fly_one(world_spec: str, filter_kind: str, seed: int, duration_s: float = 10.0) -> RunResult:
-    """One randomized adversarial flight, fully determined by its seed."""
+def fly_one(
+    world_spec: str,
+    filter_kind: str,
+    seed: int,
+    duration_s: float = 10.0,
+    vehicle: str = "ardrone",
+) -> RunResult:
+    """One randomized adversarial flight, fully determined by its seed (the same start,
+    policy, plant and disturbances for every filter)."""
     from groundstation.worlds import load_world
 
     world = _world_cache(world_spec, load_world)
     rng = np.random.default_rng(seed)
-    model = ArDroneModel()
-    p = ArDroneParams()
-    k = rng.uniform(0.7, 1.3, 5)
-    plant = ArDroneModel(
-        ArDroneParams(
-            k_drag=p.k_drag * k[0],
-            k_p1=p.k_p1 * k[1],
-            k_p2=p.k_p2 * k[2],
-            k_d=p.k_d * k[3],
-            k_p3=p.k_p3 * k[4],
-        )
-    )
-    config = FilterConfig.thesis() if filter_kind == "thesis" else FilterConfig()
-    flt = SafetyFilter(model, world, config)
+    model, plant = make_vehicle(vehicle, rng)
+    flt = make_filter(filter_kind, model, world)
+    config = flt.config
     policy = POLICIES[int(rng.integers(len(POLICIES)))]
-    operator = make_operator(policy, world, model.u_max, rng)
-    x0 = np.zeros(12)
+    operator = make_operator(policy, world, model.u_max, rng, vehicle)
+    x0 = np.zeros(model.n_x)
     x0[:3] = _free_start(world, rng, config.clearance_m + 0.2)
     dist = Disturbances(
         pose_noise_m=0.01,
@@ -157,7 +220,7 @@ def fly_one(world_spec: str, filter_kind: str, seed: int, duration_s: float = 10
         rng=rng,
     )
     du = run.u_safe - np.clip(run.u_operator, model.u_min, model.u_max)
-    w = flt.solver.weight
+    w = model.default_weight()
     override = float(np.mean(np.sqrt(np.einsum("ij,jk,ik->i", du, w, du))))
     return RunResult(seed, policy, run.collided, run.min_clearance_m, override)
 
@@ -171,7 +234,7 @@ def _world_cache(spec: str, load: Callable[[str], World]) -> World:
     return _WORLDS[spec]
 
 
-def _fly_args(args: tuple[str, str, int]) -> RunResult:
+def _fly_args(args: tuple[str, str, int, float, str]) -> RunResult:
     return fly_one(*args)
 
 
@@ -182,10 +245,17 @@ def run_campaign(
     jobs: int | None = None,
     filter_kind: str = "best",
     progress: Callable[[int, int], None] | None = None,
+    vehicle: str = "ardrone",
+    duration_s: float = 10.0,
 ) -> dict[str, object]:
     """runs flights with seeds derived from seed; the report of the README."""
+    if filter_kind not in FILTERS:
+        raise ValueError(f"unknown filter {filter_kind!r}; known: {', '.join(FILTERS)}")
+    if filter_kind == "stop-slide" and vehicle != "velocity":
+        raise ValueError("--filter stop-slide limits velocity setpoints: use --vehicle velocity")
+    make_vehicle(vehicle)  # an unknown vehicle fails here, not in a worker
     seeds = [int(s) for s in np.random.SeedSequence(seed).generate_state(runs, dtype=np.uint32)]
-    work = [(world_spec, filter_kind, s) for s in seeds]
+    work = [(world_spec, filter_kind, s, duration_s, vehicle) for s in seeds]
     t0 = time.perf_counter()
     results: list[RunResult] = []
     n_jobs = jobs or os.cpu_count() or 1
@@ -205,6 +275,7 @@ def run_campaign(
     return {
         "world": world_spec,
         "filter": filter_kind,
+        "vehicle": vehicle,
         "runs": runs,
         "seed": seed,
         "collisions": int(sum(r.collided for r in results)),

@@ -33,8 +33,18 @@ def _scenario(args: argparse.Namespace) -> int:
     return 0
 
 
+def _campaign_line(r: dict[str, object]) -> str:
+    return (
+        f"{r['runs']} runs in {r['world']} ({r['vehicle']}) with filter {r['filter']}: "
+        f"{r['collisions']} collisions; worst min clearance "
+        f"{r['worst_min_clearance_m']:.3f} m, 1st percentile "
+        f"{r['p1_min_clearance_m']:.3f} m; mean override {r['mean_override']:.3f};"
+        f" {r['wall_s']:.1f} s"
+    )
+
+
 def _campaign(args: argparse.Namespace) -> int:
-    from groundstation.campaign import run_campaign
+    from groundstation.campaign import FILTERS, run_campaign
     from groundstation.worlds import WorldFileError, load_world
 
     def progress(done: int, total: int) -> None:
@@ -48,31 +58,39 @@ def _campaign(args: argparse.Namespace) -> int:
                 flush=True,
             )
 
+    kinds = (
+        [args.filter]
+        if args.filter != "all"
+        else [k for k in FILTERS if k != "stop-slide" or args.vehicle == "velocity"]
+    )
+    results = []
     try:
         load_world(args.world)  # fail early, in this process, on a bad world
-        result = run_campaign(
-            args.world,
-            args.runs,
-            args.seed,
-            jobs=args.jobs,
-            filter_kind=args.filter,
-            progress=progress,
-        )
+        for kind in kinds:
+            results.append(
+                run_campaign(
+                    args.world,
+                    args.runs,
+                    args.seed,
+                    jobs=args.jobs,
+                    filter_kind=kind,
+                    progress=progress,
+                    vehicle=args.vehicle,
+                )
+            )
     except (WorldFileError, ValueError) as exc:
         print(f"groundstation campaign: {exc}", file=sys.stderr)
         return 2
     if args.json:
-        print(json.dumps(result))
-    else:
-        print(
-            f"{result['runs']} runs in {result['world']} with filter {result['filter']}: "
-            f"{result['collisions']} collisions; worst min clearance "
-            f"{result['worst_min_clearance_m']:.3f} m, 1st percentile "
-            f"{result['p1_min_clearance_m']:.3f} m; mean override {result['mean_override']:.3f};"
-            f" {result['wall_s']:.1f} s"
-        )
-        if result["collided_seeds"]:
-            print("collided seeds:", " ".join(map(str, result["collided_seeds"])))  # type: ignore[call-overload]
+        if args.filter == "all":
+            print(json.dumps({"filters": {r["filter"]: r for r in results}}))
+        else:
+            print(json.dumps(results[0]))
+        return 0
+    for r in results:
+        print(_campaign_line(r))
+        if r["collided_seeds"]:
+            print("  collided seeds:", " ".join(map(str, r["collided_seeds"])))  # type: ignore[call-overload]
     return 0
 
 
@@ -172,6 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--seed", type=int, default=0, help="seed for the random cases")
     bench.set_defaults(func=_bench)
 
+    from groundstation.campaign import FILTERS as CAMPAIGN_FILTERS
     from groundstation.scenarios import FILTERS, SCENARIOS
 
     scen = sub.add_parser("scenario", help="fly one of the thesis's scenarios in simulation")
@@ -194,7 +213,17 @@ def build_parser() -> argparse.ArgumentParser:
     camp.add_argument("--seed", type=int, default=0, help="seed of the whole campaign")
     camp.add_argument("--jobs", type=_count, default=None, help="processes (default: cores)")
     camp.add_argument(
-        "--filter", choices=FILTERS, default="best", help="best (default), thesis (faithful), none"
+        "--filter",
+        choices=(*CAMPAIGN_FILTERS, "all"),
+        default="best",
+        help="best (default), thesis (faithful), stop-slide (ArduPilot's AC_Avoid; velocity "
+        "vehicle only), none, or all of them on the same seeds",
+    )
+    camp.add_argument(
+        "--vehicle",
+        choices=("ardrone", "velocity"),
+        default="ardrone",
+        help="the AR.Drone flown by attitude (default) or a vehicle flown by velocity setpoints",
     )
     camp.add_argument("--json", action="store_true", help="print one JSON object")
     camp.add_argument("--quiet", action="store_true", help="no progress bar")

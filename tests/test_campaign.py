@@ -42,3 +42,40 @@ def test_a_run_is_replayed_exactly_from_its_seed() -> None:
 def test_bad_world_is_named(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["campaign", "--world", "nowhere.toml", "--runs", "2"]) == 2
     assert "nowhere.toml: no such file" in capsys.readouterr().err
+
+
+def test_velocity_vehicle_all_filters_on_the_same_seeds(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert (
+        main(
+            [
+                "campaign",
+                "--runs",
+                "40",
+                "--seed",
+                "1",
+                "--vehicle",
+                "velocity",
+                "--filter",
+                "all",
+                "--jobs",
+                "2",
+                "--json",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    table = json.loads(capsys.readouterr().out)["filters"]
+    assert set(table) == {"best", "thesis", "stop-slide", "none"}
+    assert all(r["vehicle"] == "velocity" and r["runs"] == 40 for r in table.values())
+    assert table["best"]["collisions"] == 0, table["best"]["collided_seeds"]
+    assert table["none"]["collisions"] >= 30
+    # ArduPilot's velocity limiting does not predict: it crashes where ours does not
+    assert table["stop-slide"]["collisions"] > table["best"]["collisions"]
+
+
+def test_stop_slide_needs_the_velocity_vehicle(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["campaign", "--runs", "2", "--filter", "stop-slide"]) == 2
+    assert "use --vehicle velocity" in capsys.readouterr().err
