@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from avoidance.errors import InvalidInputError
-from avoidance.models import Prediction, VehicleModel
+from avoidance.models import LinearModel, Prediction, VehicleModel
 from avoidance.qp import MinNormSolver, box_constraints, solve_du
 from avoidance.world import Contact, World
 
@@ -65,6 +65,14 @@ class FilterConfig:
     and take the first whose predicted path is clear; 0 turns the search off;
     exit_time_s: a vehicle already inside the clearance is to be back out by this time (the
     thesis: by tau);
+    refine_steps: after a clear input is found for a nonlinear model, bisect this many times
+    on the segment from the operator's input to it for the clear input nearest the operator's
+    (the halfspaces are linearized at the operator's input: where the model saturates, as the
+    velocity model's acceleration limit does, their answer can stop the vehicle far short of
+    the wall). Off (0) by default: on the velocity vehicle it brings the stop from 0.53 m to
+    0.13 m short of the wall, but it spends the slack the conservative answer left, and the
+    adversarial campaign with a plant 30 % off then collides (1 in 40 runs, seed 1); 4 is a
+    good value where the model is right;
     weight: R of eq. 3.4, or None for the model's default.
     """
 
@@ -81,6 +89,7 @@ class FilterConfig:
     collision: str = "swept"
     fallback_grid: int = 5
     exit_time_s: float = 0.5
+    refine_steps: int = 0
     weight: FloatArray | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
@@ -96,6 +105,8 @@ class FilterConfig:
             raise InvalidInputError("filter config: dt_s must not exceed tau_s")
         if self.path_segments is not None and self.path_segments < 1:
             raise InvalidInputError("filter config: path_segments must be at least 1")
+        if self.refine_steps < 0:
+            raise InvalidInputError("filter config: refine_steps must be >= 0")
         if self.fallback_grid < 0 or self.fallback_grid == 1:
             raise InvalidInputError("filter config: fallback_grid must be 0 or at least 2")
         if self.collision not in ("swept", "offset"):
@@ -115,6 +126,7 @@ class FilterConfig:
             "collision": "offset",
             "fallback_grid": 0,
             "exit_time_s": 1e9,
+            "refine_steps": 0,
         }
         base.update(overrides)
         return cls(**base)  # type: ignore[arg-type]
@@ -221,6 +233,8 @@ class SafetyFilter:
         self._rot = _rot_z(0.0)
         self._grid: FloatArray | None = None
         self._sample: np.ndarray | None = None
+        # a linear model's halfspaces are exact: nothing to refine
+        self._linear = isinstance(model, LinearModel)
         if segs is not None and segs < n_steps:
             self._sample = np.round(np.linspace(0, n_steps, segs + 1)).astype(np.int64)
 
@@ -365,6 +379,10 @@ class SafetyFilter:
             if found is not None:
                 du, pred = found[0] - u0, found[1]
                 status, violation, searched = FilterStatus.CONSTRAINED, 0.0, True
+        if status == FilterStatus.CONSTRAINED and cfg.refine_steps and not self._linear:
+            refined = self._refine(xa, u0, du, heading_rad, rho)
+            if refined is not None:
+                du, pred = refined
         # the solve keeps the bounds to 1e-9; the clip only removes rounding past them
         u_safe = np.clip(u0 + du, model.u_min, model.u_max)
         if not np.all(np.isfinite(u_safe)):  # cannot happen by construction; never send NaN
@@ -385,6 +403,40 @@ class SafetyFilter:
             searched=searched,
         )
 
+    def _clear(self, x: FloatArray, u: FloatArray, heading_rad: float, rho: float) -> bool:
+        """Whether the predicted path of input u is clear (no sensitivities needed)."""
+        rot = _rot_z(heading_rad)
+        xh = np.array(x, dtype=float)
+        p0 = xh[0:3].copy()
+        xh[0:3] = 0.0
+        xh[3:6] = rot.T @ xh[3:6]
+        _, pos, _ = self.model.predict_path(xh, u, self.config.tau_s, self.config.dt_s)
+        path = p0 + pos @ rot.T
+        if self._sample is not None:
+            path = path[self._sample]
+        return (
+            self.world.first_contact(path, rho - TOUCH_TOLERANCE_M, self.config.collision) is None
+        )
+
+    def _refine(
+        self, x: FloatArray, u0: FloatArray, du: FloatArray, heading_rad: float, rho: float
+    ) -> tuple[FloatArray, WorldPrediction] | None:
+        """The clear input nearest u0 on the segment u0 + s du, s in (0, 1], by bisection (s = 1
+        is clear, s = 0 is not); None when no shorter step is clear."""
+        # one probe close to the answer first: where the linearization is good (the AR.Drone
+        # model) it collides, and the answer stands after a single extra prediction
+        probe = 1.0 - 0.5 ** (self.config.refine_steps - 1)
+        if not self._clear(x, u0 + probe * du, heading_rad, rho):
+            return None
+        lo, hi = 0.0, probe
+        for _ in range(self.config.refine_steps):
+            mid = 0.5 * (lo + hi)
+            if self._clear(x, u0 + mid * du, heading_rad, rho):
+                hi = mid
+            else:
+                lo = mid
+        return hi * du, self.predict(x, u0 + hi * du, heading_rad)
+
     def _candidates(self) -> FloatArray:
         """The fallback grid over the input bounds (G^m, m), made on first use."""
         if self._grid is None:
@@ -403,19 +455,8 @@ class SafetyFilter:
         grid = self._candidates()
         d = grid - u0
         order = np.argsort(np.einsum("ij,jk,ik->i", d, self.solver.weight, d), kind="stable")
-        rot = _rot_z(heading_rad)
-        xh = np.array(x, dtype=float)
-        p0 = xh[0:3].copy()
-        xh[0:3] = 0.0
-        xh[3:6] = rot.T @ xh[3:6]
-        tau, dt = self.config.tau_s, self.config.dt_s
         for i in order:
-            _, pos, _ = self.model.predict_path(xh, grid[i], tau, dt)
-            path = p0 + pos @ rot.T
-            if self._sample is not None:
-                path = path[self._sample]
-            hit = self.world.first_contact(path, rho - TOUCH_TOLERANCE_M, self.config.collision)
-            if hit is None:
+            if self._clear(x, grid[i], heading_rad, rho):
                 return grid[i].copy(), self.predict(x, grid[i], heading_rad)
         return None
 

@@ -37,13 +37,15 @@ VEHICLES = ("ardrone", "velocity")
 CONTROL_DT_S = 0.02
 
 
-def make_filter(kind: str, model: VehicleModel, world: World) -> Filter:
-    """The filter of a --filter name (none: the best filter's object, switched off by the loop)."""
+def make_filter(kind: str, model: VehicleModel, world: World, tau_s: float = 1.25) -> Filter:
+    """The filter of a --filter name (none: the best filter's object, switched off by the loop);
+    tau_s is the horizon of the predictive ones."""
     if kind == "stop-slide":
         return StopSlideFilter(model, world)
     if kind not in FILTERS:
         raise ValueError(f"unknown filter {kind!r}; known: {', '.join(FILTERS)}")
-    return SafetyFilter(model, world, FilterConfig.thesis() if kind == "thesis" else FilterConfig())
+    config = FilterConfig.thesis(tau_s=tau_s) if kind == "thesis" else FilterConfig(tau_s=tau_s)
+    return SafetyFilter(model, world, config)
 
 
 def make_vehicle(

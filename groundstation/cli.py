@@ -20,16 +20,30 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _scenario(args: argparse.Namespace) -> int:
-    from groundstation.scenarios import format_report, run_scenario
+    from groundstation.scenarios import fly_scenario, format_report
     from groundstation.worlds import WorldFileError, load_world
 
     try:
         world = load_world(args.world) if args.world else None
-        result = run_scenario(args.name, tau_s=args.tau, filter_kind=args.filter, world=world)
-    except (WorldFileError, ValueError) as exc:
+        sr = fly_scenario(
+            args.name,
+            args.tau,
+            args.filter,
+            world,
+            vehicle=args.vehicle,
+            seed=args.seed,
+            replay=args.replay,
+            start=args.start,
+            record=args.record,
+        )
+        if args.plot:
+            from groundstation.plots import plot_scenario
+
+            plot_scenario(sr, args.plot)
+    except (WorldFileError, ValueError, RuntimeError) as exc:
         print(f"groundstation scenario: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps(result) if args.json else format_report(result))
+    print(json.dumps(sr.report) if args.json else format_report(sr.report))
     return 0
 
 
@@ -155,6 +169,14 @@ def _xy(text: str) -> tuple[float, float]:
     return x, y
 
 
+def _xyz(text: str) -> tuple[float, float, float]:
+    try:
+        x, y, z = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be X,Y,Z in metres, got {text!r}") from None
+    return x, y, z
+
+
 def _port(text: str) -> int:
     value = int(text)
     if not 0 <= value <= 65535:
@@ -197,8 +219,28 @@ def build_parser() -> argparse.ArgumentParser:
     scen.add_argument("name", choices=sorted(SCENARIOS), help="which scenario")
     scen.add_argument("--tau", type=_positive, default=1.25, help="horizon in seconds")
     scen.add_argument(
-        "--filter", choices=FILTERS, default="best", help="best (default), thesis (faithful), none"
+        "--filter",
+        choices=FILTERS,
+        default="best",
+        help="best (default), thesis (faithful), stop-slide (velocity vehicle), none",
     )
+    scen.add_argument(
+        "--vehicle",
+        choices=("ardrone", "velocity"),
+        default="ardrone",
+        help="the AR.Drone (default) or a vehicle flown by velocity setpoints",
+    )
+    scen.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="fly with a plant off by up to 30 %% and the campaign's noise, latency, dropouts "
+        "and gusts, drawn from this seed (default: the exact model, no disturbances)",
+    )
+    scen.add_argument("--replay", default=None, help="the replay scenario's input (CSV)")
+    scen.add_argument("--record", default=None, help="write the operator's input here (CSV)")
+    scen.add_argument("--start", type=_xyz, default=None, help="start X,Y,Z (m)")
+    scen.add_argument("--plot", default=None, help="write a figure here (.png; needs matplotlib)")
     scen.add_argument(
         "--world",
         help="a shipped world's name, a .toml world file or an "

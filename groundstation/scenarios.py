@@ -1,21 +1,26 @@
 """`groundstation scenario NAME`: the thesis's scenarios flown closed-loop in simulation.
 
-The plant is the filter's own AR.Drone model (no noise, latency or model error yet: the
-simulated vehicle of issue 3 brings those). Each scenario is a start state, a scripted operator
-and a world; the report measures what the thesis's figures show.
+Each scenario is a start state, a scripted operator and a world; the report measures what the
+thesis's figures show. Without a seed the plant is the filter's own model, exactly; with one it
+is off by up to 30 % and the flight has the campaign's noise, latency, dropouts and gusts,
+drawn from the seed. `replay` flies a recorded input (a CSV file, see `load_replay`); `--record`
+writes the input a run used in that format.
 """
 
 from __future__ import annotations
 
+import csv
 import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from avoidance import ArDroneModel, FilterConfig, SafetyFilter, World, lab
-from avoidance.closedloop import run_closed_loop
+from avoidance import ArDroneModel, World, lab
+from avoidance.closedloop import ClosedLoopRun, Disturbances, run_closed_loop
+from avoidance.models import VehicleModel
 
 FloatArray = np.ndarray
 
@@ -84,62 +89,210 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario(
             "tau-wall", "Fig. 4.7", (-2.0, 0.0, 1.2), _constant([0.0, 0.0, 0.35]), 8.0, False, False
         ),
+        Scenario("replay", "a recorded input", (-2.0, 0.0, 1.2), _constant([0.0, 0.0, 0.0]), 0.0),
     )
 }
 
-FILTERS = ("best", "thesis", "none")
+FILTERS = ("best", "thesis", "stop-slide", "none")
+_ARDRONE = ArDroneModel()
+
+
+def as_velocity_input(u: FloatArray, model: VehicleModel) -> FloatArray:
+    """An AR.Drone input (vz, roll, pitch) as the same sticks on a velocity vehicle: full
+    pitch forward is full forward speed, full right roll full speed to the right."""
+    sticks = np.asarray(u, dtype=float) / _ARDRONE.u_max
+    return np.array([sticks[2], -sticks[1], sticks[0]]) * model.u_max
+
+
+class ReplayError(ValueError):
+    """A replay file that cannot be used; the message names the file and the problem."""
+
+
+def load_replay(path: str | Path, input_names: tuple[str, ...]) -> tuple[FloatArray, FloatArray]:
+    """A recorded input: a CSV file with a header `t_s,<input names>` (the vehicle's, e.g.
+    `t_s,vz_cmd_m_s,roll_rad,pitch_rad`) and one row per change, times increasing from 0.
+    Each row's input is held until the next row's time; the last row's time ends the flight.
+    Returns (times (N,), inputs (N, n_u))."""
+    p = Path(path)
+    try:
+        with p.open(newline="") as f:
+            rows = list(csv.reader(f))
+    except OSError as exc:
+        raise ReplayError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    if not rows:
+        raise ReplayError(f"{p}: empty file")
+    header = [h.strip() for h in rows[0]]
+    want = ["t_s", *input_names]
+    if header != want:
+        raise ReplayError(f"{p}: header must be {','.join(want)}, got {','.join(header)}")
+    data = []
+    for i, row in enumerate(rows[1:], start=2):
+        try:
+            values = [float(v) for v in row]
+        except ValueError:
+            raise ReplayError(f"{p}: line {i}: not numbers: {row}") from None
+        if len(values) != len(want) or not all(math.isfinite(v) for v in values):
+            raise ReplayError(f"{p}: line {i}: need {len(want)} finite numbers, got {row}")
+        data.append(values)
+    if len(data) < 2:
+        raise ReplayError(f"{p}: need at least two rows (the last one's time ends the flight)")
+    arr = np.array(data)
+    if arr[0, 0] != 0.0 or np.any(np.diff(arr[:, 0]) <= 0):
+        raise ReplayError(f"{p}: times must start at 0 and increase")
+    return arr[:, 0], arr[:, 1:]
+
+
+def save_replay(
+    path: str | Path, input_names: tuple[str, ...], t: FloatArray, u: FloatArray, duration_s: float
+) -> None:
+    """Write the inputs of a run (one row per change, then the end) in load_replay's format."""
+    with Path(path).open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s", *input_names])
+        last: FloatArray | None = None
+        for ti, ui in zip(t, u, strict=True):
+            if last is None or np.any(ui != last):
+                w.writerow([repr(float(ti)), *(repr(float(v)) for v in ui)])
+                last = ui
+        assert last is not None
+        w.writerow([repr(float(duration_s)), *(repr(float(v)) for v in last)])
+
+
+def _replayer(times: FloatArray, inputs: FloatArray) -> Callable[[float, FloatArray], FloatArray]:
+    def operator(t: float, _x: FloatArray) -> FloatArray:
+        i = int(np.searchsorted(times, t + 1e-9, side="right")) - 1
+        return inputs[max(0, min(i, len(inputs) - 1))]
+
+    return operator
+
+
+CONTROL_DT_S = 0.02
+
+
+@dataclass(frozen=True)
+class ScenarioRun:
+    """A flown scenario: its report (JSON-ready), the closed-loop arrays, the model, the
+    clearance (radius plus margin) and the world."""
+
+    report: dict[str, object]
+    run: ClosedLoopRun
+    model: VehicleModel
+    clearance_m: float
+    world: World
 
 
 def run_scenario(
-    name: str, tau_s: float = 1.25, filter_kind: str = "best", world: World | None = None
+    name: str,
+    tau_s: float = 1.25,
+    filter_kind: str = "best",
+    world: World | None = None,
+    **options: object,
 ) -> dict[str, object]:
+    """fly_scenario's report."""
+    return fly_scenario(name, tau_s, filter_kind, world, **options).report  # type: ignore[arg-type]
+
+
+def fly_scenario(
+    name: str,
+    tau_s: float = 1.25,
+    filter_kind: str = "best",
+    world: World | None = None,
+    *,
+    vehicle: str = "ardrone",
+    seed: int | None = None,
+    replay: str | Path | None = None,
+    start: tuple[float, float, float] | None = None,
+    record: str | Path | None = None,
+) -> ScenarioRun:
     """Fly one scenario and report it (see the README for each key); `world` replaces the
     scenario's own lab (the start must then be in its free space)."""
+    from groundstation.campaign import make_filter, make_vehicle
+
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
     if filter_kind not in FILTERS:
         raise ValueError(f"unknown filter {filter_kind!r}; known: {', '.join(FILTERS)}")
+    if filter_kind == "stop-slide" and vehicle != "velocity":
+        raise ValueError("--filter stop-slide limits velocity setpoints: use --vehicle velocity")
+    if (name == "replay") != (replay is not None):
+        raise ValueError("the replay scenario needs --replay FILE, and only it takes one")
     sc = SCENARIOS[name]
-    config = (
-        FilterConfig.thesis(tau_s=tau_s) if filter_kind == "thesis" else FilterConfig(tau_s=tau_s)
-    )
-    flt = SafetyFilter(ArDroneModel(), world if world is not None else sc.world(), config)
-    x0 = np.zeros(12)
-    x0[:3] = sc.start
+    rng = np.random.default_rng(seed) if seed is not None else None
+    model, plant = make_vehicle(vehicle, rng)
+    flt = make_filter(filter_kind, model, world if world is not None else sc.world(), tau_s)
+    config = flt.config
+    duration = sc.duration_s
+    if replay is not None:
+        times, inputs = load_replay(replay, model.input_names)
+        operator = _replayer(times, inputs)
+        duration = float(times[-1])
+    elif vehicle == "velocity":
+        base = sc.operator
+
+        def operator(t: float, x: FloatArray) -> FloatArray:
+            return as_velocity_input(base(t, x), model)
+    else:
+        operator = sc.operator
+    x0 = np.zeros(model.n_x)
+    x0[:3] = start if start is not None else sc.start
     if flt.world.distance(x0[:3], 10.0) <= config.clearance_m:
         raise ValueError(
-            f"scenario {name} starts at {list(sc.start)}, within {config.clearance_m} m of an "
+            f"scenario {name} starts at {list(x0[:3])}, within {config.clearance_m} m of an "
             f"obstacle of world {flt.world.name!r}"
         )
-    # load the compiled kernels before the clock starts
-    flt(x0, sc.operator(0.0, x0))
-    flt.model.advance(x0, flt.model.hover_input(), 0.02)
+    dist = None
+    if rng is not None:
+        dist = Disturbances(
+            pose_noise_m=0.01,
+            pose_latency_ticks=int(rng.integers(0, 4)),
+            dropout=0.05,
+            command_latency_ticks=int(rng.integers(0, 3)),
+            gust_m_s2=float(rng.uniform(0.0, 0.5)),
+        )
+    # load every compiled kernel before the clock starts: a short throwaway flight
+    run_closed_loop(flt, x0, operator, min(1.0, duration), control_dt_s=CONTROL_DT_S, plant=plant)
     t0 = time.perf_counter()
-    run = run_closed_loop(flt, x0, sc.operator, sc.duration_s, filter_on=filter_kind != "none")
+    run = run_closed_loop(
+        flt,
+        x0,
+        operator,
+        duration,
+        control_dt_s=CONTROL_DT_S,
+        plant=plant,
+        filter_on=filter_kind != "none",
+        disturbances=dist,
+        rng=rng,
+    )
     wall_s = time.perf_counter() - t0
+    if record is not None:
+        save_replay(record, model.input_names, run.t[:-1], run.u_operator, duration)
     rho = config.clearance_m
     # distance from the centre to the offset surface (the virtual wall), negative past it
     gap = run.clearance + config.radius_m - rho
-    du = run.u_safe - np.clip(run.u_operator, flt.model.u_min, flt.model.u_max)
+    du = run.u_safe - np.clip(run.u_operator, model.u_min, model.u_max)
     changed = np.any(run.u_safe != run.u_operator, axis=1)
-    weight = flt.solver.weight
+    weight = model.default_weight()
     near = np.flatnonzero(gap <= 0.05)
-    return {
+    report: dict[str, object] = {
         "scenario": name,
         "figure": sc.figure,
         "world": flt.world.name,
+        "vehicle": vehicle,
         "filter": filter_kind,
         "tau_s": tau_s,
+        "seed": seed,
+        "radius_m": config.radius_m,
         "collided": bool(run.collided),
         "min_clearance_m": run.min_clearance_m,
         "overshoot_m": float(max(0.0, -float(np.min(gap)))),
         "override_fraction": float(np.mean(changed)),
         "mean_override": float(np.mean(np.sqrt(np.einsum("ij,jk,ik->i", du, weight, du)))),
         "approach_s": float(run.t[near[0]]) if len(near) else None,
-        "duration_s": sc.duration_s,
-        "realtime_factor": sc.duration_s / wall_s if wall_s > 0 else math.inf,
+        "duration_s": duration,
+        "realtime_factor": duration / wall_s if wall_s > 0 else math.inf,
         "final_position_m": [float(v) for v in run.x[-1, :3]],
     }
+    return ScenarioRun(report, run, model, rho, flt.world)
 
 
 def format_report(r: dict[str, object]) -> str:

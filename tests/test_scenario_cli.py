@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -28,7 +29,7 @@ def _run(capsys: pytest.CaptureFixture[str], *args: str) -> dict[str, object]:
     return dict(json.loads(out[0]))
 
 
-@pytest.mark.parametrize("name", sorted(SCENARIOS))
+@pytest.mark.parametrize("name", sorted(set(SCENARIOS) - {"replay"}))
 def test_every_scenario_is_flown_without_collision(
     capsys: pytest.CaptureFixture[str], name: str
 ) -> None:
@@ -64,3 +65,67 @@ def test_bad_arguments_are_named(capsys: pytest.CaptureFixture[str]) -> None:
         assert exc.value.code == 2
     err = capsys.readouterr().err
     assert "invalid choice: 'moon'" in err and "positive" in err and "'magic'" in err
+
+
+def test_record_then_replay_flies_the_same(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    rec = tmp_path / "wall.csv"
+    a = _run(capsys, "wall", "--record", str(rec))
+    header = rec.read_text().splitlines()[0]
+    assert header == "t_s,vz_cmd_m_s,roll_rad,pitch_rad"
+    b = _run(capsys, "replay", "--replay", str(rec))
+    assert b["scenario"] == "replay" and b["duration_s"] == a["duration_s"]
+    for key in ("min_clearance_m", "mean_override", "approach_s", "final_position_m"):
+        assert b[key] == a[key], key
+
+
+def test_bad_replays_are_named(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    bad = tmp_path / "bad.csv"
+    for text, message in (
+        ("t,a,b,c\n0,0,0,0\n1,0,0,0\n", "header must be t_s,vz_cmd_m_s,roll_rad,pitch_rad"),
+        ("t_s,vz_cmd_m_s,roll_rad,pitch_rad\n0,0,0,x\n1,0,0,0\n", "line 2: not numbers"),
+        ("t_s,vz_cmd_m_s,roll_rad,pitch_rad\n0,0,0,0\n", "at least two rows"),
+        ("t_s,vz_cmd_m_s,roll_rad,pitch_rad\n0,0,0,0\n0,0,0,0\n", "increase"),
+    ):
+        bad.write_text(text)
+        assert main(["scenario", "replay", "--replay", str(bad)]) == 2
+        err = capsys.readouterr().err
+        assert str(bad) in err and message in err, err
+    assert main(["scenario", "replay"]) == 2
+    assert "needs --replay FILE" in capsys.readouterr().err
+
+
+def test_a_seed_brings_model_error_and_noise_and_replays_exactly(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    a = _run(capsys, "edge", "--seed", "7")
+    b = _run(capsys, "edge", "--seed", "7")
+    c = _run(capsys, "edge")
+    assert a["seed"] == 7 and c["seed"] is None
+    assert {k: v for k, v in a.items() if k != "realtime_factor"} == {
+        k: v for k, v in b.items() if k != "realtime_factor"
+    }
+    assert a["final_position_m"] != c["final_position_m"]
+    assert a["collided"] is False
+
+
+def test_velocity_vehicle_and_the_stop_slide_baseline(capsys: pytest.CaptureFixture[str]) -> None:
+    best = _run(capsys, "wall", "--vehicle", "velocity")
+    base = _run(capsys, "wall", "--vehicle", "velocity", "--filter", "stop-slide")
+    assert best["vehicle"] == base["vehicle"] == "velocity"
+    assert best["collided"] is False and base["filter"] == "stop-slide"
+    assert base["overshoot_m"] > best["overshoot_m"]  # it lets the vehicle past the margin
+    assert main(["scenario", "wall", "--filter", "stop-slide"]) == 2
+    assert "use --vehicle velocity" in capsys.readouterr().err
+
+
+def test_plot_writes_a_figure(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib", reason="--plot needs matplotlib (the plot extra)")
+    import matplotlib.image as mpimg
+
+    out = tmp_path / "wall.png"
+    _run(capsys, "wall", "--plot", str(out))
+    img = mpimg.imread(out)
+    assert img.shape[0] > 400 and img.shape[1] > 400
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -145,3 +145,21 @@ def test_same_inputs_same_flight() -> None:
     a, _ = _fly({}, [-2.5, 1.4, 1.2], [0.0, -0.1, 0.3], 2.0)
     b, _ = _fly({}, [-2.5, 1.4, 1.2], [0.0, -0.1, 0.3], 2.0)
     np.testing.assert_array_equal(a.x, b.x)
+
+
+def test_refinement_brings_a_saturating_model_closer_to_the_wall() -> None:
+    from avoidance import VelocityModel
+
+    results = []
+    for steps in (0, 4):
+        flt = SafetyFilter(
+            VelocityModel(), lab(bump=False, protrusion=False), FilterConfig(refine_steps=steps)
+        )
+        x0 = np.zeros(6)
+        x0[:3] = [-2.0, 0.0, 1.2]
+        run = run_closed_loop(flt, x0, lambda _t, _x: np.array([2.0, 0.0, 0.0]), 8.0)
+        assert not run.collided
+        results.append(run.min_clearance_m)
+    # linearized at the saturated operator input the answer stops far short; the bisection
+    # finds the clear input nearest the operator's on the same segment
+    assert results[0] > 0.4 and results[1] < 0.2
