@@ -82,6 +82,18 @@ def make_vehicle(
     raise ValueError(f"unknown vehicle {vehicle!r}; known: {', '.join(VEHICLES)}")
 
 
+def draw_disturbances(rng: np.random.Generator) -> Disturbances:
+    """The campaign's imperfections: 1 cm pose noise, 0-60 ms pose latency, 5 % dropped poses,
+    0-40 ms command latency, gusts up to 0.5 m/s^2 (at 50 Hz ticks)."""
+    return Disturbances(
+        pose_noise_m=0.01,
+        pose_latency_ticks=int(rng.integers(0, 4)),
+        dropout=0.05,
+        command_latency_ticks=int(rng.integers(0, 3)),
+        gust_m_s2=float(rng.uniform(0.0, 0.5)),
+    )
+
+
 def _toward_for(direction: FloatArray, u_max: FloatArray, vehicle: str = "ardrone") -> FloatArray:
     """Full stick toward a world direction at heading 0: (vz, roll, pitch) for the AR.Drone,
     the velocity setpoint for the velocity vehicle."""
@@ -203,13 +215,7 @@ def fly_one(
     operator = make_operator(policy, world, model.u_max, rng, vehicle)
     x0 = np.zeros(model.n_x)
     x0[:3] = _free_start(world, rng, config.clearance_m + 0.2)
-    dist = Disturbances(
-        pose_noise_m=0.01,
-        pose_latency_ticks=int(rng.integers(0, 4)),
-        dropout=0.05,
-        command_latency_ticks=int(rng.integers(0, 3)),
-        gust_m_s2=float(rng.uniform(0.0, 0.5)),
-    )
+    dist = draw_disturbances(rng)
     run = run_closed_loop(
         flt,
         x0,

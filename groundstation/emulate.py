@@ -9,6 +9,7 @@ import json
 import math
 import signal
 import sys
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -140,6 +141,21 @@ def summary(drone: EmulatedDrone) -> dict[str, object]:
     }
 
 
+async def _until_interrupted(
+    ready: dict[str, object], close: Callable[[], Awaitable[None]]
+) -> None:
+    """Print the ready line, serve until SIGINT or SIGTERM, then close."""
+    print(json.dumps(ready), flush=True)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    try:
+        await stop.wait()
+    finally:
+        await close()
+
+
 async def serve(drone: EmulatedDrone, host: str, at_port: int, navdata_port: int) -> int:
     server = ArDroneEmulator(drone.core, host, at_port, navdata_port)
     try:
@@ -155,15 +171,7 @@ async def serve(drone: EmulatedDrone, host: str, at_port: int, navdata_port: int
         "world": drone.world.name,
         "start_m": [round(float(v), 4) for v in drone.start_m],
     }
-    print(json.dumps(ready), flush=True)
-    stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, stop.set)
-    try:
-        await stop.wait()
-    finally:
-        await server.close()
+    await _until_interrupted(ready, server.close)
     print(json.dumps(summary(drone)), flush=True)
     return 0
 
@@ -209,14 +217,6 @@ async def serve_sitl(
         "signed": key is not None,
         "speedup": speedup,
     }
-    print(json.dumps(ready), flush=True)
-    stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, stop.set)
-    try:
-        await stop.wait()
-    finally:
-        await server.close()
+    await _until_interrupted(ready, server.close)
     print(json.dumps(sitl_summary(core, server)), flush=True)
     return 0

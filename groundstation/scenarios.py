@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from avoidance import ArDroneModel, World, lab
-from avoidance.closedloop import ClosedLoopRun, Disturbances, run_closed_loop
+from avoidance.closedloop import ClosedLoopRun, run_closed_loop
 from avoidance.models import VehicleModel
 
 FloatArray = np.ndarray
@@ -206,7 +206,7 @@ def fly_scenario(
 ) -> ScenarioRun:
     """Fly one scenario and report it (see the README for each key); `world` replaces the
     scenario's own lab (the start must then be in its free space)."""
-    from groundstation.campaign import make_filter, make_vehicle
+    from groundstation.campaign import draw_disturbances, make_filter, make_vehicle
 
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
@@ -240,15 +240,7 @@ def fly_scenario(
             f"scenario {name} starts at {list(x0[:3])}, within {config.clearance_m} m of an "
             f"obstacle of world {flt.world.name!r}"
         )
-    dist = None
-    if rng is not None:
-        dist = Disturbances(
-            pose_noise_m=0.01,
-            pose_latency_ticks=int(rng.integers(0, 4)),
-            dropout=0.05,
-            command_latency_ticks=int(rng.integers(0, 3)),
-            gust_m_s2=float(rng.uniform(0.0, 0.5)),
-        )
+    dist = draw_disturbances(rng) if rng is not None else None
     # load every compiled kernel before the clock starts: a short throwaway flight
     run_closed_loop(flt, x0, operator, min(1.0, duration), control_dt_s=CONTROL_DT_S, plant=plant)
     t0 = time.perf_counter()

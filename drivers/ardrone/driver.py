@@ -24,6 +24,7 @@ from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 
+from drivers.aio import stop_task, wait_for_telemetry
 from drivers.ardrone import codec
 from drivers.ardrone.session import ArDroneSession, SessionConfig, SessionStats
 from drivers.base import VehicleDriver
@@ -197,23 +198,23 @@ class ArDroneDriver(VehicleDriver):
     async def _wait(
         self, done: Callable[[Telemetry], bool], timeout_s: float, what: str
     ) -> Telemetry:
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout_s
-        while True:
-            t = self.session.telemetry
-            if t is not None and self.session.link_up and done(t):
-                return t
-            self._check_task()
-            self._changed.clear()
-            left = deadline - loop.time()
-            if left <= 0:
-                raise LinkLost(
-                    f"ardrone://{self.address.host}: no {what} within {timeout_s:g} s "
-                    f"(navdata received {self.session.stats.navdata_received}, dropped "
-                    f"{sum(self.session.stats.navdata_dropped.values())})"
-                )
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._changed.wait(), min(left, 0.1))
+        s = self.session
+
+        def lost() -> str:
+            return (
+                f"ardrone://{self.address.host}: no {what} within {timeout_s:g} s "
+                f"(navdata received {s.stats.navdata_received}, dropped "
+                f"{sum(s.stats.navdata_dropped.values())})"
+            )
+
+        return await wait_for_telemetry(
+            self._changed,
+            lambda: s.telemetry if s.link_up else None,
+            done,
+            timeout_s,
+            task=self._task,
+            lost=lost,
+        )
 
     async def _wait_config(self, timeout_s: float) -> None:
         loop = asyncio.get_running_loop()
@@ -229,17 +230,9 @@ class ArDroneDriver(VehicleDriver):
         if failed:
             raise CommandRejected("config", f"the drone did not acknowledge {', '.join(failed)}")
 
-    def _check_task(self) -> None:
-        if self._task is not None and self._task.done() and not self._task.cancelled():
-            exc = self._task.exception()
-            raise DriverError(f"ardrone: the command stream stopped: {exc!r}") from exc
-
     async def _release(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+        await stop_task(self._task)
+        self._task = None
         for tr in (self._at, self._nav):
             if tr is not None:
                 tr.close()

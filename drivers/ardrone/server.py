@@ -4,8 +4,8 @@ navdata port, in real time (simulated time = the loop's clock since start)."""
 from __future__ import annotations
 
 import asyncio
-import contextlib
 
+from drivers.aio import stop_task
 from drivers.ardrone import codec
 from drivers.ardrone.emulator import ArDroneEmulatorCore
 
@@ -89,11 +89,8 @@ class ArDroneEmulator:
         await self._task
 
     async def close(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+        await stop_task(self._task)
+        self._task = None
         for tr in (self._at, self._nav):
             if tr is not None:
                 tr.close()

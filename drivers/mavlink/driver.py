@@ -29,6 +29,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from scipy.spatial.transform import Rotation
 
+from drivers.aio import stop_task, wait_for_telemetry
 from drivers.base import VehicleDriver
 from drivers.errors import CommandRejected, DriverError, LinkLost, UriError
 from drivers.mavlink.codec import MavCodec, enu_to_ned, load_key, rotation_enu_to_quaternion_wxyz
@@ -213,31 +214,27 @@ class MavlinkDriver(VehicleDriver):
     async def _wait(
         self, done: Callable[[Telemetry], bool], timeout_s: float, what: str
     ) -> Telemetry:
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout_s
-        while True:
-            t = self.session.telemetry
-            if t is not None and self.session.link_up and done(t):
-                return t
-            if self._task is not None and self._task.done() and not self._task.cancelled():
-                raise DriverError(f"mavlink: the link task stopped: {self._task.exception()!r}")
-            self._changed.clear()
-            left = deadline - loop.time()
-            if left <= 0:
-                e = self.address.endpoint
-                raise LinkLost(
-                    f"mavlink:{e.kind}:{e.host}:{e.port}: no {what} within {timeout_s:g} s "
-                    f"(messages {self.session.stats.messages}, rejected {self.dropped})"
-                )
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._changed.wait(), min(left, 0.1))
+        s = self.session
+
+        def lost() -> str:
+            e = self.address.endpoint
+            return (
+                f"mavlink:{e.kind}:{e.host}:{e.port}: no {what} within {timeout_s:g} s "
+                f"(messages {s.stats.messages}, rejected {self.dropped})"
+            )
+
+        return await wait_for_telemetry(
+            self._changed,
+            lambda: s.telemetry if s.link_up else None,
+            done,
+            timeout_s,
+            task=self._task,
+            lost=lost,
+        )
 
     async def _release(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+        await stop_task(self._task)
+        self._task = None
         if self._link is not None:
             await self._link.close()
             self._link = None

@@ -5,9 +5,9 @@ Simulated time runs `speedup` times the loop's clock."""
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import time
 
+from drivers.aio import stop_task
 from drivers.mavlink.codec import MavCodec
 from drivers.mavlink.transport import Link, parse_endpoint
 from drivers.mavlink.vehicle import SitlVehicleCore
@@ -87,9 +87,6 @@ class SitlServer:
             await asyncio.sleep(max(0.0, wait))
 
     async def close(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+        await stop_task(self._task)
+        self._task = None
         await self._link.close()

@@ -19,6 +19,7 @@ from typing import Literal
 
 import numpy as np
 
+from drivers.aio import stop_task
 from drivers.base import VehicleDriver
 from drivers.errors import CommandRejected, DriverError, LinkLost
 from drivers.sim.core import GRAVITY_M_S2, SimVehicle
@@ -208,7 +209,5 @@ class SimDriver(VehicleDriver):
                 with contextlib.suppress(DriverError):
                     await self.land()
         finally:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
+            await stop_task(self._task)
             self._task = None
