@@ -47,6 +47,20 @@ def _scenario(args: argparse.Namespace) -> int:
     return 0
 
 
+def _tau_study(args: argparse.Namespace) -> int:
+    from groundstation.taustudy import format_table, plot_study, run_study
+
+    result, runs = run_study()
+    if args.plot:
+        try:
+            plot_study(runs, args.plot)
+        except RuntimeError as exc:
+            print(f"groundstation tau-study: {exc}", file=sys.stderr)
+            return 2
+    print(json.dumps(result) if args.json else format_table(result))
+    return 0
+
+
 def _campaign_line(r: dict[str, object]) -> str:
     return (
         f"{r['runs']} runs in {r['world']} ({r['vehicle']}) with filter {r['filter']}: "
@@ -248,6 +262,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     scen.add_argument("--json", action="store_true", help="print one JSON object")
     scen.set_defaults(func=_scenario)
+
+    tau = sub.add_parser("tau-study", help="the time-horizon study of section 4.7 (Fig. 4.7)")
+    tau.add_argument("--plot", default=None, help="write the figure here (.png)")
+    tau.add_argument("--json", action="store_true", help="print one JSON object")
+    tau.set_defaults(func=_tau_study)
 
     camp = sub.add_parser("campaign", help="many randomized adversarial flights")
     camp.add_argument("--world", default="lab", help="a shipped world, a .toml or a mesh file")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -129,3 +130,28 @@ def test_plot_writes_a_figure(capsys: pytest.CaptureFixture[str], tmp_path: Path
     img = mpimg.imread(out)
     assert img.shape[0] > 400 and img.shape[1] > 400
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_tau_study_shows_the_thesis_damping_regimes(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    args = ["tau-study", "--json"]
+    if importlib.util.find_spec("matplotlib") is not None:
+        args += ["--plot", str(tmp_path / "tau.png")]
+    assert main(args) == 0
+    result = json.loads(capsys.readouterr().out)
+    rows = {(r["options"], r["tau_s"]): r for r in result["runs"]}
+    # section 4.7 with the thesis's options: under-, critically and over-damped
+    assert [rows["thesis", t]["regime"] for t in (0.75, 1.25, 1.75)] == [
+        "under-damped",
+        "critically damped",
+        "over-damped",
+    ]
+    assert rows["thesis", 0.75]["overshoot_m"] > 0.01
+    # with the project's options no horizon overshoots
+    assert all(rows["best", t]["overshoot_m"] < 0.005 for t in (0.75, 1.25, 1.75))
+    # the longer the horizon, the slower the approach
+    assert rows["thesis", 0.75]["approach_s"] < rows["thesis", 1.25]["approach_s"]
+    assert rows["thesis", 1.25]["approach_s"] < rows["thesis", 1.75]["approach_s"]
+    if "--plot" in args:
+        assert (tmp_path / "tau.png").read_bytes()[:4] == b"\x89PNG"
