@@ -52,7 +52,8 @@ class Disturbances:
 class ClosedLoopRun:
     """t (T,) s; x (T, n_x) states; u_operator, u_safe (T, n_u); status (T,) FilterStatus
     values as strings; clearance (T,): distance from the centre to the nearest triangle minus
-    the vehicle's radius (negative when touching)."""
+    the vehicle's radius (negative when touching), measured out to max(1 m, twice the
+    clearance): a vehicle farther than that from everything reports that distance."""
 
     t: FloatArray
     x: FloatArray
@@ -98,7 +99,9 @@ def run_closed_loop(
     status: list[str] = []
     clear = np.empty(n + 1)
     radius = flt.config.radius_m
-    far = 10.0 * flt.config.clearance_m
+    # the clearance is measured out to 1 m (or twice the clearance): farther is reported as
+    # that, which keeps the search small (61 us at 4 m, 11 us at 1 m in the open lab)
+    far = max(1.0, 2.0 * flt.config.clearance_m)
     xs[0] = x
     clear[0] = flt.world.distance(x[:3], far) - radius
     seen = x.copy()
