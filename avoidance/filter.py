@@ -309,7 +309,16 @@ class SafetyFilter:
         while True:
             if not pending:
                 path = pred.positions if sample is None else pred.positions[sample]
-                contact = self.world.first_contact(path, rho - TOUCH_TOLERANCE_M, cfg.collision)
+                # when the constraints cannot all be met, the path is checked with the
+                # clearance less the violation accepted: the obstacle that cannot be cleared in
+                # time no longer hides the others farther along the path, which get their
+                # halfspaces too (in a corner the least-violating input must respect all walls)
+                # (only a violation smaller than the clearance: a larger one comes from a
+                # halfspace whose gradient vanished, and would hide every obstacle)
+                slack = violation if not feasible and violation < rho else 0.0
+                contact = self.world.first_contact(
+                    path, rho - TOUCH_TOLERANCE_M - slack, cfg.collision
+                )
                 if contact is None or iterations >= cfg.max_iterations:
                     break
                 k = contact.segment
