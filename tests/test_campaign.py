@@ -79,3 +79,13 @@ def test_velocity_vehicle_all_filters_on_the_same_seeds(
 def test_stop_slide_needs_the_velocity_vehicle(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["campaign", "--runs", "2", "--filter", "stop-slide"]) == 2
     assert "use --vehicle velocity" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("seed", [4082364412, 2643319842, 499980318])
+def test_corner_runs_that_once_collided(seed: int) -> None:
+    # found by a 10,000-run lab campaign (seed 2026): in a three-wall corner with latency the
+    # wall that could not be cleared in time hid the others, and the least-violating input
+    # flew into them
+    r = fly_one("lab", "best", seed)
+    assert not r.collided, r
+    assert r.min_clearance_m > 0.05
