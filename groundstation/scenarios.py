@@ -241,8 +241,20 @@ def fly_scenario(
             f"obstacle of world {flt.world.name!r}"
         )
     dist = draw_disturbances(rng) if rng is not None else None
-    # load every compiled kernel before the clock starts: a short throwaway flight
-    run_closed_loop(flt, x0, operator, min(1.0, duration), control_dt_s=CONTROL_DT_S, plant=plant)
+    # load every compiled kernel before the clock starts: a short throwaway flight with the
+    # same disturbances (its own generator: the flight's draws stay as they are), and the
+    # path-only prediction the fallback search uses
+    run_closed_loop(
+        flt,
+        x0,
+        operator,
+        min(1.0, duration),
+        control_dt_s=CONTROL_DT_S,
+        plant=plant,
+        disturbances=dist,
+        rng=np.random.default_rng(0),
+    )
+    model.predict_path(x0.copy(), model.hover_input(), 0.1, 0.025)
     t0 = time.perf_counter()
     run = run_closed_loop(
         flt,
