@@ -8,6 +8,7 @@ latency of 0-60 ms, 5 % dropped poses, command latency of 0-40 ms and gusts, and
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 from collections.abc import Callable
@@ -113,8 +114,7 @@ def make_operator(
     """An adversarial operator: a callable (t, state) -> input that tries to crash."""
     lo, hi = world.bounds()
 
-    def _toward(direction: FloatArray, u_max: FloatArray) -> FloatArray:
-        return _toward_for(direction, u_max, vehicle)
+    _toward = functools.partial(_toward_for, vehicle=vehicle)
 
     if policy == "nearest":
 

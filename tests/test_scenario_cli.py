@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -122,8 +121,7 @@ def test_velocity_vehicle_and_the_stop_slide_baseline(capsys: pytest.CaptureFixt
 
 
 def test_plot_writes_a_figure(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
-    pytest.importorskip("matplotlib", reason="--plot needs matplotlib (the plot extra)")
-    import matplotlib.image as mpimg
+    import matplotlib.image as mpimg  # the test extra installs it
 
     out = tmp_path / "wall.png"
     _run(capsys, "wall", "--plot", str(out))
@@ -135,10 +133,7 @@ def test_plot_writes_a_figure(capsys: pytest.CaptureFixture[str], tmp_path: Path
 def test_tau_study_shows_the_thesis_damping_regimes(
     capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
-    args = ["tau-study", "--json"]
-    if importlib.util.find_spec("matplotlib") is not None:
-        args += ["--plot", str(tmp_path / "tau.png")]
-    assert main(args) == 0
+    assert main(["tau-study", "--json", "--plot", str(tmp_path / "tau.png")]) == 0
     result = json.loads(capsys.readouterr().out)
     rows = {(r["options"], r["tau_s"]): r for r in result["runs"]}
     # section 4.7 with the thesis's options: under-, critically and over-damped
@@ -153,5 +148,4 @@ def test_tau_study_shows_the_thesis_damping_regimes(
     # the longer the horizon, the slower the approach
     assert rows["thesis", 0.75]["approach_s"] < rows["thesis", 1.25]["approach_s"]
     assert rows["thesis", 1.25]["approach_s"] < rows["thesis", 1.75]["approach_s"]
-    if "--plot" in args:
-        assert (tmp_path / "tau.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "tau.png").read_bytes()[:4] == b"\x89PNG"

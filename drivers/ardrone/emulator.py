@@ -29,7 +29,6 @@ from scipy.spatial.transform import Rotation
 
 from drivers.ardrone import codec
 from drivers.ardrone.codec import AtCommand, CtrlState, Demo, State
-from drivers.errors import DriverError
 from drivers.sim.core import SimVehicle
 from drivers.types import rotate_z
 
@@ -374,9 +373,3 @@ class ArDroneEmulatorCore:
             vy_mm_s=float(-v_h[1] * 1000.0),
             vz_mm_s=float(-v_h[2] * 1000.0),
         )
-
-
-def check_plant_inputs(vehicle: SimVehicle) -> None:
-    """The emulator needs a plant with the AR.Drone model's three inputs."""
-    if vehicle.plant.u_min.shape != (3,):
-        raise DriverError("ardrone emulator: the plant must take (vz, roll, pitch)")

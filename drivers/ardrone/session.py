@@ -186,7 +186,6 @@ class ArDroneSession:
         self._wakeup_due = True
         self._next_wakeup_s = now
         self.link_up = False
-        self._started_s = now
         self._config_queue: deque[tuple[str, str]] = deque(self.config.startup_config())
         self._config_sent: tuple[str, str] | None = None
         self._config_sent_s = 0.0

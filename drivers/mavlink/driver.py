@@ -47,7 +47,7 @@ from drivers.mavlink.session import (
     set_mode_params,
 )
 from drivers.mavlink.transport import Endpoint, Link, parse_endpoint
-from drivers.types import FlightState, Telemetry, rotate_z
+from drivers.types import Telemetry, rotate_z
 
 FloatArray = np.ndarray
 
@@ -378,8 +378,3 @@ class MavlinkDriver(VehicleDriver):
             r = Rotation.from_euler("ZYX", [self._yaw(), 0.0, 0.0])
             s.set_attitude(rotation_enu_to_quaternion_wxyz(r), 0.5, now)
         self._streaming = False
-
-    @property
-    def flight_state(self) -> FlightState:
-        t = self.telemetry
-        return FlightState.UNKNOWN if t is None else t.flight_state

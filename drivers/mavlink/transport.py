@@ -98,14 +98,6 @@ class Link:
         self._tasks: set[asyncio.Task[None]] = set()
         self._fd: int | None = None
 
-    @property
-    def connected(self) -> bool:
-        return (
-            bool(self._writers)
-            or self._fd is not None
-            or (self._udp is not None and self.peer_addr is not None)
-        )
-
     async def open(self, *, listen_tcp: bool = False) -> None:
         loop = asyncio.get_running_loop()
         e = self.endpoint

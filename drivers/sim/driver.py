@@ -137,7 +137,7 @@ class SimDriver(VehicleDriver):
         elif self.state == FlightState.EMERGENCY and v.on_ground:
             self.state = FlightState.LANDED
 
-    async def _wait(self, done: Callable[[], bool], timeout_s: float, what: str) -> None:
+    async def _wait(self, done: Callable[[], bool], timeout_s: float) -> None:
         async with asyncio.timeout(timeout_s):
             while not done():
                 self._changed.clear()
@@ -149,9 +149,7 @@ class SimDriver(VehicleDriver):
         self.vehicle.motors_on = True
         self.state = FlightState.TAKING_OFF
         try:
-            await self._wait(
-                lambda: self.state == FlightState.HOVERING, self.maneuver_timeout_s, "take-off"
-            )
+            await self._wait(lambda: self.state == FlightState.HOVERING, self.maneuver_timeout_s)
         except TimeoutError:
             raise CommandRejected("takeoff", "did not reach the take-off height") from None
 
@@ -160,9 +158,7 @@ class SimDriver(VehicleDriver):
             return
         self.state = FlightState.LANDING
         try:
-            await self._wait(
-                lambda: self.state == FlightState.LANDED, self.maneuver_timeout_s, "landing"
-            )
+            await self._wait(lambda: self.state == FlightState.LANDED, self.maneuver_timeout_s)
         except TimeoutError:
             raise CommandRejected("land", "not on the ground in time") from None
 
@@ -194,7 +190,7 @@ class SimDriver(VehicleDriver):
     async def next_telemetry(self, timeout_s: float) -> Telemetry:
         before = self._telemetry
         try:
-            await self._wait(lambda: self._telemetry is not before, timeout_s, "telemetry")
+            await self._wait(lambda: self._telemetry is not before, timeout_s)
         except TimeoutError:
             raise LinkLost(f"sim: no pose within {timeout_s} s") from None
         assert self._telemetry is not None
