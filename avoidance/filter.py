@@ -90,6 +90,7 @@ class FilterConfig:
     fallback_grid: int = 5
     exit_time_s: float = 0.5
     refine_steps: int = 0
+    warm_start: bool = True
     weight: FloatArray | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
@@ -127,6 +128,7 @@ class FilterConfig:
             "fallback_grid": 0,
             "exit_time_s": 1e9,
             "refine_steps": 0,
+            "warm_start": False,
         }
         base.update(overrides)
         return cls(**base)  # type: ignore[arg-type]
@@ -235,6 +237,7 @@ class SafetyFilter:
         self._sample: np.ndarray | None = None
         # a linear model's halfspaces are exact: nothing to refine
         self._linear = isinstance(model, LinearModel)
+        self._warm: FloatArray | None = None
         if segs is not None and segs < n_steps:
             self._sample = np.round(np.linspace(0, n_steps, segs + 1)).astype(np.int64)
 
@@ -306,6 +309,12 @@ class SafetyFilter:
         contact: Contact | None = None
         seen: list[tuple[FloatArray, FloatArray, float]] = []
         initial_pass = bool(pending)
+        warm = self._warm if cfg.warm_start else None
+        if warm is not None:
+            warm = np.clip(warm, model.u_min, model.u_max)
+            if not np.any(warm != u0):
+                warm = None
+        force = False
         while True:
             if not pending:
                 path = pred.positions if sample is None else pred.positions[sample]
@@ -325,6 +334,12 @@ class SafetyFilter:
                 t0, t1 = (k, k + 1) if sample is None else (sample[k], sample[k + 1])
                 t_c = float(pred.times[t0] + contact.fraction * (pred.times[t1] - pred.times[t0]))
                 pending = [(contact.point, contact.normal, t_c)]
+                if iterations == 0 and warm is not None:
+                    # linearize at the last tick's answer: near the boundary already, where
+                    # the operator's own input may be far inside a saturated region
+                    du = warm - u0
+                    pred = self.predict(xa, warm, heading_rad)
+                    force = True
                 if cfg.deepest_point:
                     # planes met before that the current path crosses again are constrained
                     # anew at this iterate: in corners the iteration then converges in a few
@@ -357,6 +372,8 @@ class SafetyFilter:
                     if con.b - float(con.a @ du) > violation + 1e-9:
                         progress = True
             pending = []
+            if force:
+                progress, force = True, False
             if not progress:
                 if initial_pass:  # the overlaps already heal: now check the path itself
                     initial_pass = False
@@ -388,7 +405,14 @@ class SafetyFilter:
             if found is not None:
                 du, pred = found[0] - u0, found[1]
                 status, violation, searched = FilterStatus.CONSTRAINED, 0.0, True
-        if status == FilterStatus.CONSTRAINED and cfg.refine_steps and not self._linear:
+        # (not from inside the clearance: first_contact sees a path only when it enters the
+        # clearance, so a path that starts inside and stays there would count as clear)
+        if (
+            status == FilterStatus.CONSTRAINED
+            and cfg.refine_steps
+            and not self._linear
+            and not initial
+        ):
             refined = self._refine(xa, u0, du, heading_rad, rho)
             if refined is not None:
                 du, pred = refined
@@ -397,6 +421,7 @@ class SafetyFilter:
         if not np.all(np.isfinite(u_safe)):  # cannot happen by construction; never send NaN
             u_safe = model.hover_input()
             status = FilterStatus.INFEASIBLE
+        self._warm = u_safe if status == FilterStatus.CONSTRAINED else None
         return Decision(
             u_operator=u_op,
             u_safe=u_safe,

@@ -36,11 +36,22 @@ POLICIES = ("nearest", "corner", "switch", "dive", "wait-reverse")
 FILTERS = ("best", "thesis", "stop-slide", "none")
 VEHICLES = ("ardrone", "velocity")
 CONTROL_DT_S = 0.02
+# the best filter's horizon per model: the thesis's 1.25 s for the AR.Drone (section 4.7); 1.0 s
+# for the velocity vehicle, which stops from full speed within it (measured: README, campaign)
+BEST_TAU_S = {"velocity": 1.0}
+THESIS_TAU_S = 1.25
 
 
-def make_filter(kind: str, model: VehicleModel, world: World, tau_s: float = 1.25) -> Filter:
+def default_tau(kind: str, model: VehicleModel) -> float:
+    """The horizon a --filter name flies with when none is given."""
+    return BEST_TAU_S.get(model.name, THESIS_TAU_S) if kind != "thesis" else THESIS_TAU_S
+
+
+def make_filter(kind: str, model: VehicleModel, world: World, tau_s: float | None = None) -> Filter:
     """The filter of a --filter name (none: the best filter's object, switched off by the loop);
-    tau_s is the horizon of the predictive ones."""
+    tau_s is the horizon of the predictive ones (default: default_tau)."""
+    if tau_s is None:
+        tau_s = default_tau(kind, model)
     if kind == "stop-slide":
         return StopSlideFilter(model, world)
     if kind not in FILTERS:

@@ -231,7 +231,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     scen = sub.add_parser("scenario", help="fly one of the thesis's scenarios in simulation")
     scen.add_argument("name", choices=sorted(SCENARIOS), help="which scenario")
-    scen.add_argument("--tau", type=_positive, default=1.25, help="horizon in seconds")
+    scen.add_argument(
+        "--tau",
+        type=_positive,
+        default=None,
+        help="horizon in seconds (default 1.25, the thesis's; the velocity vehicle's best: 1.0)",
+    )
     scen.add_argument(
         "--filter",
         choices=FILTERS,

@@ -183,7 +183,7 @@ class ScenarioRun:
 
 def run_scenario(
     name: str,
-    tau_s: float = 1.25,
+    tau_s: float | None = None,
     filter_kind: str = "best",
     world: World | None = None,
     **options: object,
@@ -194,7 +194,7 @@ def run_scenario(
 
 def fly_scenario(
     name: str,
-    tau_s: float = 1.25,
+    tau_s: float | None = None,
     filter_kind: str = "best",
     world: World | None = None,
     *,
@@ -283,7 +283,7 @@ def fly_scenario(
         "world": flt.world.name,
         "vehicle": vehicle,
         "filter": filter_kind,
-        "tau_s": tau_s,
+        "tau_s": config.tau_s,
         "seed": seed,
         "radius_m": config.radius_m,
         "collided": bool(run.collided),

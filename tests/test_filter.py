@@ -246,3 +246,14 @@ def test_inside_one_margin_the_path_is_still_checked_against_the_rest() -> None:
     assert d.status is FilterStatus.CONSTRAINED
     assert any(c.normal[0] > 0.99 for c in d.constraints)  # the back wall was seen
     assert d.safe_path[:, 0].min() >= -3.0 + flt.config.clearance_m - 1e-3
+
+
+def test_refinement_never_moves_toward_an_obstacle_it_is_already_inside() -> None:
+    # regression: the bisection's clear-path check sees a path only when it enters the
+    # clearance, so from inside it took an input straight down as clear (a campaign collision)
+    world = World(np.array([[[-9.0, -9.0, 0.0], [9.0, -9.0, 0.0], [0.0, 9.0, 0.0]]]))
+    for warm in (False, True):
+        flt = SafetyFilter(VelocityModel(), world, FilterConfig(refine_steps=4, warm_start=warm))
+        x = np.array([0.0, 0.0, 0.39, 0.0, 0.0, -0.05])  # 1 cm inside the 0.4 m clearance
+        d = flt(x, np.array([0.0, 0.0, -1.0]))
+        assert d.u_safe[2] >= 0.0, d

@@ -7,6 +7,7 @@ import pytest
 
 from avoidance import ArDroneModel, ArDroneParams, FilterConfig, LabLayout, SafetyFilter, lab
 from avoidance.closedloop import ClosedLoopRun, run_closed_loop
+from avoidance.filter import FilterStatus
 
 LAY = LabLayout()
 X_WALL = LAY.room_hi[0]  # the far wall, x = 3
@@ -147,13 +148,13 @@ def test_same_inputs_same_flight() -> None:
     np.testing.assert_array_equal(a.x, b.x)
 
 
-def test_refinement_brings_a_saturating_model_closer_to_the_wall() -> None:
+def test_warm_start_or_refinement_bring_a_saturating_model_to_the_wall() -> None:
     from avoidance import VelocityModel
 
     results = []
-    for steps in (0, 4):
+    for options in ({"warm_start": False}, {"warm_start": False, "refine_steps": 4}, {}):
         flt = SafetyFilter(
-            VelocityModel(), lab(bump=False, protrusion=False), FilterConfig(refine_steps=steps)
+            VelocityModel(), lab(bump=False, protrusion=False), FilterConfig(**options)
         )
         x0 = np.zeros(6)
         x0[:3] = [-2.0, 0.0, 1.2]
@@ -161,5 +162,24 @@ def test_refinement_brings_a_saturating_model_closer_to_the_wall() -> None:
         assert not run.collided
         results.append(run.min_clearance_m)
     # linearized at the saturated operator input the answer stops far short; the bisection
-    # finds the clear input nearest the operator's on the same segment
-    assert results[0] > 0.4 and results[1] < 0.2
+    # finds the clear input nearest the operator's on the same segment, and the warm start
+    # (linearized at the last tick's answer, on the boundary) stops at the margin (0.1 m)
+    cold, refined, warm = results
+    assert cold > 0.4 and refined < 0.2 and 0.1 - 1e-3 < warm < 0.15
+
+
+def test_warm_start_saves_iterations_along_a_wall() -> None:
+    # Fig. 4.9's slide: the last tick's answer is nearly this tick's, so one solve suffices
+    its = {}
+    for warm in (False, True):
+        flt = SafetyFilter(ArDroneModel(), lab(), FilterConfig(warm_start=warm))
+        x0 = np.zeros(12)
+        x0[:3] = [-2.0, 0.0, 1.2]
+        total = 0
+        for _ in range(300):
+            d = flt(x0, np.array([0.0, 0.0, 0.35]))
+            total += d.iterations
+            assert d.status is FilterStatus.CONSTRAINED or d.status is FilterStatus.FREE
+            x0 = flt.model.advance(x0, d.u_safe, 0.02)
+        its[warm] = total
+    assert its[True] < 0.7 * its[False]
