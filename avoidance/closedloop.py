@@ -29,6 +29,9 @@ class Filter(Protocol):
 
     def __call__(self, x: object, u: object, heading_rad: float = 0.0) -> Decision: ...
 
+    def reset(self) -> None:
+        """Forget what earlier calls left (a new flight starts)."""
+
 
 @dataclass(frozen=True)
 class Disturbances:
@@ -89,6 +92,7 @@ def run_closed_loop(
     disturbances, the filter sees a late, noisy, sometimes missing state, its commands reach
     the plant late, and gusts push the plant; rng (default seed 0) draws them."""
     dist = disturbances or Disturbances()
+    flt.reset()
     gen = rng if rng is not None else np.random.default_rng(0)
     plant_model = plant or flt.model
     x = np.array(x0, dtype=float)

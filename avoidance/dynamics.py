@@ -80,7 +80,7 @@ def velocity_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) ->
     dx[5] = a2
 
 
-def _make_integrators(f: Any) -> tuple[Any, Any, Any]:
+def _make_integrators(f: Any) -> tuple[Any, Any, Any, Any]:
     """RK4 integrators compiled for one dynamics kernel f.
 
     The kernel is bound at compile time: passing a jitted function as an argument instead
@@ -119,16 +119,12 @@ def _make_integrators(f: Any) -> tuple[Any, Any, Any]:
         return x
 
     @njit(cache=True)
-    def sensitivity(x0, u, prm, dt, n_steps, h):
-        """Nominal path and forward-difference sensitivities of p and v to each input.
-
-        Returns pos (K+1,3), vel (K+1,3), gp (K+1,3,m), gv (K+1,3,m), with K = n_steps,
+    def gradients(x0, u, prm, dt, n_steps, h, pos, vel):
+        """Forward-difference sensitivities of p and v to each input, given the nominal path
+        pos, vel (K+1, 3) of input u: gp (K+1, 3, m), gv (K+1, 3, m), with K = n_steps,
         gp[k] = d p(t_k) / d u and gv[k] = d v(t_k) / d u (eq. 3.7, numerical differentiation).
         """
         m = u.shape[0]
-        pos = np.empty((n_steps + 1, 3))
-        vel = np.empty((n_steps + 1, 3))
-        rk4_into(x0, u, prm, dt, n_steps, pos, vel)
         gp = np.empty((n_steps + 1, 3, m))
         gv = np.empty((n_steps + 1, 3, m))
         pp = np.empty((n_steps + 1, 3))
@@ -143,6 +139,15 @@ def _make_integrators(f: Any) -> tuple[Any, Any, Any]:
                 for i in range(3):
                     gp[k, i, j] = (pp[k, i] - pos[k, i]) * inv
                     gv[k, i, j] = (vp[k, i] - vel[k, i]) * inv
+        return gp, gv
+
+    @njit(cache=True)
+    def sensitivity(x0, u, prm, dt, n_steps, h):
+        """Nominal path and its sensitivities: pos (K+1,3), vel (K+1,3), gp, gv (K+1,3,m)."""
+        pos = np.empty((n_steps + 1, 3))
+        vel = np.empty((n_steps + 1, 3))
+        rk4_into(x0, u, prm, dt, n_steps, pos, vel)
+        gp, gv = gradients(x0, u, prm, dt, n_steps, h, pos, vel)
         return pos, vel, gp, gv
 
     @njit(cache=True)
@@ -160,8 +165,10 @@ def _make_integrators(f: Any) -> tuple[Any, Any, Any]:
         vel = np.empty((n_steps + 1, 3))
         return rk4_into(x0, u, prm, dt, n_steps, pos, vel)
 
-    return sensitivity, path, advance
+    return sensitivity, gradients, path, advance
 
 
-ardrone_sensitivity, ardrone_path, ardrone_advance = _make_integrators(ardrone_f)
-velocity_sensitivity, velocity_path, velocity_advance = _make_integrators(velocity_f)
+ardrone_sensitivity, ardrone_gradients, ardrone_path, ardrone_advance = _make_integrators(ardrone_f)
+velocity_sensitivity, velocity_gradients, velocity_path, velocity_advance = _make_integrators(
+    velocity_f
+)

@@ -13,12 +13,13 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from avoidance.errors import InvalidInputError
-from avoidance.models import LinearModel, Prediction, VehicleModel
+from avoidance.models import LinearModel, VehicleModel
 from avoidance.qp import MinNormSolver, box_constraints, solve_du
 from avoidance.world import Contact, World
 
@@ -69,10 +70,14 @@ class FilterConfig:
     on the segment from the operator's input to it for the clear input nearest the operator's
     (the halfspaces are linearized at the operator's input: where the model saturates, as the
     velocity model's acceleration limit does, their answer can stop the vehicle far short of
-    the wall). Off (0) by default: on the velocity vehicle it brings the stop from 0.53 m to
-    0.13 m short of the wall, but it spends the slack the conservative answer left, and the
-    adversarial campaign with a plant 30 % off then collides (1 in 40 runs, seed 1); 4 is a
-    good value where the model is right;
+    the wall). Off (0) by default: the warm start does the same at one prediction, not five;
+    never from inside the clearance (a path that starts inside is not seen entering it);
+    warm_start: when the operator's path is not clear, linearize the first halfspace at the
+    last call's answer (if it was CONSTRAINED) rather than at the operator's input; that
+    answer is on the boundary already, so one solve usually lands on it again (sliding along
+    a wall: about one solve per call instead of two), and a saturating model is no longer
+    stopped far short of the wall (velocity vehicle: 0.53 m short without, at the margin
+    with). Every answer's path is still checked; reset() forgets the last answer;
     weight: R of eq. 3.4, or None for the model's default.
     """
 
@@ -189,21 +194,46 @@ class Decision:
         return np.asarray(self.u_safe - self.u_operator)
 
 
-@dataclass(frozen=True)
 class WorldPrediction:
     """A prediction turned into the world frame.
 
     times (K+1,); positions, velocities (K+1, 3) world ENU; the input sensitivities are kept in
     the heading frame and turned on demand by gp(k) and gv(k) (3, m), which the filter needs
-    at one or two steps only.
+    at one or two steps only. They are computed on first use: most paths the filter predicts
+    are only checked for contact (the operator's clear path, the last iterate).
     """
 
-    times: FloatArray
-    positions: FloatArray
-    velocities: FloatArray
-    rotation: FloatArray
-    heading_gp: FloatArray
-    heading_gv: FloatArray
+    __slots__ = ("_gp", "_gv", "_load", "positions", "rotation", "times", "velocities")
+
+    def __init__(
+        self,
+        times: FloatArray,
+        positions: FloatArray,
+        velocities: FloatArray,
+        rotation: FloatArray,
+        load: Callable[[], tuple[FloatArray, FloatArray]],
+    ) -> None:
+        self.times = times
+        self.positions = positions
+        self.velocities = velocities
+        self.rotation = rotation
+        self._gp: FloatArray | None = None
+        self._gv: FloatArray | None = None
+        self._load = load
+
+    @property
+    def heading_gp(self) -> FloatArray:
+        """d p(t_k) / d u for every k, heading frame (K+1, 3, m)."""
+        if self._gp is None:
+            self._gp, self._gv = self._load()
+        return self._gp
+
+    @property
+    def heading_gv(self) -> FloatArray:
+        """d v(t_k) / d u for every k, heading frame (K+1, 3, m)."""
+        if self._gv is None:
+            self._gp, self._gv = self._load()
+        return self._gv
 
     def gp(self, k: int) -> FloatArray:
         """d p(t_k) / d u in the world frame (G(t_k) of eq. 3.7), (3, m)."""
@@ -238,8 +268,13 @@ class SafetyFilter:
         # a linear model's halfspaces are exact: nothing to refine
         self._linear = isinstance(model, LinearModel)
         self._warm: FloatArray | None = None
+        self._box_rows = box_constraints(model.u_min, model.u_max)[0]
         if segs is not None and segs < n_steps:
             self._sample = np.round(np.linspace(0, n_steps, segs + 1)).astype(np.int64)
+
+    def reset(self) -> None:
+        """Forget the last answer (the warm start): call it when the flight starts anew."""
+        self._warm = None
 
     # ---- prediction in the world frame ----------------------------------------------------
 
@@ -247,7 +282,7 @@ class SafetyFilter:
         """The path for constant input u from state x (p, v in world ENU), at yaw heading_rad.
 
         The model runs in the heading frame (eq. 4.6): p and v are turned by -psi about z, the
-        path is predicted, and turned back.
+        path is predicted, and turned back. The sensitivities follow when first asked for.
         """
         rot = self._rotation(heading_rad)
         xh = np.array(x, dtype=float)
@@ -255,12 +290,18 @@ class SafetyFilter:
         xh[0:3] = 0.0
         if heading_rad != 0.0:
             xh[3:6] = rot.T @ xh[3:6]
-        pr: Prediction = self.model.predict(xh, u, self.config.tau_s, self.config.dt_s)
-        times, pos, vel, gp, gv = pr.times, pr.positions, pr.velocities, pr.gp, pr.gv
+        tau, dt = self.config.tau_s, self.config.dt_s
+        model = self.model
+        uc = np.array(u, dtype=float)
+
+        times, pos, vel = model.predict_path(xh, uc, tau, dt)
+
+        def load() -> tuple[FloatArray, FloatArray]:
+            return model.sensitivities(xh, uc, tau, dt, pos, vel)
+
         if heading_rad == 0.0:
-            pos += p0
-            return WorldPrediction(times, pos, vel, rot, gp, gv)
-        return WorldPrediction(times, p0 + pos @ rot.T, vel @ rot.T, rot, gp, gv)
+            return WorldPrediction(times, pos + p0, vel, rot, load)
+        return WorldPrediction(times, p0 + pos @ rot.T, vel @ rot.T, rot, load)
 
     def _rotation(self, heading_rad: float) -> FloatArray:
         """Rz(psi), remembered for the last heading (every iterate of a call shares it)."""
@@ -279,8 +320,9 @@ class SafetyFilter:
         u_op = model.check_input(u)
         if not math.isfinite(heading_rad):
             raise InvalidInputError(f"heading is not finite: {heading_rad}")
-        u0 = np.clip(u_op, model.u_min, model.u_max)
-        clipped = bool(np.any(u0 != u_op))
+        u_lo, u_hi = model.u_min, model.u_max
+        u0 = np.minimum(np.maximum(u_op, u_lo), u_hi)
+        clipped = bool((u0 != u_op).any())
         rho = cfg.clearance_m
 
         nominal = self.predict(xa, u0, heading_rad)
@@ -292,10 +334,11 @@ class SafetyFilter:
         n_rows = 0
         tz = self.solver.transform
         if cfg.bounds_in_solve:
-            ab, bb = box_constraints(model.u_min - u0, model.u_max - u0)
-            n_rows = len(bb)
-            az[:n_rows] = ab
-            bz[:n_rows] = bb
+            # u_min <= u0 + du <= u_max as rows (qp.box_constraints), the identity rows made once
+            n_rows = 2 * m
+            az[:n_rows] = self._box_rows
+            bz[:m] = u_lo - u0
+            bz[m:n_rows] = -(u_hi - u0)
             soft[:n_rows] = 0.0
         constraints: list[Constraint] = []
         du = np.zeros(m)
@@ -311,8 +354,8 @@ class SafetyFilter:
         initial_pass = bool(pending)
         warm = self._warm if cfg.warm_start else None
         if warm is not None:
-            warm = np.clip(warm, model.u_min, model.u_max)
-            if not np.any(warm != u0):
+            warm = np.minimum(np.maximum(warm, u_lo), u_hi)
+            if not (warm != u0).any():
                 warm = None
         force = False
         while True:
@@ -352,7 +395,7 @@ class SafetyFilter:
                             continue
                         c = float(n @ q) + rho + CONSTRAINT_SLACK_M
                         kq = max(1, int(tq / pred.times[1]))
-                        if float(np.max(c - pred.positions[kq:] @ n)) > CONSTRAINT_SLACK_M:
+                        if float((c - pred.positions[kq:] @ n).max()) > CONSTRAINT_SLACK_M:
                             pending.append((q, n, tq))
                     seen.append(pending[0])
             progress = False
@@ -382,7 +425,7 @@ class SafetyFilter:
             initial_pass = False
             du, feasible, violation = solve_du(az[:n_rows], bz[:n_rows], soft[:n_rows], tz)
             if not cfg.bounds_in_solve:
-                du = np.clip(u0 + du, model.u_min, model.u_max) - u0
+                du = np.minimum(np.maximum(u0 + du, u_lo), u_hi) - u0
             iterations += 1
             pred = self.predict(xa, u0 + du, heading_rad)
 
@@ -417,15 +460,15 @@ class SafetyFilter:
             if refined is not None:
                 du, pred = refined
         # the solve keeps the bounds to 1e-9; the clip only removes rounding past them
-        u_safe = np.clip(u0 + du, model.u_min, model.u_max)
-        if not np.all(np.isfinite(u_safe)):  # cannot happen by construction; never send NaN
+        u_safe = np.minimum(np.maximum(u0 + du, u_lo), u_hi)
+        if not np.isfinite(u_safe).all():  # cannot happen by construction; never send NaN
             u_safe = model.hover_input()
             status = FilterStatus.INFEASIBLE
         self._warm = u_safe if status == FilterStatus.CONSTRAINED else None
         return Decision(
             u_operator=u_op,
             u_safe=u_safe,
-            changed=bool(np.any(u_safe != u_op)),
+            changed=bool((u_safe != u_op).any()),
             clipped=clipped,
             status=status,
             constraints=tuple(constraints),
@@ -438,14 +481,8 @@ class SafetyFilter:
         )
 
     def _clear(self, x: FloatArray, u: FloatArray, heading_rad: float, rho: float) -> bool:
-        """Whether the predicted path of input u is clear (no sensitivities needed)."""
-        rot = _rot_z(heading_rad)
-        xh = np.array(x, dtype=float)
-        p0 = xh[0:3].copy()
-        xh[0:3] = 0.0
-        xh[3:6] = rot.T @ xh[3:6]
-        _, pos, _ = self.model.predict_path(xh, u, self.config.tau_s, self.config.dt_s)
-        path = p0 + pos @ rot.T
+        """Whether the predicted path of input u is clear (its sensitivities are not computed)."""
+        path = self.predict(x, u, heading_rad).positions
         if self._sample is not None:
             path = path[self._sample]
         return (
@@ -560,7 +597,7 @@ class SafetyFilter:
             # path before it, clear of the obstacle, may lie behind the plane far from it
             k0 = max(1, min(k, int(t_contact / pred.times[1])))
             depth = c - pred.positions[k0:] @ normal
-            kd = int(np.argmax(depth))
+            kd = int(depth.argmax())
             if depth[kd] > 0:
                 k = k0 + kd
         a = pred.gp(k).T @ normal

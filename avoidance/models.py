@@ -87,6 +87,20 @@ class VehicleModel(ABC):
         pr = self.predict(x, u, tau, dt)
         return pr.times, pr.positions, pr.velocities
 
+    def sensitivities(
+        self,
+        x: FloatArray,
+        u: FloatArray,
+        tau: float,
+        dt: float,
+        positions: FloatArray,
+        velocities: FloatArray,
+    ) -> tuple[FloatArray, FloatArray]:
+        """gp, gv (K+1, 3, m) of predict(), for a path already predicted by predict_path()
+        (positions, velocities as it returned them: a model may reuse them)."""
+        pr = self.predict(x, u, tau, dt)
+        return pr.gp, pr.gv
+
     def advance(self, x: FloatArray, u: FloatArray, dt: float, substeps: int = 4) -> FloatArray:
         """The state after dt under constant u (RK4 in substeps steps): a plant step."""
         h = dt / substeps
@@ -145,6 +159,7 @@ class _RK4Model(VehicleModel):
     # numba kernels set by each subclass: f(x, u, params, dx_out), and its RK4 integrators
     _kernel: Callable[..., None]
     _sensitivity: Callable[..., tuple[FloatArray, FloatArray, FloatArray, FloatArray]]
+    _gradients: Callable[..., tuple[FloatArray, FloatArray]]
     _path: Callable[..., tuple[FloatArray, FloatArray]]
     _advance: Callable[..., FloatArray]
 
@@ -180,6 +195,29 @@ class _RK4Model(VehicleModel):
             h,
         )
         return Prediction(_times(n, step), pos, vel, gp, gv)
+
+    def sensitivities(
+        self,
+        x: FloatArray,
+        u: FloatArray,
+        tau: float,
+        dt: float,
+        positions: FloatArray,
+        velocities: FloatArray,
+    ) -> tuple[FloatArray, FloatArray]:
+        # only the perturbed paths: the nominal one is given
+        n, step = _steps(tau, dt)
+        gp, gv = type(self)._gradients(
+            np.ascontiguousarray(x, dtype=float),
+            np.ascontiguousarray(u, dtype=float),
+            self._params,
+            step,
+            n,
+            1e-7 * (self.u_max - self.u_min),
+            positions,
+            velocities,
+        )
+        return gp, gv
 
     def predict_path(
         self, x: FloatArray, u: FloatArray, tau: float, dt: float
@@ -254,6 +292,7 @@ class ArDroneModel(_RK4Model):
     input_names = ("vz_cmd_m_s", "roll_rad", "pitch_rad")
     _kernel = staticmethod(dynamics.ardrone_f)
     _sensitivity = staticmethod(dynamics.ardrone_sensitivity)
+    _gradients = staticmethod(dynamics.ardrone_gradients)
     _path = staticmethod(dynamics.ardrone_path)
     _advance = staticmethod(dynamics.ardrone_advance)
 
@@ -394,6 +433,7 @@ class VelocityModel(_RK4Model):
     input_names = ("vx_cmd_m_s", "vy_cmd_m_s", "vz_cmd_m_s")
     _kernel = staticmethod(dynamics.velocity_f)
     _sensitivity = staticmethod(dynamics.velocity_sensitivity)
+    _gradients = staticmethod(dynamics.velocity_gradients)
     _path = staticmethod(dynamics.velocity_path)
     _advance = staticmethod(dynamics.velocity_advance)
 

@@ -67,6 +67,9 @@ class StopSlideFilter:
         self.max_obstacles = max_obstacles
         self.weight = model.default_weight()
 
+    def reset(self) -> None:
+        """Nothing to forget: each call stands alone."""
+
     def __call__(self, x: object, u: object, heading_rad: float = 0.0) -> Decision:
         model = self.model
         xa = model.check_state(x)

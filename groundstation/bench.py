@@ -110,6 +110,7 @@ def _time_calls(
     try:
         for i in range(calls):
             x, u, psi = samples[i % len(samples)]
+            flt.reset()  # each sample stands alone: no warm start from an unrelated state
             t0 = time.perf_counter_ns()
             d = flt(x, u, psi)
             times[i] = (time.perf_counter_ns() - t0) * 1e-9

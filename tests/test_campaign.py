@@ -74,6 +74,8 @@ def test_velocity_vehicle_all_filters_on_the_same_seeds(
     assert table["none"]["collisions"] >= 30
     # ArduPilot's velocity limiting does not predict: it crashes where ours does not
     assert table["stop-slide"]["collisions"] > table["best"]["collisions"]
+    # and it changes the operator's input more, on the same seeds
+    assert table["best"]["mean_override"] < table["stop-slide"]["mean_override"]
 
 
 def test_stop_slide_needs_the_velocity_vehicle(capsys: pytest.CaptureFixture[str]) -> None:

@@ -18,6 +18,7 @@ from avoidance import (
     make_model,
 )
 from avoidance.errors import InvalidInputError
+from avoidance.models import VehicleModel
 
 
 def test_ardrone_hover_is_an_equilibrium() -> None:
@@ -176,3 +177,35 @@ def test_bad_states_inputs_and_params_are_named() -> None:
     with pytest.raises(InvalidInputError):
         VelocityModel(__import__("avoidance").VelocityParams(time_constant_s=0.0))
     assert ArDroneParams().max_tilt_rad <= 0.52  # within what the AR.Drone accepts
+
+
+@pytest.mark.parametrize("model", [ArDroneModel(), VelocityModel()], ids=lambda m: m.name)
+def test_sensitivities_of_a_given_path_equal_the_full_prediction(model: VehicleModel) -> None:
+    # the filter predicts the path first and asks for its sensitivities only when it needs a
+    # halfspace: the two-step answer must be the one-step answer, bit for bit
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        x = np.zeros(model.n_x)
+        x[3:6] = rng.uniform(-1.0, 1.0, 3)
+        u = rng.uniform(model.u_min, model.u_max)
+        full = model.predict(x, u, 1.25, 0.025)
+        _, pos, vel = model.predict_path(x, u, 1.25, 0.025)
+        gp, gv = model.sensitivities(x, u, 1.25, 0.025, pos, vel)
+        np.testing.assert_array_equal(pos, full.positions)
+        np.testing.assert_array_equal(gp, full.gp)
+        np.testing.assert_array_equal(gv, full.gv)
+
+
+def test_filter_prediction_computes_sensitivities_on_demand() -> None:
+    flt = SafetyFilter(ArDroneModel(), World(np.zeros((0, 3, 3))), FilterConfig())
+    x = np.zeros(12)
+    x[3:5] = [0.5, -0.2]
+    u = np.array([0.1, 0.05, 0.2])
+    pred = flt.predict(x, u, 0.7)
+    assert pred._gp is None  # only the path so far
+    rot = np.array([[np.cos(0.7), -np.sin(0.7), 0], [np.sin(0.7), np.cos(0.7), 0], [0, 0, 1]])
+    xh = x.copy()
+    xh[3:6] = rot.T @ x[3:6]
+    full = flt.model.predict(xh, u, 1.25, 0.025)
+    np.testing.assert_allclose(pred.gp(50), rot @ full.gp[50], rtol=0, atol=1e-12)
+    assert pred._gp is not None

@@ -183,3 +183,15 @@ def test_warm_start_saves_iterations_along_a_wall() -> None:
             x0 = flt.model.advance(x0, d.u_safe, 0.02)
         its[warm] = total
     assert its[True] < 0.7 * its[False]
+
+
+def test_a_filter_flown_twice_flies_the_same_flight() -> None:
+    # run_closed_loop resets the filter: the warm start of the first flight's last answer
+    # does not leak into the second flight
+    flt = SafetyFilter(ArDroneModel(), lab(), FilterConfig())
+    x0 = np.zeros(12)
+    x0[:3] = [2.3, 0.0, 1.2]  # 0.7 m from the wall ahead, full pitch at it from the first tick
+    runs = [run_closed_loop(flt, x0, lambda _t, _x: np.array([0.0, 0.0, 0.35]), 1.0)]
+    runs.append(run_closed_loop(flt, x0, lambda _t, _x: np.array([0.0, 0.0, 0.35]), 1.0))
+    assert runs[0].status[0] == "constrained" and runs[0].status[-1] == "constrained"
+    np.testing.assert_array_equal(runs[0].u_safe, runs[1].u_safe)
