@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from avoidance.errors import InvalidInputError
-from avoidance.models import LinearModel, VehicleModel
+from avoidance.models import LinearModel, VehicleModel, _RK4Model
 from avoidance.qp import MinNormSolver, box_constraints, solve_du
 from avoidance.world import Contact, World
 
@@ -269,6 +269,16 @@ class SafetyFilter:
         self._linear = isinstance(model, LinearModel)
         self._warm: FloatArray | None = None
         self._box_rows = box_constraints(model.u_min, model.u_max)[0]
+        self._times, _, _ = model.predict_path(
+            np.zeros(model.n_x), model.hover_input(), self.config.tau_s, self.config.dt_s
+        )
+        self._n_steps = len(self._times) - 1
+        self._step = float(self._times[1])
+        self._path_kernel: Callable[..., tuple[FloatArray, FloatArray]] | None = None
+        self._params: FloatArray | None = None
+        if isinstance(model, _RK4Model):
+            self._path_kernel = type(model)._path
+            self._params = model._params
         if segs is not None and segs < n_steps:
             self._sample = np.round(np.linspace(0, n_steps, segs + 1)).astype(np.int64)
 
@@ -284,22 +294,39 @@ class SafetyFilter:
         The model runs in the heading frame (eq. 4.6): p and v are turned by -psi about z, the
         path is predicted, and turned back. The sensitivities follow when first asked for.
         """
+        xh, p0, rot = self._heading_state(np.asarray(x, dtype=float), heading_rad)
+        return self._predict_h(xh, p0, rot, np.array(u, dtype=float), heading_rad == 0.0)
+
+    def _heading_state(
+        self, x: FloatArray, heading_rad: float
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(the state in the heading frame with p = 0, p, Rz(psi)): shared by every iterate."""
         rot = self._rotation(heading_rad)
         xh = np.array(x, dtype=float)
         p0 = xh[0:3].copy()
         xh[0:3] = 0.0
         if heading_rad != 0.0:
             xh[3:6] = rot.T @ xh[3:6]
-        tau, dt = self.config.tau_s, self.config.dt_s
-        model = self.model
-        uc = np.array(u, dtype=float)
+        return xh, p0, rot
 
-        times, pos, vel = model.predict_path(xh, uc, tau, dt)
+    def _predict_h(
+        self, xh: FloatArray, p0: FloatArray, rot: FloatArray, u: FloatArray, level: bool
+    ) -> WorldPrediction:
+        """predict() from _heading_state()'s parts; u a fresh float array (it is kept)."""
+        model = self.model
+        tau, dt = self.config.tau_s, self.config.dt_s
+        kernel = self._path_kernel
+        if kernel is not None:  # the compiled path straight away (the model's own wrapper
+            # converts and checks the arguments; here they are the filter's own arrays)
+            pos, vel = kernel(xh, u, self._params, self._step, self._n_steps)
+            times = self._times
+        else:
+            times, pos, vel = model.predict_path(xh, u, tau, dt)
 
         def load() -> tuple[FloatArray, FloatArray]:
-            return model.sensitivities(xh, uc, tau, dt, pos, vel)
+            return model.sensitivities(xh, u, tau, dt, pos, vel)
 
-        if heading_rad == 0.0:
+        if level:
             return WorldPrediction(times, pos + p0, vel, rot, load)
         return WorldPrediction(times, p0 + pos @ rot.T, vel @ rot.T, rot, load)
 
@@ -325,7 +352,9 @@ class SafetyFilter:
         clipped = bool((u0 != u_op).any())
         rho = cfg.clearance_m
 
-        nominal = self.predict(xa, u0, heading_rad)
+        xh, p0, rot = self._heading_state(xa, heading_rad)
+        level = heading_rad == 0.0
+        nominal = self._predict_h(xh, p0, rot, u0, level)
         m = model.n_u
         cap = 2 * m + 2 * (cfg.max_iterations + 6)
         az = np.empty((cap, m))  # constraint rows a^T du >= b
@@ -381,7 +410,7 @@ class SafetyFilter:
                     # linearize at the last tick's answer: near the boundary already, where
                     # the operator's own input may be far inside a saturated region
                     du = warm - u0
-                    pred = self.predict(xa, warm, heading_rad)
+                    pred = self._predict_h(xh, p0, rot, warm, level)
                     force = True
                 if cfg.deepest_point:
                     # planes met before that the current path crosses again are constrained
@@ -427,7 +456,7 @@ class SafetyFilter:
             if not cfg.bounds_in_solve:
                 du = np.minimum(np.maximum(u0 + du, u_lo), u_hi) - u0
             iterations += 1
-            pred = self.predict(xa, u0 + du, heading_rad)
+            pred = self._predict_h(xh, p0, rot, u0 + du, level)
 
         if iterations == 0:
             status = FilterStatus.FREE

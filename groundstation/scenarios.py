@@ -241,14 +241,15 @@ def fly_scenario(
             f"obstacle of world {flt.world.name!r}"
         )
     dist = draw_disturbances(rng) if rng is not None else None
-    # load every compiled kernel before the clock starts: a short throwaway flight with the
-    # same disturbances (its own generator: the flight's draws stay as they are), and the
+    # load every compiled kernel before the clock starts (numba loads each from its cache on
+    # first use, tens of milliseconds apiece): the same flight once, untimed, with the same
+    # disturbances (its own generator: the timed flight's draws stay as they are), and the
     # path-only prediction the fallback search uses
     run_closed_loop(
         flt,
         x0,
         operator,
-        min(1.0, duration),
+        duration,
         control_dt_s=CONTROL_DT_S,
         plant=plant,
         disturbances=dist,
