@@ -9,6 +9,7 @@ latency of 0-60 ms, 5 % dropped poses, command latency of 0-40 ms and gusts, and
 from __future__ import annotations
 
 import functools
+import math
 import os
 import time
 from collections.abc import Callable
@@ -212,15 +213,16 @@ def fly_one(
     seed: int,
     duration_s: float = 10.0,
     vehicle: str = "ardrone",
+    tau_s: float | None = None,
 ) -> RunResult:
     """One randomized adversarial flight, fully determined by its seed (the same start,
-    policy, plant and disturbances for every filter)."""
+    policy, plant and disturbances for every filter); tau_s None: the filter's default."""
     from groundstation.worlds import load_world
 
     world = _world_cache(world_spec, load_world)
     rng = np.random.default_rng(seed)
     model, plant = make_vehicle(vehicle, rng)
-    flt = make_filter(filter_kind, model, world)
+    flt = make_filter(filter_kind, model, world, tau_s)
     config = flt.config
     policy = POLICIES[int(rng.integers(len(POLICIES)))]
     operator = make_operator(policy, world, model.u_max, rng, vehicle)
@@ -253,7 +255,7 @@ def _world_cache(spec: str, load: Callable[[str], World]) -> World:
     return _WORLDS[spec]
 
 
-def _fly_args(args: tuple[str, str, int, float, str]) -> RunResult:
+def _fly_args(args: tuple[str, str, int, float, str, float | None]) -> RunResult:
     return fly_one(*args)
 
 
@@ -266,15 +268,19 @@ def run_campaign(
     progress: Callable[[int, int], None] | None = None,
     vehicle: str = "ardrone",
     duration_s: float = 10.0,
+    tau_s: float | None = None,
 ) -> dict[str, object]:
-    """runs flights with seeds derived from seed; the report of the README."""
+    """runs flights with seeds derived from seed; the report of the README (tau_s None: each
+    filter's default horizon, default_tau)."""
     if filter_kind not in FILTERS:
         raise ValueError(f"unknown filter {filter_kind!r}; known: {', '.join(FILTERS)}")
     if filter_kind == "stop-slide" and vehicle != "velocity":
         raise ValueError("--filter stop-slide limits velocity setpoints: use --vehicle velocity")
-    make_vehicle(vehicle)  # an unknown vehicle fails here, not in a worker
+    model, _ = make_vehicle(vehicle)  # an unknown vehicle fails here, not in a worker
+    if tau_s is not None and not (math.isfinite(tau_s) and tau_s > 0):
+        raise ValueError(f"the horizon must be a positive number of seconds, got {tau_s}")
     seeds = [int(s) for s in np.random.SeedSequence(seed).generate_state(runs, dtype=np.uint32)]
-    work = [(world_spec, filter_kind, s, duration_s, vehicle) for s in seeds]
+    work = [(world_spec, filter_kind, s, duration_s, vehicle, tau_s) for s in seeds]
     t0 = time.perf_counter()
     results: list[RunResult] = []
     n_jobs = jobs or os.cpu_count() or 1
@@ -295,6 +301,7 @@ def run_campaign(
         "world": world_spec,
         "filter": filter_kind,
         "vehicle": vehicle,
+        "tau_s": tau_s if tau_s is not None else default_tau(filter_kind, model),
         "runs": runs,
         "seed": seed,
         "collisions": int(sum(r.collided for r in results)),

@@ -63,7 +63,8 @@ def _tau_study(args: argparse.Namespace) -> int:
 
 def _campaign_line(r: dict[str, object]) -> str:
     return (
-        f"{r['runs']} runs in {r['world']} ({r['vehicle']}) with filter {r['filter']}: "
+        f"{r['runs']} runs in {r['world']} ({r['vehicle']}) with filter {r['filter']} "
+        f"(tau {r['tau_s']} s): "
         f"{r['collisions']} collisions; worst min clearance "
         f"{r['worst_min_clearance_m']:.3f} m, 1st percentile "
         f"{r['p1_min_clearance_m']:.3f} m; mean override {r['mean_override']:.3f};"
@@ -104,6 +105,7 @@ def _campaign(args: argparse.Namespace) -> int:
                     filter_kind=kind,
                     progress=progress,
                     vehicle=args.vehicle,
+                    tau_s=args.tau,
                 )
             )
     except (WorldFileError, ValueError) as exc:
@@ -290,6 +292,12 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("ardrone", "velocity"),
         default="ardrone",
         help="the AR.Drone flown by attitude (default) or a vehicle flown by velocity setpoints",
+    )
+    camp.add_argument(
+        "--tau",
+        type=_positive,
+        default=None,
+        help="horizon in seconds (default: each filter's, as for scenario)",
     )
     camp.add_argument("--json", action="store_true", help="print one JSON object")
     camp.add_argument("--quiet", action="store_true", help="no progress bar")

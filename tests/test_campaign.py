@@ -31,6 +31,22 @@ def test_with_the_filter_no_run_collides(capsys: pytest.CaptureFixture[str]) -> 
     assert 0.0 < r["mean_override"]  # type: ignore[operator]
 
 
+def test_the_horizon_is_each_filters_unless_given(capsys: pytest.CaptureFixture[str]) -> None:
+    common = ("--runs", "2", "--seed", "3", "--jobs", "1", "--vehicle", "velocity")
+    assert _campaign(capsys, *common)["tau_s"] == 1.0
+    assert _campaign(capsys, *common, "--filter", "thesis")["tau_s"] == 1.25
+    given = _campaign(capsys, *common, "--tau", "0.75")
+    assert given["tau_s"] == 0.75
+    # the horizon reaches the filter: a shorter one lets the vehicle come nearer
+    a = fly_one("lab", "best", 77, duration_s=4.0, vehicle="velocity", tau_s=0.75)
+    b = fly_one("lab", "best", 77, duration_s=4.0, vehicle="velocity", tau_s=1.5)
+    assert a != b
+    with pytest.raises(SystemExit) as exc:
+        main(["campaign", "--runs", "2", "--tau", "0", "--quiet"])
+    assert exc.value.code == 2
+    assert "--tau: must be a positive number" in capsys.readouterr().err
+
+
 def test_a_run_is_replayed_exactly_from_its_seed() -> None:
     a = fly_one("lab", "best", 1234, duration_s=3.0)
     b = fly_one("lab", "best", 1234, duration_s=3.0)
