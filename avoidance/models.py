@@ -182,17 +182,20 @@ class _RK4Model(VehicleModel):
         )
         return dx
 
+    def _difference_steps(self) -> FloatArray:
+        """Forward-difference steps: near the optimum, sqrt(machine epsilon) of each input's
+        range."""
+        return 1e-7 * (self.u_max - self.u_min)
+
     def predict(self, x: FloatArray, u: FloatArray, tau: float, dt: float) -> Prediction:
         n, step = _steps(tau, dt)
-        # forward-difference steps: near the optimum sqrt(machine epsilon) of each input's range
-        h = 1e-7 * (self.u_max - self.u_min)
         pos, vel, gp, gv = type(self)._sensitivity(
             np.ascontiguousarray(x, dtype=float),
             np.ascontiguousarray(u, dtype=float),
             self._params,
             step,
             n,
-            h,
+            self._difference_steps(),
         )
         return Prediction(_times(n, step), pos, vel, gp, gv)
 
@@ -213,7 +216,7 @@ class _RK4Model(VehicleModel):
             self._params,
             step,
             n,
-            1e-7 * (self.u_max - self.u_min),
+            self._difference_steps(),
             positions,
             velocities,
         )
