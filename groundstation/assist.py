@@ -57,6 +57,8 @@ async def fly_assisted(
             f"assisted flight needs a model with state (position, velocity); {flt.model.name} "
             f"has {flt.model.n_x} states"
         )
+    if flt is not None:
+        flt.reset()  # a new flight: nothing carried over from an earlier one
     loop = asyncio.get_running_loop()
     start = loop.time()
     period = 1.0 / rate_hz
