@@ -379,7 +379,8 @@ class SafetyFilter:
         feasible = True
         violation = 0.0
         contact: Contact | None = None
-        seen: list[tuple[FloatArray, FloatArray, float]] = []
+        # planes met so far: point, normal, contact time, offset c, first step after contact
+        seen: list[tuple[FloatArray, FloatArray, float, float, int]] = []
         initial_pass = bool(pending)
         warm = self._warm if cfg.warm_start else None
         if warm is not None:
@@ -416,17 +417,17 @@ class SafetyFilter:
                     # planes met before that the current path crosses again are constrained
                     # anew at this iterate: in corners the iteration then converges in a few
                     # steps instead of alternating between the walls
-                    for q, n, tq in seen:
+                    for q, n, tq, c, kq in seen:
                         if (
                             float(n @ contact.normal) > 0.9999
                             and abs(float(n @ (q - contact.point))) < 1e-9
                         ):
                             continue
-                        c = float(n @ q) + rho + CONSTRAINT_SLACK_M
-                        kq = max(1, int(tq / pred.times[1]))
                         if float((c - pred.positions[kq:] @ n).max()) > CONSTRAINT_SLACK_M:
                             pending.append((q, n, tq))
-                    seen.append(pending[0])
+                    q, n = contact.point, contact.normal
+                    c = float(n @ q) + rho + CONSTRAINT_SLACK_M
+                    seen.append((q, n, t_c, c, max(1, int(t_c / self._step))))
             progress = False
             for point, normal, t_c in pending:
                 for con in self._constraints_for(point, normal, t_c, rho, pred, du):

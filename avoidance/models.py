@@ -119,7 +119,7 @@ class VehicleModel(ABC):
             raise InvalidInputError(
                 f"{self.name}: state must have shape ({self.n_x},), got {arr.shape}"
             )
-        if not np.all(np.isfinite(arr)):
+        if not np.isfinite(arr).all():
             raise InvalidInputError(f"{self.name}: state is not finite: {arr.tolist()}")
         return arr
 
@@ -129,7 +129,7 @@ class VehicleModel(ABC):
             raise InvalidInputError(
                 f"{self.name}: input must have shape ({self.n_u},), got {arr.shape}"
             )
-        if not np.all(np.isfinite(arr)):
+        if not np.isfinite(arr).all():
             raise InvalidInputError(f"{self.name}: input is not finite: {arr.tolist()}")
         return arr
 
