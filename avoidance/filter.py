@@ -3,9 +3,10 @@
 Each call takes the vehicle's state, the operator's input and the heading, and returns a
 Decision: the input to send, and everything that led to it (constraints, predicted paths).
 The operator's input goes out unchanged when its predicted path is clear. Otherwise the nearest
-input that the linearized halfspaces allow is taken, checked against the real geometry and
-iterated; if the halfspaces allow none, a grid of bounded inputs is searched for a clear path;
-if none is clear either, the input with the smallest worst violation goes out, marked
+input that the linearized halfspaces allow is taken (the first halfspace linearized at the
+last call's answer: the warm start), checked against the real geometry and iterated; if the
+halfspaces allow none, a grid of bounded inputs is searched for a clear path; if none is clear
+either, the input with the smallest worst violation goes out, marked
 INFEASIBLE. The tests check the promise on random lab states against 150 random inputs each.
 """
 
