@@ -241,33 +241,28 @@ def fly_scenario(
             f"obstacle of world {flt.world.name!r}"
         )
     dist = draw_disturbances(rng) if rng is not None else None
+
     # load every compiled kernel before the clock starts (numba loads each from its cache on
     # first use, tens of milliseconds apiece): the same flight once, untimed, with the same
     # disturbances (its own generator: the timed flight's draws stay as they are), and the
     # path-only prediction the fallback search uses
-    run_closed_loop(
-        flt,
-        x0,
-        operator,
-        duration,
-        control_dt_s=CONTROL_DT_S,
-        plant=plant,
-        disturbances=dist,
-        rng=np.random.default_rng(0),
-    )
+    def fly(gen: np.random.Generator | None) -> ClosedLoopRun:
+        return run_closed_loop(
+            flt,
+            x0,
+            operator,
+            duration,
+            control_dt_s=CONTROL_DT_S,
+            plant=plant,
+            filter_on=filter_kind != "none",
+            disturbances=dist,
+            rng=gen,
+        )
+
+    fly(np.random.default_rng(0))
     model.predict_path(x0.copy(), model.hover_input(), 0.1, 0.025)
     t0 = time.perf_counter()
-    run = run_closed_loop(
-        flt,
-        x0,
-        operator,
-        duration,
-        control_dt_s=CONTROL_DT_S,
-        plant=plant,
-        filter_on=filter_kind != "none",
-        disturbances=dist,
-        rng=rng,
-    )
+    run = fly(rng)
     wall_s = time.perf_counter() - t0
     if record is not None:
         save_replay(record, model.input_names, run.t[:-1], run.u_operator, duration)
