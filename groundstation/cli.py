@@ -214,6 +214,23 @@ def _positive(text: str) -> float:
     return value
 
 
+def _add_vehicle_and_tau(parser: argparse.ArgumentParser) -> None:
+    """--vehicle and --tau, the same for scenario and campaign."""
+    parser.add_argument(
+        "--vehicle",
+        choices=("ardrone", "velocity"),
+        default="ardrone",
+        help="the AR.Drone flown by attitude (default) or a vehicle flown by velocity setpoints",
+    )
+    parser.add_argument(
+        "--tau",
+        type=_positive,
+        default=None,
+        help="horizon in seconds (default 1.25, the thesis's; the velocity vehicle's best "
+        "with --filter best: 1.0)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="groundstation",
@@ -233,23 +250,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     scen = sub.add_parser("scenario", help="fly one of the thesis's scenarios in simulation")
     scen.add_argument("name", choices=sorted(SCENARIOS), help="which scenario")
-    scen.add_argument(
-        "--tau",
-        type=_positive,
-        default=None,
-        help="horizon in seconds (default 1.25, the thesis's; the velocity vehicle's best: 1.0)",
-    )
+    _add_vehicle_and_tau(scen)
     scen.add_argument(
         "--filter",
         choices=FILTERS,
         default="best",
         help="best (default), thesis (faithful), stop-slide (velocity vehicle), none",
-    )
-    scen.add_argument(
-        "--vehicle",
-        choices=("ardrone", "velocity"),
-        default="ardrone",
-        help="the AR.Drone (default) or a vehicle flown by velocity setpoints",
     )
     scen.add_argument(
         "--seed",
@@ -287,18 +293,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="best (default), thesis (faithful), stop-slide (ArduPilot's AC_Avoid; velocity "
         "vehicle only), none, or all of them on the same seeds",
     )
-    camp.add_argument(
-        "--vehicle",
-        choices=("ardrone", "velocity"),
-        default="ardrone",
-        help="the AR.Drone flown by attitude (default) or a vehicle flown by velocity setpoints",
-    )
-    camp.add_argument(
-        "--tau",
-        type=_positive,
-        default=None,
-        help="horizon in seconds (default: each filter's, as for scenario)",
-    )
+    _add_vehicle_and_tau(camp)
     camp.add_argument("--json", action="store_true", help="print one JSON object")
     camp.add_argument("--quiet", action="store_true", help="no progress bar")
     camp.set_defaults(func=_campaign)
