@@ -80,7 +80,7 @@ def velocity_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) ->
     dx[5] = a2
 
 
-def _make_integrators(f: Any) -> tuple[Any, Any, Any, Any]:
+def _make_integrators(f: Any) -> tuple[Any, Any, Any, Any, Any]:
     """RK4 integrators compiled for one dynamics kernel f.
 
     The kernel is bound at compile time: passing a jitted function as an argument instead
@@ -165,10 +165,12 @@ def _make_integrators(f: Any) -> tuple[Any, Any, Any, Any]:
         vel = np.empty((n_steps + 1, 3))
         return rk4_into(x0, u, prm, dt, n_steps, pos, vel)
 
-    return sensitivity, gradients, path, advance
+    return sensitivity, gradients, path, advance, rk4_into
 
 
-ardrone_sensitivity, ardrone_gradients, ardrone_path, ardrone_advance = _make_integrators(ardrone_f)
-velocity_sensitivity, velocity_gradients, velocity_path, velocity_advance = _make_integrators(
-    velocity_f
+(ardrone_sensitivity, ardrone_gradients, ardrone_path, ardrone_advance, ardrone_rk4) = (
+    _make_integrators(ardrone_f)
+)
+(velocity_sensitivity, velocity_gradients, velocity_path, velocity_advance, velocity_rk4) = (
+    _make_integrators(velocity_f)
 )

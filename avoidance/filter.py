@@ -16,6 +16,7 @@ import enum
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -30,6 +31,9 @@ TOUCH_TOLERANCE_M = 1e-6  # a path this close to the offset surface counts as cl
 # nonlinear model then lands its iterate just outside instead of just inside (section 4.3
 # offsets the thesis's halfspaces "slightly" for the same reason).
 CONSTRAINT_SLACK_M = 1e-3
+
+
+_KINDS = ("position", "velocity")  # fastloop's constraint kinds by number
 
 
 class FilterStatus(enum.Enum):
@@ -245,6 +249,11 @@ class WorldPrediction:
         return np.asarray(self.rotation @ self.heading_gv[k])
 
 
+# what one call's iteration returns: du, solves made, feasible, worst violation left, whether a
+# contact was left on the path, the halfspaces, the last iterate's path and the nominal path
+_Iteration = tuple[FloatArray, int, bool, float, bool, list[Constraint], FloatArray, FloatArray]
+
+
 def _rot_z(psi: float) -> FloatArray:
     c, s = math.cos(psi), math.sin(psi)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -253,7 +262,16 @@ def _rot_z(psi: float) -> FloatArray:
 class SafetyFilter:
     """The collision-avoidance filter for one model, one world and one configuration."""
 
-    def __init__(self, model: VehicleModel, world: World, config: FilterConfig | None = None):
+    def __init__(
+        self,
+        model: VehicleModel,
+        world: World,
+        config: FilterConfig | None = None,
+        compiled: bool | None = None,
+    ):
+        """compiled: run the iteration compiled (avoidance.fastloop); None: wherever it covers
+        the configuration (an RK4 model, the swept test at every step of the path), False:
+        always the Python loop (the reference). True where it does not cover it raises."""
         self.model = model
         self.world = world
         self.config = config or FilterConfig()
@@ -282,6 +300,41 @@ class SafetyFilter:
             self._params = model._params
         if segs is not None and segs < n_steps:
             self._sample = np.round(np.linspace(0, n_steps, segs + 1)).astype(np.int64)
+        covered = (
+            isinstance(model, _RK4Model)
+            and self._sample is None
+            and self.config.collision == "swept"
+        )
+        if compiled and not covered:
+            raise InvalidInputError(
+                "filter: the compiled iteration needs an RK4 model and the swept test at every"
+                " step of the path (path_segments None, collision 'swept')"
+            )
+        self._loop: Callable[..., tuple[Any, ...]] | None = None
+        if covered and compiled is not False:
+            assert isinstance(model, _RK4Model)
+            self._loop = type(model)._filter_loop
+            self._hdiff = model._difference_steps()
+            self._world_args = (
+                world.triangles,
+                world.normals,
+                world.has_face,
+                world.centers,
+                world.radii,
+                *world._grid(),
+                world._cell_spheres,
+                world._marks,
+                world._stamp,
+            )
+            # an obstacle inside the clearance at t = 0 is left by this step (_constraints_for)
+            self._exit_k = max(1, min(self._n_steps, round(self.config.exit_time_s / self._step)))
+            self._no_planes = np.zeros((0, 3))
+            self._no_warm = np.zeros(model.n_u)
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the iteration runs compiled (avoidance.fastloop)."""
+        return self._loop is not None
 
     def reset(self) -> None:
         """Forget the last answer (the warm start): call it when the flight starts anew."""
@@ -355,6 +408,164 @@ class SafetyFilter:
 
         xh, p0, rot = self._heading_state(xa, heading_rad)
         level = heading_rad == 0.0
+        initial = [] if cfg.collision == "offset" else self._initial_planes(xa[0:3], rho)
+        warm = self._warm if cfg.warm_start else None
+        if warm is not None:
+            warm = np.minimum(np.maximum(warm, u_lo), u_hi)
+            if not (warm != u0).any():
+                warm = None
+        iterate = self._iterate_compiled if self._loop is not None else self._iterate
+        du, iterations, feasible, violation, contact_left, constraints, safe, nominal = iterate(
+            xh, p0, rot, level, u0, initial, warm
+        )
+        if iterations == 0:
+            status = FilterStatus.FREE
+        elif not feasible:
+            status = FilterStatus.INFEASIBLE
+        elif contact_left:
+            status = FilterStatus.UNRESOLVED
+        else:
+            status = FilterStatus.CONSTRAINED
+        searched = False
+        inside = any(t_c == 0.0 for _, _, t_c in initial)
+        if (
+            status in (FilterStatus.INFEASIBLE, FilterStatus.UNRESOLVED)
+            and cfg.fallback_grid
+            and not inside  # from inside the clearance no path is clear: keep the least violation
+        ):
+            found = self._search(xa, u0, heading_rad, rho)
+            if found is not None:
+                du, safe = found[0] - u0, found[1].positions
+                status, violation, searched = FilterStatus.CONSTRAINED, 0.0, True
+        # (not from inside the clearance: first_contact sees a path only when it enters the
+        # clearance, so a path that starts inside and stays there would count as clear)
+        if (
+            status == FilterStatus.CONSTRAINED
+            and cfg.refine_steps
+            and not self._linear
+            and not initial
+        ):
+            refined = self._refine(xa, u0, du, heading_rad, rho)
+            if refined is not None:
+                du, safe = refined[0], refined[1].positions
+        # the solve keeps the bounds to 1e-9; the clip only removes rounding past them
+        u_safe = np.minimum(np.maximum(u0 + du, u_lo), u_hi)
+        if not np.isfinite(u_safe).all():  # cannot happen by construction; never send NaN
+            u_safe = model.hover_input()
+            status = FilterStatus.INFEASIBLE
+        self._warm = u_safe if status == FilterStatus.CONSTRAINED else None
+        return Decision(
+            u_operator=u_op,
+            u_safe=u_safe,
+            changed=bool((u_safe != u_op).any()),
+            clipped=clipped,
+            status=status,
+            constraints=tuple(constraints),
+            times=self._times,
+            nominal_path=nominal,
+            safe_path=safe,
+            iterations=iterations,
+            max_violation_m=violation,
+            searched=searched,
+        )
+
+    def _iterate_compiled(
+        self,
+        xh: FloatArray,
+        p0: FloatArray,
+        rot: FloatArray,
+        level: bool,
+        u0: FloatArray,
+        initial: list[tuple[FloatArray, FloatArray, float]],
+        warm: FloatArray | None,
+    ) -> _Iteration:
+        """_iterate in one compiled call (avoidance.fastloop): the same steps, no Python
+        objects until the end."""
+        model, cfg = self.model, self.config
+        if initial:
+            init_q = np.array([q for q, _, _ in initial])
+            init_n = np.array([n for _, n, _ in initial])
+        else:
+            init_q = init_n = self._no_planes
+        assert self._loop is not None and self._params is not None
+        (
+            du,
+            iterations,
+            feasible,
+            violation,
+            contact_left,
+            n_box,
+            n_rows,
+            az,
+            bz,
+            kind,
+            cq,
+            cn,
+            cc,
+            ctc,
+            cte,
+            safe,
+            nominal,
+        ) = self._loop(
+            xh,
+            p0,
+            rot,
+            level,
+            u0,
+            model.u_min,
+            model.u_max,
+            self._params,
+            self._step,
+            self._n_steps,
+            self._hdiff,
+            self._world_args,
+            cfg.clearance_m,
+            TOUCH_TOLERANCE_M,
+            CONSTRAINT_SLACK_M,
+            cfg.max_iterations,
+            cfg.bounds_in_solve,
+            cfg.deepest_point,
+            cfg.velocity_constraints,
+            cfg.velocity_horizon_s,
+            self._exit_k,
+            self._no_warm if warm is None else warm,
+            warm is not None,
+            init_q,
+            init_n,
+            self.solver.transform,
+            self._box_rows,
+        )
+        constraints = [
+            Constraint(
+                _KINDS[kind[r]],
+                cq[r],
+                cn[r],
+                float(cc[r]),
+                float(ctc[r]),
+                float(cte[r]),
+                az[r],
+                float(bz[r]),
+            )
+            for r in range(n_box, n_rows)
+        ]
+        return du, iterations, feasible, violation, contact_left, constraints, safe, nominal
+
+    def _iterate(
+        self,
+        xh: FloatArray,
+        p0: FloatArray,
+        rot: FloatArray,
+        level: bool,
+        u0: FloatArray,
+        initial: list[tuple[FloatArray, FloatArray, float]],
+        warm: FloatArray | None,
+    ) -> _Iteration:
+        """The iteration in Python (the reference for avoidance.fastloop, and the path for the
+        configurations it does not cover): predict, find the first contact, add its
+        halfspaces, solve, repeat."""
+        model, cfg = self.model, self.config
+        u_lo, u_hi = model.u_min, model.u_max
+        rho = cfg.clearance_m
         nominal = self._predict_h(xh, p0, rot, u0, level)
         m = model.n_u
         cap = 2 * m + 2 * (cfg.max_iterations + 6)
@@ -374,7 +585,6 @@ class SafetyFilter:
         du = np.zeros(m)
         pred = nominal
         sample = self._sample
-        initial = [] if cfg.collision == "offset" else self._initial_planes(xa[0:3], rho)
         pending = list(initial)
         iterations = 0
         feasible = True
@@ -383,11 +593,6 @@ class SafetyFilter:
         # planes met so far: point, normal, contact time, offset c, first step after contact
         seen: list[tuple[FloatArray, FloatArray, float, float, int]] = []
         initial_pass = bool(pending)
-        warm = self._warm if cfg.warm_start else None
-        if warm is not None:
-            warm = np.minimum(np.maximum(warm, u_lo), u_hi)
-            if not (warm != u0).any():
-                warm = None
         force = False
         while True:
             if not pending:
@@ -460,55 +665,15 @@ class SafetyFilter:
             iterations += 1
             pred = self._predict_h(xh, p0, rot, u0 + du, level)
 
-        if iterations == 0:
-            status = FilterStatus.FREE
-        elif not feasible:
-            status = FilterStatus.INFEASIBLE
-        elif contact is not None:
-            status = FilterStatus.UNRESOLVED
-        else:
-            status = FilterStatus.CONSTRAINED
-        searched = False
-        inside = any(t_c == 0.0 for _, _, t_c in initial)
-        if (
-            status in (FilterStatus.INFEASIBLE, FilterStatus.UNRESOLVED)
-            and cfg.fallback_grid
-            and not inside  # from inside the clearance no path is clear: keep the least violation
-        ):
-            found = self._search(xa, u0, heading_rad, rho)
-            if found is not None:
-                du, pred = found[0] - u0, found[1]
-                status, violation, searched = FilterStatus.CONSTRAINED, 0.0, True
-        # (not from inside the clearance: first_contact sees a path only when it enters the
-        # clearance, so a path that starts inside and stays there would count as clear)
-        if (
-            status == FilterStatus.CONSTRAINED
-            and cfg.refine_steps
-            and not self._linear
-            and not initial
-        ):
-            refined = self._refine(xa, u0, du, heading_rad, rho)
-            if refined is not None:
-                du, pred = refined
-        # the solve keeps the bounds to 1e-9; the clip only removes rounding past them
-        u_safe = np.minimum(np.maximum(u0 + du, u_lo), u_hi)
-        if not np.isfinite(u_safe).all():  # cannot happen by construction; never send NaN
-            u_safe = model.hover_input()
-            status = FilterStatus.INFEASIBLE
-        self._warm = u_safe if status == FilterStatus.CONSTRAINED else None
-        return Decision(
-            u_operator=u_op,
-            u_safe=u_safe,
-            changed=bool((u_safe != u_op).any()),
-            clipped=clipped,
-            status=status,
-            constraints=tuple(constraints),
-            times=nominal.times,
-            nominal_path=nominal.positions,
-            safe_path=pred.positions,
-            iterations=iterations,
-            max_violation_m=violation,
-            searched=searched,
+        return (
+            du,
+            iterations,
+            feasible,
+            violation,
+            contact is not None,
+            constraints,
+            pred.positions,
+            nominal.positions,
         )
 
     def _clear(self, x: FloatArray, u: FloatArray, heading_rad: float, rho: float) -> bool:

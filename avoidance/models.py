@@ -16,7 +16,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.linalg import expm
 
-from avoidance import dynamics
+from avoidance import dynamics, fastloop
 from avoidance.errors import InvalidInputError
 
 FloatArray = np.ndarray
@@ -162,6 +162,8 @@ class _RK4Model(VehicleModel):
     _gradients: Callable[..., tuple[FloatArray, FloatArray]]
     _path: Callable[..., tuple[FloatArray, FloatArray]]
     _advance: Callable[..., FloatArray]
+    # the filter's iteration compiled for this model (avoidance.fastloop)
+    _filter_loop: Callable[..., tuple[object, ...]]
 
     def advance(self, x: FloatArray, u: FloatArray, dt: float, substeps: int = 4) -> FloatArray:
         return type(self)._advance(
@@ -298,6 +300,7 @@ class ArDroneModel(_RK4Model):
     _gradients = staticmethod(dynamics.ardrone_gradients)
     _path = staticmethod(dynamics.ardrone_path)
     _advance = staticmethod(dynamics.ardrone_advance)
+    _filter_loop = staticmethod(fastloop.make_filter_loop(dynamics.ardrone_rk4))
 
     def __init__(self, params: ArDroneParams | None = None) -> None:
         self.params = params or ArDroneParams()
@@ -439,6 +442,7 @@ class VelocityModel(_RK4Model):
     _gradients = staticmethod(dynamics.velocity_gradients)
     _path = staticmethod(dynamics.velocity_path)
     _advance = staticmethod(dynamics.velocity_advance)
+    _filter_loop = staticmethod(fastloop.make_filter_loop(dynamics.velocity_rk4))
 
     def __init__(self, params: VelocityParams | None = None) -> None:
         self.params = params or VelocityParams()

@@ -232,7 +232,9 @@ def test_unavoidable_collision_returns_the_least_violation() -> None:
     d = flt(x, np.array([2.0, 0.0, 0.0]))
     assert d.status is FilterStatus.INFEASIBLE
     assert d.max_violation_m > 0
-    assert d.u_safe[0] == pytest.approx(flt.model.u_min[0])  # brake as hard as allowed
+    # brake as hard as allowed (to 1e-4 m/s: one halfspace's gradient all but vanishes, and the
+    # least-violation bisection ends within 1e-8 of a violation scaled by its inverse)
+    assert d.u_safe[0] == pytest.approx(flt.model.u_min[0], abs=1e-4)
     assert np.all(np.isfinite(d.u_safe))
 
 

@@ -1,0 +1,425 @@
+"""The filter's iteration compiled (numba): predict, first contact, halfspaces, solve, repeat.
+
+SafetyFilter.__call__ runs this loop in one compiled call for an RK4 model with the swept
+collision test at every step of the path (the project's own configuration); the Python loop in
+filter.py stays as the reference and for every other configuration (the thesis's offset faces
+and two-point paths, the linear model). The two are the same algorithm step for step:
+tests/test_fastloop.py flies both on the same inputs and compares the answers.
+
+The only intended difference is the work done: the input sensitivities of a path are computed
+up to the latest step a halfspace needs (they are integrated forward, so the steps before it
+come out the same), and no Python objects are made until the loop has finished.
+Sums of three products are written out left to right; numpy's BLAS may order or fuse them
+differently, so the two loops can differ in the last bits of a float.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from avoidance import geometry
+from avoidance.qp import solve_du
+
+KIND_POSITION = 0
+KIND_VELOCITY = 1
+
+
+@njit(cache=True)
+def _dot3(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@njit(cache=True)
+def _to_world(pos_h, vel_h, p0, rot, level, pos_w, vel_w):
+    """p0 + Rz p and Rz v for every step (exactly p + p0 and v when level)."""
+    for k in range(pos_h.shape[0]):
+        if level:
+            for i in range(3):
+                pos_w[k, i] = pos_h[k, i] + p0[i]
+                vel_w[k, i] = vel_h[k, i]
+        else:
+            for i in range(3):
+                pos_w[k, i] = p0[i] + (
+                    pos_h[k, 0] * rot[i, 0] + pos_h[k, 1] * rot[i, 1] + pos_h[k, 2] * rot[i, 2]
+                )
+                vel_w[k, i] = (
+                    vel_h[k, 0] * rot[i, 0] + vel_h[k, 1] * rot[i, 1] + vel_h[k, 2] * rot[i, 2]
+                )
+
+
+@njit(cache=True)
+def _row(g, k, rot, normal, out):
+    """out = (Rz G(t_k))^T n for G = g[k] (3, m) in the heading frame: a of eq. 3.10."""
+    m = out.shape[0]
+    for j in range(m):
+        acc = 0.0
+        for i in range(3):
+            w = rot[i, 0] * g[k, 0, j] + rot[i, 1] * g[k, 1, j] + rot[i, 2] * g[k, 2, j]
+            acc += normal[i] * w
+        out[j] = acc
+
+
+@njit(cache=True)
+def _grow2(a, rows):
+    out = np.empty((2 * a.shape[0], a.shape[1]))
+    out[:rows] = a[:rows]
+    return out
+
+
+@njit(cache=True)
+def _grow1(a, rows, fill):
+    out = np.full(2 * a.shape[0], fill)
+    out[:rows] = a[:rows]
+    return out
+
+
+def make_filter_loop(rk4_into: Any) -> Any:
+    """The compiled iteration for one model's RK4 integrator rk4_into (see dynamics)."""
+
+    @njit(cache=True)
+    def predict(xh, u, prm, step, n, p0, rot, level, pos_h, vel_h, pos_w, vel_w):
+        rk4_into(xh, u, prm, step, n, pos_h, vel_h)
+        _to_world(pos_h, vel_h, p0, rot, level, pos_w, vel_w)
+
+    @njit(cache=True)
+    def gradients_upto(xh, u, prm, step, kmax, hdiff, pos_h, vel_h, gp, gv):
+        """Forward differences of p and v for steps 0..kmax into gp, gv (K+1, 3, m): the
+        same numbers as dynamics' gradients at those steps."""
+        m = u.shape[0]
+        pp = np.empty((kmax + 1, 3))
+        vp = np.empty((kmax + 1, 3))
+        up = u.copy()
+        for j in range(m):
+            up[j] = u[j] + hdiff[j]
+            rk4_into(xh, up, prm, step, kmax, pp, vp)
+            up[j] = u[j]
+            inv = 1.0 / hdiff[j]
+            for k in range(kmax + 1):
+                for i in range(3):
+                    gp[k, i, j] = (pp[k, i] - pos_h[k, i]) * inv
+                    gv[k, i, j] = (vp[k, i] - vel_h[k, i]) * inv
+
+    @njit(cache=True)
+    def loop(
+        xh,
+        p0,
+        rot,
+        level,
+        u0,
+        u_lo,
+        u_hi,
+        prm,
+        step,
+        n,
+        hdiff,
+        world,
+        rho,
+        tol,
+        slack_c,
+        max_it,
+        bounds_in_solve,
+        deepest,
+        vel_con,
+        tv,
+        exit_k,
+        warm,
+        use_warm,
+        init_q,
+        init_n,
+        tz,
+        box_rows,
+    ):
+        """One call of SafetyFilter's iteration; see filter.py's Python loop for the steps.
+
+        world: the swept first-contact arrays of World (tris, normals, has_face, centres,
+        radii, grid origin, cell size, dims, cell_start, cell_tris, cell_spheres, marks,
+        stamp). Returns (du, iterations, feasible, violation, contact_left, n_box, n_rows,
+        a, b, kind, point, normal, offset, contact_time, eval_time, safe_path,
+        nominal_path): rows n_box..n_rows of a, b are the halfspaces, described by the
+        per-row arrays.
+        """
+        (tris, nrm, has_face, centers, radii, origin, cell_h, dims, cell_start, cell_tris,
+         cell_spheres, marks, stamp) = world  # fmt: skip
+        m = u0.shape[0]
+        kk = n
+        pos_h = np.empty((kk + 1, 3))
+        vel_h = np.empty((kk + 1, 3))
+        pos_w = np.empty((kk + 1, 3))
+        vel_w = np.empty((kk + 1, 3))
+        gp = np.empty((kk + 1, 3, m))
+        gv = np.empty((kk + 1, 3, m))
+        u_cur = u0.copy()
+        predict(xh, u_cur, prm, step, n, p0, rot, level, pos_h, vel_h, pos_w, vel_w)
+        nominal = pos_w.copy()
+        g_upto = -1
+        cap = 2 * m + 2 * (max_it + 6)
+        az = np.empty((cap, m))
+        bz = np.empty(cap)
+        soft = np.ones(cap)
+        kind = np.zeros(cap, dtype=np.int64)
+        cq = np.empty((cap, 3))
+        cn = np.empty((cap, 3))
+        cc = np.empty(cap)
+        ctc = np.empty(cap)
+        cte = np.empty(cap)
+        n_rows = 0
+        if bounds_in_solve:
+            n_rows = 2 * m
+            for r in range(n_rows):
+                for j in range(m):
+                    az[r, j] = box_rows[r, j]
+            for j in range(m):
+                bz[j] = u_lo[j] - u0[j]
+                bz[m + j] = -(u_hi[j] - u0[j])
+            for r in range(n_rows):
+                soft[r] = 0.0
+        n_box = n_rows
+        du = np.zeros(m)
+        n_init = init_q.shape[0]
+        n_pmax = max(n_init, max_it + 2)
+        pq = np.empty((n_pmax, 3))
+        pn = np.empty((n_pmax, 3))
+        pt = np.empty(n_pmax)
+        pc = np.empty(n_pmax)
+        pk = np.empty(n_pmax, dtype=np.int64)
+        for i in range(n_init):
+            pq[i] = init_q[i]
+            pn[i] = init_n[i]
+            pt[i] = 0.0
+        n_pend = n_init
+        sq = np.empty((max_it + 2, 3))
+        sn = np.empty((max_it + 2, 3))
+        st = np.empty(max_it + 2)
+        sc = np.empty(max_it + 2)
+        sk = np.empty(max_it + 2, dtype=np.int64)
+        n_seen = 0
+        iterations = 0
+        feasible = True
+        violation = 0.0
+        contact_left = False
+        initial_pass = n_init > 0
+        force = False
+        q = np.zeros(3)
+        normal = np.zeros(3)
+        a_row = np.empty(m)
+        v_row = np.empty(m)
+        while True:
+            if n_pend == 0:
+                slack = violation if (not feasible and violation < rho) else 0.0
+                ks = -1
+                s = 0.0
+                if tris.shape[0] > 0:
+                    ks, s, _, qc = geometry.first_contact(
+                        pos_w,
+                        tris,
+                        nrm,
+                        has_face,
+                        centers,
+                        radii,
+                        origin,
+                        cell_h,
+                        dims,
+                        cell_start,
+                        cell_tris,
+                        cell_spheres,
+                        marks,
+                        stamp,
+                        rho - tol - slack,
+                    )
+                    for i in range(3):
+                        q[i] = qc[i]
+                contact_left = ks >= 0
+                if not contact_left or iterations >= max_it:
+                    break
+                # the unit normal from the touched point to the sphere's centre at contact
+                nn = 0.0
+                for i in range(3):
+                    normal[i] = (pos_w[ks, i] + s * (pos_w[ks + 1, i] - pos_w[ks, i])) - q[i]
+                    nn += normal[i] * normal[i]
+                nn = math.sqrt(nn)
+                if nn > 1e-12:
+                    for i in range(3):
+                        normal[i] = normal[i] / nn
+                else:
+                    normal[0] = 0.0
+                    normal[1] = 0.0
+                    normal[2] = 1.0
+                t0 = ks * step
+                t1 = (ks + 1) * step
+                t_c = t0 + s * (t1 - t0)
+                pq[0] = q
+                pn[0] = normal
+                pt[0] = t_c
+                n_pend = 1
+                if iterations == 0 and use_warm:
+                    for j in range(m):
+                        du[j] = warm[j] - u0[j]
+                        u_cur[j] = warm[j]
+                    predict(xh, u_cur, prm, step, n, p0, rot, level, pos_h, vel_h, pos_w, vel_w)
+                    g_upto = -1
+                    force = True
+                if deepest:
+                    for i in range(n_seen):
+                        if _dot3(sn[i], normal) > 0.9999:
+                            dq = (
+                                sn[i, 0] * (sq[i, 0] - q[0])
+                                + sn[i, 1] * (sq[i, 1] - q[1])
+                                + sn[i, 2] * (sq[i, 2] - q[2])
+                            )
+                            if abs(dq) < 1e-9:
+                                continue
+                        worst = -np.inf
+                        for k in range(sk[i], kk + 1):
+                            worst = max(worst, sc[i] - _dot3(pos_w[k], sn[i]))
+                        if worst > slack_c:
+                            pq[n_pend] = sq[i]
+                            pn[n_pend] = sn[i]
+                            pt[n_pend] = st[i]
+                            n_pend += 1
+                    sq[n_seen] = q
+                    sn[n_seen] = normal
+                    st[n_seen] = t_c
+                    sc[n_seen] = _dot3(normal, q) + rho + slack_c
+                    sk[n_seen] = max(1, int(t_c / step))
+                    n_seen += 1
+            # where each pending plane is constrained (the deepest point from its contact on)
+            k_need = kk if vel_con else 0
+            for i in range(n_pend):
+                c = _dot3(pn[i], pq[i]) + rho + slack_c
+                k = kk
+                if pt[i] == 0.0:
+                    k = exit_k
+                if deepest and pt[i] > 0.0:
+                    k0 = max(1, min(kk, int(pt[i] / step)))
+                    kd = -1
+                    best = -np.inf
+                    for k1 in range(k0, kk + 1):
+                        depth = c - _dot3(pos_w[k1], pn[i])
+                        if kd < 0 or depth > best:
+                            best = depth
+                            kd = k1
+                    if best > 0:
+                        k = kd
+                pc[i] = c
+                pk[i] = k
+                k_need = max(k_need, k)
+            if n_pend > 0 and k_need > g_upto:
+                gradients_upto(xh, u_cur, prm, step, k_need, hdiff, pos_h, vel_h, gp, gv)
+                g_upto = k_need
+            progress = False
+            for i in range(n_pend):
+                k = pk[i]
+                c = pc[i]
+                _row(gp, k, rot, pn[i], a_row)
+                ad = 0.0
+                for j in range(m):
+                    ad += a_row[j] * du[j]
+                b = c - _dot3(pn[i], pos_w[k]) + ad
+                n_new = 2 if vel_con else 1
+                while n_rows + n_new > bz.shape[0]:
+                    rows = n_rows
+                    az = _grow2(az, rows)
+                    cq = _grow2(cq, rows)
+                    cn = _grow2(cn, rows)
+                    bz = _grow1(bz, rows, 0.0)
+                    soft = _grow1(soft, rows, 1.0)
+                    cc = _grow1(cc, rows, 0.0)
+                    ctc = _grow1(ctc, rows, 0.0)
+                    cte = _grow1(cte, rows, 0.0)
+                    kind2 = np.zeros(2 * kind.shape[0], dtype=np.int64)
+                    kind2[:rows] = kind[:rows]
+                    kind = kind2
+                az[n_rows] = a_row
+                bz[n_rows] = b
+                kind[n_rows] = KIND_POSITION
+                cq[n_rows] = pq[i]
+                cn[n_rows] = pn[i]
+                cc[n_rows] = c
+                ctc[n_rows] = pt[i]
+                cte[n_rows] = k * step
+                n_rows += 1
+                if b - ad > violation + 1e-9:
+                    progress = True
+                if vel_con:
+                    # n^T (p(tau) + T_v v(tau)) >= c, linearized like the position row
+                    for j in range(m):
+                        acc = 0.0
+                        for r in range(3):
+                            w = (
+                                rot[r, 0] * gp[kk, 0, j]
+                                + rot[r, 1] * gp[kk, 1, j]
+                                + rot[r, 2] * gp[kk, 2, j]
+                            )
+                            wv = (
+                                rot[r, 0] * gv[kk, 0, j]
+                                + rot[r, 1] * gv[kk, 1, j]
+                                + rot[r, 2] * gv[kk, 2, j]
+                            )
+                            acc += (w + tv * wv) * pn[i, r]
+                        v_row[j] = acc
+                    adv = 0.0
+                    for j in range(m):
+                        adv += v_row[j] * du[j]
+                    reach = (
+                        pn[i, 0] * (pos_w[kk, 0] + tv * vel_w[kk, 0])
+                        + pn[i, 1] * (pos_w[kk, 1] + tv * vel_w[kk, 1])
+                        + pn[i, 2] * (pos_w[kk, 2] + tv * vel_w[kk, 2])
+                    )
+                    bv = c - reach + adv
+                    az[n_rows] = v_row
+                    bz[n_rows] = bv
+                    kind[n_rows] = KIND_VELOCITY
+                    cq[n_rows] = pq[i]
+                    cn[n_rows] = pn[i]
+                    cc[n_rows] = c
+                    ctc[n_rows] = pt[i]
+                    cte[n_rows] = kk * step
+                    n_rows += 1
+                    if bv - adv > violation + 1e-9:
+                        progress = True
+            n_pend = 0
+            if force:
+                progress = True
+                force = False
+            if not progress:
+                if initial_pass:  # the overlaps already heal: now check the path itself
+                    initial_pass = False
+                    continue
+                break
+            initial_pass = False
+            du, feasible, violation = solve_du(
+                az[:n_rows].copy(), bz[:n_rows].copy(), soft[:n_rows].copy(), tz
+            )
+            if not bounds_in_solve:
+                for j in range(m):
+                    du[j] = min(max(u0[j] + du[j], u_lo[j]), u_hi[j]) - u0[j]
+            iterations += 1
+            for j in range(m):
+                u_cur[j] = u0[j] + du[j]
+            predict(xh, u_cur, prm, step, n, p0, rot, level, pos_h, vel_h, pos_w, vel_w)
+            g_upto = -1
+        return (
+            du,
+            iterations,
+            feasible,
+            violation,
+            contact_left,
+            n_box,
+            n_rows,
+            az,
+            bz,
+            kind,
+            cq,
+            cn,
+            cc,
+            ctc,
+            cte,
+            pos_w,
+            nominal,
+        )
+
+    return loop

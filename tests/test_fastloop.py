@@ -1,0 +1,98 @@
+"""The compiled iteration (avoidance.fastloop) against the Python loop it replaces.
+
+Both are run on the same states, inputs, headings and warm starts; they must take the same
+steps (status, solves, halfspaces) and give the same answer to within what the order of a sum
+of three products changes (forward differences magnify a last-bit difference in an iterate to
+about 1e-9 in a gradient; measured: at most 3e-9 in a CONSTRAINED answer).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from avoidance import (
+    FilterConfig,
+    FilterStatus,
+    InvalidInputError,
+    SafetyFilter,
+    World,
+    lab,
+    linear_ardrone_model,
+    make_model,
+)
+
+CONFIGS = {
+    "best": FilterConfig(),
+    "velocity-rows": FilterConfig(velocity_constraints=True),
+    "clipped-after": FilterConfig(bounds_in_solve=False, deepest_point=False),
+}
+
+
+def _states(model_name: str, world: World, n: int, seed: int):  # type: ignore[no-untyped-def]
+    """Random states near the lab's walls and obstacles (some inside the clearance), inputs
+    and headings."""
+    model = make_model(model_name)
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        x = np.zeros(model.n_x)
+        x[0:3] = rng.uniform([-2.95, -1.95, 0.1], [2.95, 1.95, 2.4])
+        x[3:6] = rng.uniform(-2.0, 2.0, 3) * [1, 1, 0.4]
+        if model.n_x == 12:
+            x[6:8] = rng.uniform(-0.2, 0.2, 2)
+        u = rng.uniform(1.2 * model.u_min, 1.2 * model.u_max)
+        psi = float(rng.choice([0.0, rng.uniform(-np.pi, np.pi)]))
+        yield x, u, psi
+
+
+@pytest.mark.parametrize("config_name", sorted(CONFIGS))
+@pytest.mark.parametrize("model_name", ["ardrone", "velocity"])
+def test_compiled_loop_takes_the_python_loops_steps(model_name: str, config_name: str) -> None:
+    world = lab()
+    cfg = CONFIGS[config_name]
+    fast = SafetyFilter(make_model(model_name), world, cfg)
+    ref = SafetyFilter(make_model(model_name), world, cfg, compiled=False)
+    assert fast.compiled and not ref.compiled
+    changed = 0
+    for x, u, psi in _states(model_name, world, 120, seed=7):
+        # the same warm start for both: the reference's last answer
+        fast._warm = None if ref._warm is None else ref._warm.copy()
+        a, b = fast(x, u, psi), ref(x, u, psi)
+        assert a.status is b.status
+        assert a.iterations == b.iterations
+        assert a.searched == b.searched
+        assert [c.kind for c in a.constraints] == [c.kind for c in b.constraints]
+        # the least violation of an INFEASIBLE answer is a bisection to 1e-8 of a violation
+        # scaled by the inverse of a gradient that may all but vanish: it is the same to 1e-4,
+        # and the halfspaces found after it, at its iterates, to about that too
+        infeasible = a.status is FilterStatus.INFEASIBLE
+        tol = 1e-4 if infeasible else 1e-7
+        for ca, cb in zip(a.constraints, b.constraints, strict=True):
+            assert ca.eval_time_s == cb.eval_time_s
+            np.testing.assert_allclose(ca.normal, cb.normal, atol=1e3 * tol)
+            np.testing.assert_allclose(ca.a, cb.a, rtol=1e-2 if infeasible else 1e-5, atol=tol)
+        np.testing.assert_allclose(a.u_safe, b.u_safe, atol=tol)
+        np.testing.assert_allclose(a.nominal_path, b.nominal_path, atol=1e-12)
+        np.testing.assert_allclose(a.safe_path, b.safe_path, atol=10 * tol)
+        assert a.max_violation_m == pytest.approx(b.max_violation_m, abs=tol)
+        changed += a.changed and not a.clipped
+    assert changed > 20  # the states do reach the walls: the comparison is not of free flight
+
+
+def test_the_compiled_loop_is_used_where_it_covers_the_configuration() -> None:
+    world = lab()
+    assert SafetyFilter(make_model("ardrone"), world).compiled
+    assert SafetyFilter(make_model("velocity"), world).compiled
+    # the thesis's offset faces and two-point path, and the linear model: the Python loop
+    assert not SafetyFilter(make_model("ardrone"), world, FilterConfig.thesis()).compiled
+    assert not SafetyFilter(linear_ardrone_model(), world).compiled
+    with pytest.raises(InvalidInputError, match="compiled iteration"):
+        SafetyFilter(make_model("ardrone"), world, FilterConfig.thesis(), compiled=True)
+
+
+def test_compiled_loop_in_an_empty_world_leaves_the_input_alone() -> None:
+    flt = SafetyFilter(make_model("ardrone"), World(np.zeros((0, 3, 3))))
+    x = np.zeros(12)
+    x[3] = 3.0
+    d = flt(x, np.array([0.0, 0.3, 0.3]))
+    assert flt.compiled and not d.changed and d.iterations == 0
