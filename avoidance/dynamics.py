@@ -8,7 +8,7 @@ signature ``f(x, u, params, dx_out)`` and writes dx/dt into ``dx_out``.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
@@ -80,7 +80,7 @@ def velocity_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) ->
     dx[5] = a2
 
 
-def _make_integrators(f: Any) -> tuple[Any, Any, Any, Any, Any]:
+def _make_integrators(f: Any) -> Integrators:
     """RK4 integrators compiled for one dynamics kernel f.
 
     The kernel is bound at compile time: passing a jitted function as an argument instead
@@ -119,26 +119,33 @@ def _make_integrators(f: Any) -> tuple[Any, Any, Any, Any, Any]:
         return x
 
     @njit(cache=True)
-    def gradients(x0, u, prm, dt, n_steps, h, pos, vel):
-        """Forward-difference sensitivities of p and v to each input, given the nominal path
-        pos, vel (K+1, 3) of input u: gp (K+1, 3, m), gv (K+1, 3, m), with K = n_steps,
-        gp[k] = d p(t_k) / d u and gv[k] = d v(t_k) / d u (eq. 3.7, numerical differentiation).
-        """
+    def gradients_into(x0, u, prm, dt, k_max, h, pos, vel, gp, gv):
+        """Forward-difference sensitivities of p and v to each input at steps 0..k_max, given
+        the nominal path pos, vel of input u, written into gp, gv (>= k_max+1, 3, m):
+        gp[k] = d p(t_k) / d u and gv[k] = d v(t_k) / d u (eq. 3.7, numerical
+        differentiation). The paths are integrated forward, so the steps up to k_max come out
+        the same whatever the path's length."""
         m = u.shape[0]
-        gp = np.empty((n_steps + 1, 3, m))
-        gv = np.empty((n_steps + 1, 3, m))
-        pp = np.empty((n_steps + 1, 3))
-        vp = np.empty((n_steps + 1, 3))
+        pp = np.empty((k_max + 1, 3))
+        vp = np.empty((k_max + 1, 3))
         up = u.copy()
         for j in range(m):
             up[j] = u[j] + h[j]
-            rk4_into(x0, up, prm, dt, n_steps, pp, vp)
+            rk4_into(x0, up, prm, dt, k_max, pp, vp)
             up[j] = u[j]
             inv = 1.0 / h[j]
-            for k in range(n_steps + 1):
+            for k in range(k_max + 1):
                 for i in range(3):
                     gp[k, i, j] = (pp[k, i] - pos[k, i]) * inv
                     gv[k, i, j] = (vp[k, i] - vel[k, i]) * inv
+
+    @njit(cache=True)
+    def gradients(x0, u, prm, dt, n_steps, h, pos, vel):
+        """gradients_into for every step: gp (K+1, 3, m), gv (K+1, 3, m), with K = n_steps."""
+        m = u.shape[0]
+        gp = np.empty((n_steps + 1, 3, m))
+        gv = np.empty((n_steps + 1, 3, m))
+        gradients_into(x0, u, prm, dt, n_steps, h, pos, vel, gp, gv)
         return gp, gv
 
     @njit(cache=True)
@@ -165,12 +172,21 @@ def _make_integrators(f: Any) -> tuple[Any, Any, Any, Any, Any]:
         vel = np.empty((n_steps + 1, 3))
         return rk4_into(x0, u, prm, dt, n_steps, pos, vel)
 
-    return sensitivity, gradients, path, advance, rk4_into
+    return Integrators(sensitivity, gradients, path, advance, rk4_into, gradients_into)
 
 
-(ardrone_sensitivity, ardrone_gradients, ardrone_path, ardrone_advance, ardrone_rk4) = (
-    _make_integrators(ardrone_f)
-)
-(velocity_sensitivity, velocity_gradients, velocity_path, velocity_advance, velocity_rk4) = (
-    _make_integrators(velocity_f)
-)
+class Integrators(NamedTuple):
+    """The compiled RK4 integrators of one dynamics kernel (see _make_integrators)."""
+
+    sensitivity: Any
+    gradients: Any
+    path: Any
+    advance: Any
+    rk4_into: Any
+    gradients_into: Any
+
+
+ARDRONE = _make_integrators(ardrone_f)
+VELOCITY = _make_integrators(velocity_f)
+ardrone_sensitivity, ardrone_gradients, ardrone_path, ardrone_advance = ARDRONE[:4]
+velocity_sensitivity, velocity_gradients, velocity_path, velocity_advance = VELOCITY[:4]

@@ -64,44 +64,29 @@ def _row(g, k, rot, normal, out):
 
 
 @njit(cache=True)
-def _grow2(a, rows):
-    out = np.empty((2 * a.shape[0], a.shape[1]))
-    out[:rows] = a[:rows]
-    return out
+def _put(rows, r, a, b, kind, q, n, c, t_contact, t_eval):
+    """Row r of the halfspace record rows = (A, b, kind, point, normal, offset, contact time,
+    eval time)."""
+    az, bz, kinds, cq, cn, cc, ctc, cte = rows
+    az[r] = a
+    bz[r] = b
+    kinds[r] = kind
+    cq[r] = q
+    cn[r] = n
+    cc[r] = c
+    ctc[r] = t_contact
+    cte[r] = t_eval
 
 
-@njit(cache=True)
-def _grow1(a, rows, fill):
-    out = np.full(2 * a.shape[0], fill)
-    out[:rows] = a[:rows]
-    return out
-
-
-def make_filter_loop(rk4_into: Any) -> Any:
-    """The compiled iteration for one model's RK4 integrator rk4_into (see dynamics)."""
+def make_filter_loop(integrators: Any) -> Any:
+    """The compiled iteration for one model's integrators (dynamics.Integrators)."""
+    rk4_into = integrators.rk4_into
+    gradients_into = integrators.gradients_into
 
     @njit(cache=True)
     def predict(xh, u, prm, step, n, p0, rot, level, pos_h, vel_h, pos_w, vel_w):
         rk4_into(xh, u, prm, step, n, pos_h, vel_h)
         _to_world(pos_h, vel_h, p0, rot, level, pos_w, vel_w)
-
-    @njit(cache=True)
-    def gradients_upto(xh, u, prm, step, kmax, hdiff, pos_h, vel_h, gp, gv):
-        """Forward differences of p and v for steps 0..kmax into gp, gv (K+1, 3, m): the
-        same numbers as dynamics' gradients at those steps."""
-        m = u.shape[0]
-        pp = np.empty((kmax + 1, 3))
-        vp = np.empty((kmax + 1, 3))
-        up = u.copy()
-        for j in range(m):
-            up[j] = u[j] + hdiff[j]
-            rk4_into(xh, up, prm, step, kmax, pp, vp)
-            up[j] = u[j]
-            inv = 1.0 / hdiff[j]
-            for k in range(kmax + 1):
-                for i in range(3):
-                    gp[k, i, j] = (pp[k, i] - pos_h[k, i]) * inv
-                    gv[k, i, j] = (vp[k, i] - vel_h[k, i]) * inv
 
     @njit(cache=True)
     def loop(
@@ -156,7 +141,10 @@ def make_filter_loop(rk4_into: Any) -> Any:
         predict(xh, u_cur, prm, step, n, p0, rot, level, pos_h, vel_h, pos_w, vel_w)
         nominal = pos_w.copy()
         g_upto = -1
-        cap = 2 * m + 2 * (max_it + 6)
+        n_init = init_q.shape[0]
+        # at most n_init planes in the first pass, then one per solve with every plane seen
+        # before it (1 + max_it), position and velocity rows each, and the bounds
+        cap = 2 * m + 2 * (n_init + max_it * (max_it + 1))
         az = np.empty((cap, m))
         bz = np.empty(cap)
         soft = np.ones(cap)
@@ -166,6 +154,7 @@ def make_filter_loop(rk4_into: Any) -> Any:
         cc = np.empty(cap)
         ctc = np.empty(cap)
         cte = np.empty(cap)
+        record = (az, bz, kind, cq, cn, cc, ctc, cte)
         n_rows = 0
         if bounds_in_solve:
             n_rows = 2 * m
@@ -179,7 +168,6 @@ def make_filter_loop(rk4_into: Any) -> Any:
                 soft[r] = 0.0
         n_box = n_rows
         du = np.zeros(m)
-        n_init = init_q.shape[0]
         n_pmax = max(n_init, max_it + 2)
         pq = np.empty((n_pmax, 3))
         pn = np.empty((n_pmax, 3))
@@ -308,7 +296,7 @@ def make_filter_loop(rk4_into: Any) -> Any:
                 pk[i] = k
                 k_need = max(k_need, k)
             if n_pend > 0 and k_need > g_upto:
-                gradients_upto(xh, u_cur, prm, step, k_need, hdiff, pos_h, vel_h, gp, gv)
+                gradients_into(xh, u_cur, prm, step, k_need, hdiff, pos_h, vel_h, gp, gv)
                 g_upto = k_need
             progress = False
             for i in range(n_pend):
@@ -319,28 +307,7 @@ def make_filter_loop(rk4_into: Any) -> Any:
                 for j in range(m):
                     ad += a_row[j] * du[j]
                 b = c - _dot3(pn[i], pos_w[k]) + ad
-                n_new = 2 if vel_con else 1
-                while n_rows + n_new > bz.shape[0]:
-                    rows = n_rows
-                    az = _grow2(az, rows)
-                    cq = _grow2(cq, rows)
-                    cn = _grow2(cn, rows)
-                    bz = _grow1(bz, rows, 0.0)
-                    soft = _grow1(soft, rows, 1.0)
-                    cc = _grow1(cc, rows, 0.0)
-                    ctc = _grow1(ctc, rows, 0.0)
-                    cte = _grow1(cte, rows, 0.0)
-                    kind2 = np.zeros(2 * kind.shape[0], dtype=np.int64)
-                    kind2[:rows] = kind[:rows]
-                    kind = kind2
-                az[n_rows] = a_row
-                bz[n_rows] = b
-                kind[n_rows] = KIND_POSITION
-                cq[n_rows] = pq[i]
-                cn[n_rows] = pn[i]
-                cc[n_rows] = c
-                ctc[n_rows] = pt[i]
-                cte[n_rows] = k * step
+                _put(record, n_rows, a_row, b, KIND_POSITION, pq[i], pn[i], c, pt[i], k * step)
                 n_rows += 1
                 if b - ad > violation + 1e-9:
                     progress = True
@@ -370,14 +337,9 @@ def make_filter_loop(rk4_into: Any) -> Any:
                         + pn[i, 2] * (pos_w[kk, 2] + tv * vel_w[kk, 2])
                     )
                     bv = c - reach + adv
-                    az[n_rows] = v_row
-                    bz[n_rows] = bv
-                    kind[n_rows] = KIND_VELOCITY
-                    cq[n_rows] = pq[i]
-                    cn[n_rows] = pn[i]
-                    cc[n_rows] = c
-                    ctc[n_rows] = pt[i]
-                    cte[n_rows] = kk * step
+                    _put(
+                        record, n_rows, v_row, bv, KIND_VELOCITY, pq[i], pn[i], c, pt[i], kk * step
+                    )
                     n_rows += 1
                     if bv - adv > violation + 1e-9:
                         progress = True

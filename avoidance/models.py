@@ -300,7 +300,7 @@ class ArDroneModel(_RK4Model):
     _gradients = staticmethod(dynamics.ardrone_gradients)
     _path = staticmethod(dynamics.ardrone_path)
     _advance = staticmethod(dynamics.ardrone_advance)
-    _filter_loop = staticmethod(fastloop.make_filter_loop(dynamics.ardrone_rk4))
+    _filter_loop = staticmethod(fastloop.make_filter_loop(dynamics.ARDRONE))
 
     def __init__(self, params: ArDroneParams | None = None) -> None:
         self.params = params or ArDroneParams()
@@ -442,7 +442,7 @@ class VelocityModel(_RK4Model):
     _gradients = staticmethod(dynamics.velocity_gradients)
     _path = staticmethod(dynamics.velocity_path)
     _advance = staticmethod(dynamics.velocity_advance)
-    _filter_loop = staticmethod(fastloop.make_filter_loop(dynamics.velocity_rk4))
+    _filter_loop = staticmethod(fastloop.make_filter_loop(dynamics.VELOCITY))
 
     def __init__(self, params: VelocityParams | None = None) -> None:
         self.params = params or VelocityParams()
