@@ -122,10 +122,9 @@ def make_filter_loop(integrators: Any) -> Any:
 
         world: the swept first-contact arrays of World (tris, normals, has_face, centres,
         radii, grid origin, cell size, dims, cell_start, cell_tris, cell_spheres, marks,
-        stamp). Returns (du, iterations, feasible, violation, contact_left, n_box, n_rows,
-        a, b, kind, point, normal, offset, contact_time, eval_time, safe_path,
-        nominal_path): rows n_box..n_rows of a, b are the halfspaces, described by the
-        per-row arrays.
+        stamp). Returns (du, iterations, feasible, violation, contact_left, (n_box, n_rows),
+        (a, b, kind, point, normal, offset, contact_time, eval_time), safe_path,
+        nominal_path): rows n_box..n_rows of the record are the halfspaces.
         """
         (tris, nrm, has_face, centers, radii, origin, cell_h, dims, cell_start, cell_tris,
          cell_spheres, marks, stamp) = world  # fmt: skip
@@ -364,24 +363,7 @@ def make_filter_loop(integrators: Any) -> Any:
                 u_cur[j] = u0[j] + du[j]
             predict(xh, u_cur, prm, step, n, p0, rot, level, pos_h, vel_h, pos_w, vel_w)
             g_upto = -1
-        return (
-            du,
-            iterations,
-            feasible,
-            violation,
-            contact_left,
-            n_box,
-            n_rows,
-            az,
-            bz,
-            kind,
-            cq,
-            cn,
-            cc,
-            ctc,
-            cte,
-            pos_w,
-            nominal,
-        )
+        rows = (n_box, n_rows)
+        return du, iterations, feasible, violation, contact_left, rows, record, pos_w, nominal
 
     return loop

@@ -488,25 +488,7 @@ class SafetyFilter:
         else:
             init_q = init_n = self._no_planes
         assert self._loop is not None and self._params is not None
-        (
-            du,
-            iterations,
-            feasible,
-            violation,
-            contact_left,
-            n_box,
-            n_rows,
-            az,
-            bz,
-            kind,
-            cq,
-            cn,
-            cc,
-            ctc,
-            cte,
-            safe,
-            nominal,
-        ) = self._loop(
+        du, iterations, feasible, violation, contact_left, rows, record, safe, nominal = self._loop(
             xh,
             p0,
             rot,
@@ -535,6 +517,7 @@ class SafetyFilter:
             self.solver.transform,
             self._box_rows,
         )
+        az, bz, kind, cq, cn, cc, ctc, cte = record
         constraints = [
             Constraint(
                 _KINDS[kind[r]],
@@ -546,7 +529,7 @@ class SafetyFilter:
                 az[r],
                 float(bz[r]),
             )
-            for r in range(n_box, n_rows)
+            for r in range(*rows)
         ]
         return du, iterations, feasible, violation, contact_left, constraints, safe, nominal
 
