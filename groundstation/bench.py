@@ -23,6 +23,7 @@ from avoidance import (
 from avoidance.closedloop import run_closed_loop
 from avoidance.qp import MinNormSolver, box_constraints, solve_du
 from avoidance.scenes import indoor_scene
+from groundstation.scenarios import SCENARIOS, run_scenario
 
 Sample = tuple[np.ndarray, np.ndarray, float]  # state, operator input, heading
 
@@ -270,6 +271,9 @@ def run_bench(quick: bool = False, seed: int = 0) -> dict[str, object]:
         flt_nl, starts[:2] if quick else starts, _adversarial_inputs(ardrone), flight_s
     )
     cases.append(_time_calls(flt_nl, lab_samples, calls, "lab-ardrone", decisions))
+    # the same calls through the Python loop (the reference of avoidance.fastloop)
+    flt_py = SafetyFilter(ardrone, world_lab, compiled=False)
+    cases.append(_time_calls(flt_py, lab_samples, calls, "lab-ardrone-python-loop"))
 
     flt_lin = SafetyFilter(linear_ardrone_model(), world_lab)
     lin_samples = [(x, u, h) for x, u, h in lab_samples]
@@ -297,13 +301,33 @@ def run_bench(quick: bool = False, seed: int = 0) -> dict[str, object]:
     peers = _peers(
         flt_nl.solver.weight, _constraint_sets(flt_nl, decisions), repeat=1 if quick else 5
     )
+    by_name = {c.name: c for c in cases}
     return {
         "cases": [c.__dict__ for c in cases],
+        "compiled_speedup": by_name["lab-ardrone-python-loop"].median_s
+        / by_name["lab-ardrone"].median_s,
         "peers": peers,
+        "scenarios": _scenario_speeds(),
         "mesh_build_s": build_s,
-        "targets": {"lab-ardrone_p99_s": 1e-3, "indoor-mesh-ardrone_p99_s": 2e-3},
+        "targets": {
+            "lab-ardrone_p99_s": 1e-3,
+            "indoor-mesh-ardrone_p99_s": 2e-3,
+            "scenario_realtime_factor": 100.0,
+        },
         "quick": quick,
     }
+
+
+def _scenario_speeds() -> dict[str, float]:
+    """The real-time factor of each thesis scenario flown as `groundstation scenario NAME`
+    flies it (the AR.Drone, the project's filter; the report's own measurement, a second
+    flight after an untimed one)."""
+    out: dict[str, float] = {}
+    for name in SCENARIOS:
+        if name == "replay":  # needs a recording
+            continue
+        out[name] = float(run_scenario(name)["realtime_factor"])  # type: ignore[arg-type]
+    return out
 
 
 def format_table(result: dict[str, object]) -> str:
@@ -316,6 +340,11 @@ def format_table(result: dict[str, object]) -> str:
             f"{c['name']:28s} {c['model']:15s} {c['triangles']:7d} {c['median_s'] * 1e3:10.3f} "
             f"{c['p99_s'] * 1e3:8.3f} {c['iterations']:6.2f}  {c['statuses']}"
         )
+    lines.append(f"compiled loop: {result['compiled_speedup']:.1f}x the Python loop (lab-ardrone)")
+    speeds = result["scenarios"]
+    lines.append(
+        "scenarios (x real time): " + ", ".join(f"{k} {v:.0f}" for k, v in speeds.items())  # type: ignore[attr-defined]
+    )
     peers = result["peers"]
     if peers:
         lines.append("")

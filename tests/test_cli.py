@@ -45,6 +45,18 @@ def test_bench_reports_every_case(bench_json: dict[str, object]) -> None:
     assert cases["lab-ardrone-linear"]["model"] == "ardrone-linear"
 
 
+def test_bench_times_the_python_loop_and_the_scenarios(bench_json: dict[str, object]) -> None:
+    cases = {c["name"]: c for c in bench_json["cases"]}  # type: ignore[attr-defined]
+    py, fast = cases["lab-ardrone-python-loop"], cases["lab-ardrone"]
+    # the same samples through both loops: the same steps
+    assert py["iterations"] == fast["iterations"] and py["statuses"] == fast["statuses"]
+    assert bench_json["compiled_speedup"] == pytest.approx(py["median_s"] / fast["median_s"])
+    speeds = bench_json["scenarios"]
+    assert set(speeds) == {"wall", "edge", "speed-bump", "angled-wall", "protrusion", "tau-wall"}
+    assert all(v > 0 for v in speeds.values())  # type: ignore[attr-defined]
+    assert bench_json["targets"]["scenario_realtime_factor"] == 100.0  # type: ignore[index]
+
+
 def test_bench_compares_with_generic_solvers(bench_json: dict[str, object]) -> None:
     peers = {p["solver"]: p for p in bench_json["peers"]}  # type: ignore[attr-defined]
     assert {"quadprog", "daqp"} <= set(peers)
