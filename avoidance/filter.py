@@ -8,6 +8,10 @@ last call's answer: the warm start), checked against the real geometry and itera
 halfspaces allow none, a grid of bounded inputs is searched for a clear path; if none is clear
 either, the input with the smallest worst violation goes out, marked
 INFEASIBLE. The tests check the promise on random lab states against 150 random inputs each.
+
+The iteration runs compiled (avoidance.fastloop) for an RK4 model with the swept test at every
+step of the path; SafetyFilter._iterate below is the same loop in Python, the reference, and
+the one used for the other configurations (the thesis's options, the linear model).
 """
 
 from __future__ import annotations
