@@ -172,7 +172,21 @@ def _make_integrators(f: Any) -> Integrators:
         vel = np.empty((n_steps + 1, 3))
         return rk4_into(x0, u, prm, dt, n_steps, pos, vel)
 
+    name = f.py_func.__name__
+    stable_uuids(name, f, rk4_into, gradients_into, gradients, sensitivity, path, advance)
     return Integrators(sensitivity, gradients, path, advance, rk4_into, gradients_into)
+
+
+def stable_uuids(name: str, *dispatchers: Any) -> None:
+    """Give each dispatcher a UUID made of name and its own qualified name, before first use.
+
+    numba keys the cache of a closure on its captured values pickled, and a dispatcher pickles
+    with its UUID, random per process unless set: every process then missed the cache of
+    every closure here, compiled it again (seconds at start) and added one more entry to
+    __pycache__. Set once: numba refuses a second UUID.
+    """
+    for d in dispatchers:
+        d._set_uuid(f"avoidance:{name}:{d.py_func.__qualname__}")
 
 
 class Integrators(NamedTuple):

@@ -22,6 +22,7 @@ import numpy as np
 from numba import njit
 
 from avoidance import geometry
+from avoidance.dynamics import stable_uuids
 from avoidance.qp import solve_du
 
 KIND_POSITION = 0
@@ -76,6 +77,10 @@ def _put(rows, r, a, b, kind, q, n, c, t_contact, t_eval):
     cc[r] = c
     ctc[r] = t_contact
     cte[r] = t_eval
+
+
+# the closures below pickle the kernels they call into their cache keys (dynamics.stable_uuids)
+stable_uuids("fastloop", _dot3, _to_world, _row, _put)
 
 
 def make_filter_loop(integrators: Any) -> Any:
@@ -366,4 +371,6 @@ def make_filter_loop(integrators: Any) -> Any:
         rows = (n_box, n_rows)
         return du, iterations, feasible, violation, contact_left, rows, record, pos_w, nominal
 
+    # named after the integrator, whose UUID dynamics made stable (see stable_uuids)
+    stable_uuids(integrators.rk4_into._uuid, predict, loop)
     return loop
