@@ -107,6 +107,8 @@ def make_filter_loop(integrators: Any) -> Any:
         n,
         hdiff,
         world,
+        offset,
+        sample,
         rho,
         tol,
         slack_c,
@@ -125,14 +127,16 @@ def make_filter_loop(integrators: Any) -> Any:
     ):
         """One call of SafetyFilter's iteration; see filter.py's Python loop for the steps.
 
-        world: the swept first-contact arrays of World (tris, normals, has_face, centres,
-        radii, grid origin, cell size, dims, cell_start, cell_tris, cell_spheres, marks,
-        stamp). Returns (du, iterations, feasible, violation, contact_left, (n_box, n_rows),
+        world: the first-contact arrays of World (tris, normals, has_face, two_sided,
+        centres, radii, grid origin, cell size, dims, cell_start, cell_tris, cell_spheres,
+        marks, stamp); offset: the thesis's offset faces instead of the swept sphere;
+        sample: the steps of the path the collision test uses (empty: every step).
+        Returns (du, iterations, feasible, violation, contact_left, (n_box, n_rows),
         (a, b, kind, point, normal, offset, contact_time, eval_time), safe_path,
         nominal_path): rows n_box..n_rows of the record are the halfspaces.
         """
-        (tris, nrm, has_face, centers, radii, origin, cell_h, dims, cell_start, cell_tris,
-         cell_spheres, marks, stamp) = world  # fmt: skip
+        (tris, nrm, has_face, two_sided, centers, radii, origin, cell_h, dims, cell_start,
+         cell_tris, cell_spheres, marks, stamp) = world  # fmt: skip
         m = u0.shape[0]
         kk = n
         pos_h = np.empty((kk + 1, 3))
@@ -199,49 +203,57 @@ def make_filter_loop(integrators: Any) -> Any:
         normal = np.zeros(3)
         a_row = np.empty(m)
         v_row = np.empty(m)
+        n_sample = sample.shape[0]
+        pts = np.empty((max(n_sample, 1), 3))
         while True:
             if n_pend == 0:
                 slack = violation if (not feasible and violation < rho) else 0.0
                 ks = -1
                 s = 0.0
-                if tris.shape[0] > 0:
+                if n_sample > 0:  # the path's points the collision test uses
+                    for j in range(n_sample):
+                        for i in range(3):
+                            pts[j, i] = pos_w[sample[j], i]
+                else:
+                    pts = pos_w
+                radius = rho - tol - slack
+                if tris.shape[0] > 0 and offset:
+                    ks, s, _, qc, nc = geometry.first_contact_offset(
+                        pts, tris, nrm, has_face, two_sided, origin, cell_h, dims, cell_start,
+                        cell_tris, marks, stamp, radius,
+                    )  # fmt: skip
+                    for i in range(3):
+                        q[i] = qc[i]
+                        normal[i] = nc[i]
+                elif tris.shape[0] > 0:
                     ks, s, _, qc = geometry.first_contact(
-                        pos_w,
-                        tris,
-                        nrm,
-                        has_face,
-                        centers,
-                        radii,
-                        origin,
-                        cell_h,
-                        dims,
-                        cell_start,
-                        cell_tris,
-                        cell_spheres,
-                        marks,
-                        stamp,
-                        rho - tol - slack,
-                    )
+                        pts, tris, nrm, has_face, centers, radii, origin, cell_h, dims,
+                        cell_start, cell_tris, cell_spheres, marks, stamp, radius,
+                    )  # fmt: skip
                     for i in range(3):
                         q[i] = qc[i]
                 contact_left = ks >= 0
                 if not contact_left or iterations >= max_it:
                     break
-                # the unit normal from the touched point to the sphere's centre at contact
-                nn = 0.0
-                for i in range(3):
-                    normal[i] = (pos_w[ks, i] + s * (pos_w[ks + 1, i] - pos_w[ks, i])) - q[i]
-                    nn += normal[i] * normal[i]
-                nn = math.sqrt(nn)
-                if nn > 1e-12:
+                if not offset:
+                    # the unit normal from the touched point to the sphere's centre at contact
+                    nn = 0.0
                     for i in range(3):
-                        normal[i] = normal[i] / nn
-                else:
-                    normal[0] = 0.0
-                    normal[1] = 0.0
-                    normal[2] = 1.0
-                t0 = ks * step
-                t1 = (ks + 1) * step
+                        normal[i] = (pts[ks, i] + s * (pts[ks + 1, i] - pts[ks, i])) - q[i]
+                        nn += normal[i] * normal[i]
+                    nn = math.sqrt(nn)
+                    if nn > 1e-12:
+                        for i in range(3):
+                            normal[i] = normal[i] / nn
+                    else:
+                        normal[0] = 0.0
+                        normal[1] = 0.0
+                        normal[2] = 1.0
+                k_a, k_b = ks, ks + 1
+                if n_sample > 0:
+                    k_a, k_b = sample[ks], sample[ks + 1]
+                t0 = k_a * step
+                t1 = k_b * step
                 t_c = t0 + s * (t1 - t0)
                 pq[0] = q
                 pn[0] = normal

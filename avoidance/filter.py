@@ -9,9 +9,8 @@ halfspaces allow none, a grid of bounded inputs is searched for a clear path; if
 either, the input with the smallest worst violation goes out, marked
 INFEASIBLE. The tests check the promise on random lab states against 150 random inputs each.
 
-The iteration runs compiled (avoidance.fastloop) for an RK4 model with the swept test at every
-step of the path; SafetyFilter._iterate below is the same loop in Python, the reference, and
-the one used for the other configurations (the thesis's options, the linear model).
+The iteration runs compiled (avoidance.fastloop) for an RK4 model; SafetyFilter._iterate below
+is the same loop in Python, the reference, and the one used for the linear model.
 """
 
 from __future__ import annotations
@@ -273,9 +272,10 @@ class SafetyFilter:
         config: FilterConfig | None = None,
         compiled: bool | None = None,
     ):
-        """compiled: run the iteration compiled (avoidance.fastloop); None: wherever it covers
-        the configuration (an RK4 model, the swept test at every step of the path), False:
-        always the Python loop (the reference). True where it does not cover it raises."""
+        """compiled: run the iteration compiled (avoidance.fastloop); None: for every RK4
+        model (the AR.Drone and velocity models, any configuration), False: always the Python
+        loop (the reference; the linear model has only that). True for a model the compiled
+        loop does not cover raises."""
         self.model = model
         self.world = world
         self.config = config or FilterConfig()
@@ -304,16 +304,9 @@ class SafetyFilter:
             self._params = model._params
         if segs is not None and segs < n_steps:
             self._sample = np.round(np.linspace(0, n_steps, segs + 1)).astype(np.int64)
-        covered = (
-            isinstance(model, _RK4Model)
-            and self._sample is None
-            and self.config.collision == "swept"
-        )
+        covered = isinstance(model, _RK4Model)
         if compiled and not covered:
-            raise InvalidInputError(
-                "filter: the compiled iteration needs an RK4 model and the swept test at every"
-                " step of the path (path_segments None, collision 'swept')"
-            )
+            raise InvalidInputError("filter: the compiled iteration needs an RK4 model")
         self._loop: Callable[..., tuple[Any, ...]] | None = None
         if covered and compiled is not False:
             assert isinstance(model, _RK4Model)
@@ -323,6 +316,7 @@ class SafetyFilter:
                 world.triangles,
                 world.normals,
                 world.has_face,
+                world.two_sided,
                 world.centers,
                 world.radii,
                 *world._grid(),
@@ -333,6 +327,9 @@ class SafetyFilter:
             # an obstacle inside the clearance at t = 0 is left by this step (_constraints_for)
             self._exit_k = max(1, min(self._n_steps, round(self.config.exit_time_s / self._step)))
             self._no_planes = np.zeros((0, 3))
+            self._sample_steps = (
+                self._sample if self._sample is not None else np.zeros(0, dtype=np.int64)
+            )
             self._no_warm = np.zeros(model.n_u)
 
     @property
@@ -505,6 +502,8 @@ class SafetyFilter:
             self._n_steps,
             self._hdiff,
             self._world_args,
+            cfg.collision == "offset",
+            self._sample_steps,
             cfg.clearance_m,
             TOUCH_TOLERANCE_M,
             CONSTRAINT_SLACK_M,

@@ -3,7 +3,8 @@
 Both are run on the same states, inputs, headings and warm starts; they must take the same
 steps (status, solves, halfspaces) and give the same answer to within what the order of a sum
 of three products changes (forward differences magnify a last-bit difference in an iterate to
-about 1e-9 in a gradient; measured: at most 3e-9 in a CONSTRAINED answer).
+about 1e-9 in a gradient; measured: at most 3e-9 in a CONSTRAINED answer). The thesis's
+options (offset faces, the path's first and last point) run through the same compiled loop.
 """
 
 from __future__ import annotations
@@ -26,6 +27,9 @@ CONFIGS = {
     "best": FilterConfig(),
     "velocity-rows": FilterConfig(velocity_constraints=True),
     "clipped-after": FilterConfig(bounds_in_solve=False, deepest_point=False),
+    "thesis": FilterConfig.thesis(),  # offset faces, the path's first and last point
+    "offset-every-step": FilterConfig(collision="offset", path_segments=None),
+    "swept-five-segments": FilterConfig(path_segments=5),
 }
 
 
@@ -62,15 +66,17 @@ def test_compiled_loop_takes_the_python_loops_steps(model_name: str, config_name
         assert a.iterations == b.iterations
         assert a.searched == b.searched
         assert [c.kind for c in a.constraints] == [c.kind for c in b.constraints]
-        # the least violation of an INFEASIBLE answer is a bisection to 1e-8 of a violation
-        # scaled by the inverse of a gradient that may all but vanish: it is the same to 1e-4,
-        # and the halfspaces found after it, at its iterates, to about that too
-        infeasible = a.status is FilterStatus.INFEASIBLE
-        tol = 1e-4 if infeasible else 1e-7
+        # a FREE or CONSTRAINED answer is the same to rounding (measured: 3e-9 at most); an
+        # INFEASIBLE one is a bisection to 1e-8 of a violation scaled by the inverse of a
+        # gradient that may all but vanish, and an UNRESOLVED one the tenth iterate of such
+        # problems: measured 1.1e-4 and 5e-6 at most, and the halfspaces found at their
+        # iterates differ to about that too
+        exact = a.status in (FilterStatus.FREE, FilterStatus.CONSTRAINED)
+        tol = 1e-7 if exact else 1e-3
         for ca, cb in zip(a.constraints, b.constraints, strict=True):
             assert ca.eval_time_s == cb.eval_time_s
-            np.testing.assert_allclose(ca.normal, cb.normal, atol=1e3 * tol)
-            np.testing.assert_allclose(ca.a, cb.a, rtol=1e-2 if infeasible else 1e-5, atol=tol)
+            np.testing.assert_allclose(ca.normal, cb.normal, atol=10 * tol)
+            np.testing.assert_allclose(ca.a, cb.a, atol=1e-6 if exact else 1e-4)
         np.testing.assert_allclose(a.u_safe, b.u_safe, atol=tol)
         np.testing.assert_allclose(a.nominal_path, b.nominal_path, atol=1e-12)
         np.testing.assert_allclose(a.safe_path, b.safe_path, atol=10 * tol)
@@ -79,15 +85,15 @@ def test_compiled_loop_takes_the_python_loops_steps(model_name: str, config_name
     assert changed > 20  # the states do reach the walls: the comparison is not of free flight
 
 
-def test_the_compiled_loop_is_used_where_it_covers_the_configuration() -> None:
+def test_the_compiled_loop_is_used_for_every_rk4_model() -> None:
     world = lab()
     assert SafetyFilter(make_model("ardrone"), world).compiled
     assert SafetyFilter(make_model("velocity"), world).compiled
-    # the thesis's offset faces and two-point path, and the linear model: the Python loop
-    assert not SafetyFilter(make_model("ardrone"), world, FilterConfig.thesis()).compiled
+    assert SafetyFilter(make_model("ardrone"), world, FilterConfig.thesis()).compiled
+    # the linear model has only the Python loop
     assert not SafetyFilter(linear_ardrone_model(), world).compiled
     with pytest.raises(InvalidInputError, match="compiled iteration"):
-        SafetyFilter(make_model("ardrone"), world, FilterConfig.thesis(), compiled=True)
+        SafetyFilter(linear_ardrone_model(), world, compiled=True)
 
 
 def test_compiled_loop_in_an_empty_world_leaves_the_input_alone() -> None:
