@@ -306,6 +306,7 @@ def run_campaign(
         "seed": seed,
         "collisions": int(sum(r.collided for r in results)),
         "worst_min_clearance_m": float(clear.min()),
+        "worst_seed": results[int(clear.argmin())].seed,
         "p1_min_clearance_m": float(np.percentile(clear, 1)),
         "mean_override": float(np.mean([r.mean_override for r in results])),
         "wall_s": wall,

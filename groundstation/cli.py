@@ -66,7 +66,7 @@ def _campaign_line(r: dict[str, object]) -> str:
         f"{r['runs']} runs in {r['world']} ({r['vehicle']}) with filter {r['filter']} "
         f"(tau {r['tau_s']} s): "
         f"{r['collisions']} collisions; worst min clearance "
-        f"{r['worst_min_clearance_m']:.3f} m, 1st percentile "
+        f"{r['worst_min_clearance_m']:.3f} m (seed {r['worst_seed']}), 1st percentile "
         f"{r['p1_min_clearance_m']:.3f} m; mean override {r['mean_override']:.3f};"
         f" {r['wall_s']:.1f} s"
     )

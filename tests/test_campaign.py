@@ -29,6 +29,9 @@ def test_with_the_filter_no_run_collides(capsys: pytest.CaptureFixture[str]) -> 
     assert r["collisions"] == 0, r["collided_seeds"]
     assert r["worst_min_clearance_m"] >= 0.0  # type: ignore[operator]
     assert 0.0 < r["mean_override"]  # type: ignore[operator]
+    # the nearest call replays exactly
+    worst = fly_one("lab", "best", r["worst_seed"])  # type: ignore[arg-type]
+    assert worst.min_clearance_m == r["worst_min_clearance_m"]
 
 
 def test_the_horizon_is_each_filters_unless_given(capsys: pytest.CaptureFixture[str]) -> None:
