@@ -49,14 +49,16 @@ def _scenario(args: argparse.Namespace) -> int:
 
 def _tau_study(args: argparse.Namespace) -> int:
     from groundstation.taustudy import format_table, plot_study, run_study
+    from groundstation.worlds import WorldFileError, load_world
 
-    result, runs = run_study()
-    if args.plot:
-        try:
-            plot_study(runs, args.plot)
-        except RuntimeError as exc:
-            print(f"groundstation tau-study: {exc}", file=sys.stderr)
-            return 2
+    try:
+        world = load_world(args.world) if args.world else None
+        result, runs = run_study(args.vehicle, world)
+        if args.plot:
+            plot_study(runs, args.plot, walls=world is None)
+    except (WorldFileError, ValueError, RuntimeError) as exc:
+        print(f"groundstation tau-study: {exc}", file=sys.stderr)
+        return 2
     print(json.dumps(result) if args.json else format_table(result))
     return 0
 
@@ -214,14 +216,18 @@ def _positive(text: str) -> float:
     return value
 
 
-def _add_vehicle_and_tau(parser: argparse.ArgumentParser) -> None:
-    """--vehicle and --tau, the same for scenario and campaign."""
+def _add_vehicle(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--vehicle",
         choices=("ardrone", "velocity"),
         default="ardrone",
         help="the AR.Drone flown by attitude (default) or a vehicle flown by velocity setpoints",
     )
+
+
+def _add_vehicle_and_tau(parser: argparse.ArgumentParser) -> None:
+    """--vehicle and --tau, the same for scenario and campaign."""
+    _add_vehicle(parser)
     parser.add_argument(
         "--tau",
         type=_positive,
@@ -277,6 +283,12 @@ def build_parser() -> argparse.ArgumentParser:
     scen.set_defaults(func=_scenario)
 
     tau = sub.add_parser("tau-study", help="the time-horizon study of section 4.7 (Fig. 4.7)")
+    _add_vehicle(tau)
+    tau.add_argument(
+        "--world",
+        help="a shipped world's name, a .toml world file or a mesh (default: the lab without "
+        "the bump and the post)",
+    )
     tau.add_argument("--plot", default=None, help="write the figure here (.png)")
     tau.add_argument("--json", action="store_true", help="print one JSON object")
     tau.set_defaults(func=_tau_study)

@@ -14,6 +14,11 @@ identified gains; the vehicle here is the AR.Drone model with that saturation an
 of 0.5 1/s the thesis's options overshoot at all three horizons by 7-10 cm, because the path
 may dip past the wall between now and tau while the first-and-last-point test looks only at
 the ends, and the vehicle then coasts.
+
+`--vehicle velocity` flies the same approach with the vehicle flown by velocity setpoints (the
+velocity model as it is, full forward speed); `--world W` in another world, from the same start
+(which must be in its free space), the overshoot and the approach then measured against
+whatever obstacle the vehicle is flown at.
 """
 
 from __future__ import annotations
@@ -23,7 +28,16 @@ from pathlib import Path
 
 import numpy as np
 
-from avoidance import ArDroneModel, ArDroneParams, FilterConfig, SafetyFilter, lab
+from avoidance import (
+    ArDroneModel,
+    ArDroneParams,
+    FilterConfig,
+    SafetyFilter,
+    VehicleModel,
+    VelocityModel,
+    World,
+    lab,
+)
 from avoidance.closedloop import run_closed_loop
 
 TAUS = (0.75, 1.25, 1.75)
@@ -31,12 +45,6 @@ K_DRAG = 2.0
 MAX_TILT_RAD = 0.85
 START_M = (-2.0, 0.0, 1.2)
 WALL_X_M = 3.0
-CONDITIONS: dict[str, object] = {
-    "k_drag": K_DRAG,
-    "max_tilt_rad": MAX_TILT_RAD,
-    "start_m": list(START_M),
-    "wall_x_m": WALL_X_M,
-}
 OVERSHOOT_M = 0.01
 SLOW_RATIO = 1.25
 DURATION_S = 9.0
@@ -53,13 +61,28 @@ class HorizonRun:
     virtual_wall_x_m: float
 
 
-def _fly(options: str, tau: float) -> HorizonRun:
-    params = ArDroneParams(k_drag=K_DRAG, max_tilt_rad=MAX_TILT_RAD)
+def study_world() -> World:
+    """The lab without the bump and the post: the far wall alone ahead of the start."""
+    return lab(bump=False, protrusion=False)
+
+
+def _vehicle(vehicle: str) -> tuple[VehicleModel, np.ndarray]:
+    """The model (the plant too: exact) and the operator's full-forward stick."""
+    if vehicle == "ardrone":
+        params = ArDroneParams(k_drag=K_DRAG, max_tilt_rad=MAX_TILT_RAD)
+        return ArDroneModel(params), np.array([0.0, 0.0, params.max_tilt_rad])
+    if vehicle == "velocity":
+        model = VelocityModel()
+        return model, np.array([model.u_max[0], 0.0, 0.0])
+    raise ValueError(f"unknown vehicle {vehicle!r}; known: ardrone, velocity")
+
+
+def _fly(options: str, tau: float, vehicle: str, world: World) -> HorizonRun:
+    model, stick = _vehicle(vehicle)
     config = FilterConfig.thesis(tau_s=tau) if options == "thesis" else FilterConfig(tau_s=tau)
-    flt = SafetyFilter(ArDroneModel(params), lab(bump=False, protrusion=False), config)
-    x0 = np.zeros(12)
+    flt = SafetyFilter(model, world, config)
+    x0 = np.zeros(model.n_x)
     x0[:3] = START_M
-    stick = np.array([0.0, 0.0, params.max_tilt_rad])
     run = run_closed_loop(flt, x0, lambda _t, _x: stick, DURATION_S)
     gap = run.clearance + config.radius_m - config.clearance_m
     near = np.flatnonzero(gap <= 0.05)
@@ -89,12 +112,23 @@ def classify(runs: list[HorizonRun]) -> list[str]:
     return out
 
 
-def run_study() -> tuple[dict[str, object], list[HorizonRun]]:
-    """The table (JSON-ready) and the runs (for the figure)."""
+def run_study(
+    vehicle: str = "ardrone", world: World | None = None
+) -> tuple[dict[str, object], list[HorizonRun]]:
+    """The table (JSON-ready) and the runs (for the figure); world None: study_world().
+    Raises ValueError for an unknown vehicle or a start inside the clearance of world."""
+    _vehicle(vehicle)
+    w = world if world is not None else study_world()
+    clearance = FilterConfig().clearance_m
+    if w.distance(np.array(START_M), 10.0) <= clearance:
+        raise ValueError(
+            f"the study starts at {list(START_M)}, within {clearance} m of an obstacle of "
+            f"world {w.name!r}"
+        )
     runs: list[HorizonRun] = []
     rows = []
     for options in ("thesis", "best"):
-        group = [_fly(options, tau) for tau in TAUS]
+        group = [_fly(options, tau, vehicle, w) for tau in TAUS]
         for r, regime in zip(group, classify(group), strict=True):
             rows.append(
                 {
@@ -106,7 +140,18 @@ def run_study() -> tuple[dict[str, object], list[HorizonRun]]:
                 }
             )
         runs.extend(group)
-    return {"study": "tau", "figure": "Fig. 4.7", "conditions": CONDITIONS, "runs": rows}, runs
+    conditions: dict[str, object] = {"vehicle": vehicle, "world": w.name, "start_m": list(START_M)}
+    if vehicle == "ardrone":
+        conditions.update({"k_drag": K_DRAG, "max_tilt_rad": MAX_TILT_RAD})
+    if world is None:
+        conditions["wall_x_m"] = WALL_X_M
+    result: dict[str, object] = {
+        "study": "tau",
+        "figure": "Fig. 4.7",
+        "conditions": conditions,
+        "runs": rows,
+    }
+    return result, runs
 
 
 def format_table(result: dict[str, object]) -> str:
@@ -120,8 +165,9 @@ def format_table(result: dict[str, object]) -> str:
     return "\n".join(lines)
 
 
-def plot_study(runs: list[HorizonRun], path: str | Path) -> Path:
-    """Fig. 4.7: the position over time for each horizon, thesis options and ours."""
+def plot_study(runs: list[HorizonRun], path: str | Path, walls: bool = True) -> Path:
+    """Fig. 4.7: the position over time for each horizon, thesis options and ours; walls:
+    draw the study world's far wall and its virtual wall (False for another world)."""
     from groundstation.plots import _pyplot
 
     plt = _pyplot()
@@ -130,9 +176,10 @@ def plot_study(runs: list[HorizonRun], path: str | Path) -> Path:
         for r in runs:
             if r.options == options:
                 ax.plot(r.t, r.x, label=f"tau = {r.tau_s} s")
-        wall = next(r.virtual_wall_x_m for r in runs)
-        ax.axhline(wall, color="tab:orange", linestyle="--", label="virtual wall")
-        ax.axhline(WALL_X_M, color="black", label="wall")
+        if walls:
+            wall = next(r.virtual_wall_x_m for r in runs)
+            ax.axhline(wall, color="tab:orange", linestyle="--", label="virtual wall")
+            ax.axhline(WALL_X_M, color="black", label="wall")
         ax.set_title("thesis options" if options == "thesis" else "this project's options")
         ax.set_xlabel("time (s)")
         ax.legend(loc="lower right", fontsize="small")

@@ -149,3 +149,24 @@ def test_tau_study_shows_the_thesis_damping_regimes(
     assert rows["thesis", 0.75]["approach_s"] < rows["thesis", 1.25]["approach_s"]
     assert rows["thesis", 1.25]["approach_s"] < rows["thesis", 1.75]["approach_s"]
     assert (tmp_path / "tau.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_tau_study_with_the_velocity_vehicle_and_another_world(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert main(["tau-study", "--json", "--vehicle", "velocity"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["conditions"]["vehicle"] == "velocity"
+    best = [r for r in result["runs"] if r["options"] == "best"]
+    assert len(best) == 3 and all(r["overshoot_m"] < 0.005 for r in best)
+    assert all(r["approach_s"] is not None for r in best)  # it does reach the wall
+    # the horizon still orders the approach
+    assert best[0]["approach_s"] < best[1]["approach_s"] < best[2]["approach_s"]
+    assert main(["tau-study", "--json", "--world", "corridor"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["conditions"]["world"] == "corridor"
+    assert "wall_x_m" not in result["conditions"]  # the lab's far wall is not this world's
+    # a world whose free space does not hold the start: exit 2, the world named
+    assert main(["tau-study", "--world", "clutter"]) == 2
+    err = capsys.readouterr().err
+    assert "clutter" in err and "within 0.4 m" in err
