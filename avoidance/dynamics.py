@@ -183,10 +183,14 @@ def stable_uuids(name: str, *dispatchers: Any) -> None:
     numba keys the cache of a closure on its captured values pickled, and a dispatcher pickles
     with its UUID, random per process unless set: every process then missed the cache of
     every closure here, compiled it again (seconds at start) and added one more entry to
-    __pycache__. Set once: numba refuses a second UUID.
+    __pycache__. Set once: numba refuses a second UUID. `_set_uuid` is numba's own (private)
+    setter; a numba without it only loses the cache of the closures, which
+    tests/test_numba_cache.py then reports.
     """
     for d in dispatchers:
-        d._set_uuid(f"avoidance:{name}:{d.py_func.__qualname__}")
+        setter = getattr(d, "_set_uuid", None)
+        if setter is not None:
+            setter(f"avoidance:{name}:{d.py_func.__qualname__}")
 
 
 class Integrators(NamedTuple):
