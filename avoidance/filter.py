@@ -297,19 +297,19 @@ class SafetyFilter:
         )
         self._n_steps = len(self._times) - 1
         self._step = float(self._times[1])
+        # an obstacle inside the clearance at t = 0 is left by this step (_constraints_for)
+        self._exit_k = max(1, min(self._n_steps, round(self.config.exit_time_s / self._step)))
         self._path_kernel: Callable[..., tuple[FloatArray, FloatArray]] | None = None
         self._params: FloatArray | None = None
+        self._loop: Callable[..., tuple[Any, ...]] | None = None
+        if segs is not None and segs < n_steps:
+            self._sample = np.round(np.linspace(0, n_steps, segs + 1)).astype(np.int64)
+        if compiled and not isinstance(model, _RK4Model):
+            raise InvalidInputError("filter: the compiled iteration needs an RK4 model")
         if isinstance(model, _RK4Model):
             self._path_kernel = type(model)._path
             self._params = model._params
-        if segs is not None and segs < n_steps:
-            self._sample = np.round(np.linspace(0, n_steps, segs + 1)).astype(np.int64)
-        covered = isinstance(model, _RK4Model)
-        if compiled and not covered:
-            raise InvalidInputError("filter: the compiled iteration needs an RK4 model")
-        self._loop: Callable[..., tuple[Any, ...]] | None = None
-        if covered and compiled is not False:
-            assert isinstance(model, _RK4Model)
+        if isinstance(model, _RK4Model) and compiled is not False:
             self._loop = type(model)._filter_loop
             self._hdiff = model._difference_steps()
             self._world_args = (
@@ -324,8 +324,6 @@ class SafetyFilter:
                 world._marks,
                 world._stamp,
             )
-            # an obstacle inside the clearance at t = 0 is left by this step (_constraints_for)
-            self._exit_k = max(1, min(self._n_steps, round(self.config.exit_time_s / self._step)))
             self._no_planes = np.zeros((0, 3))
             self._sample_steps = (
                 self._sample if self._sample is not None else np.zeros(0, dtype=np.int64)
@@ -546,9 +544,9 @@ class SafetyFilter:
         initial: list[tuple[FloatArray, FloatArray, float]],
         warm: FloatArray | None,
     ) -> _Iteration:
-        """The iteration in Python (the reference for avoidance.fastloop, and the path for the
-        configurations it does not cover): predict, find the first contact, add its
-        halfspaces, solve, repeat."""
+        """The iteration in Python (the reference for avoidance.fastloop, and the only one for
+        the linear model): predict, find the first contact, add its halfspaces, solve,
+        repeat."""
         model, cfg = self.model, self.config
         u_lo, u_hi = model.u_min, model.u_max
         rho = cfg.clearance_m
@@ -772,7 +770,7 @@ class SafetyFilter:
         if t_contact == 0.0:
             # an obstacle already inside the clearance at t = 0 is left by exit_time_s
             # (eq. 4.15 with eq. 3.9): by tau alone, the push back is too gentle to beat a gust
-            k = max(1, min(k, round(cfg.exit_time_s / pred.times[1])))
+            k = self._exit_k
         # one the path runs into is kept out of at the path's deepest point
         if cfg.deepest_point and t_contact > 0.0:
             # only from the contact on: the plane is tangent to the obstacle there, and the
