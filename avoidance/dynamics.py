@@ -7,14 +7,26 @@ signature ``f(x, u, params, dx_out)`` and writes dx/dt into ``dx_out``.
 
 from __future__ import annotations
 
+import hashlib
+import inspect
 import math
+import os
+import re
 from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
 
+# Of fastmath's flags, only "arcp" (a division may become a multiplication by the reciprocal):
+# it gives most of fastmath's speed here (30 us for an AR.Drone path against 27 us with every
+# flag, 38 us with none) and, unlike "nnan" and "ninf", keeps a NaN or an inf what it is for
+# the checks downstream (with those, LLVM may fold a comparison with a NaN away). One flag: the
+# options are pickled into the cache key of every closure that calls a kernel, and a set of
+# several strings pickles in an order that changes from process to process.
+FASTMATH = {"arcp"}
 
-@njit(cache=True, fastmath=True)
+
+@njit(cache=True, fastmath=FASTMATH)
 def ardrone_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) -> None:
     """Eq. 4.1-4.4 with the thrust held against gravity: x = (p, v, r, w), u = (vz, roll, pitch)."""
     kdrag = prm[0]
@@ -58,7 +70,7 @@ def ardrone_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) -> 
     dx[11] = -kp3 * x[11]
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=FASTMATH)
 def velocity_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) -> None:
     """First-order velocity tracking: dv/dt = (u - v)/T, its norm clipped to a_max."""
     inv_t = 1.0 / prm[0]
@@ -80,14 +92,77 @@ def velocity_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) ->
     dx[5] = a2
 
 
-def _make_integrators(f: Any) -> Integrators:
+def kernel_tag(f: Any) -> str:
+    """A name for the dynamics kernel f that differs for every kernel: its module, its name and
+    a hash of its code (the code of any function nested in it included).
+
+    Every compiled closure made for f carries this tag in its qualified name. numba names a
+    cache file and a compiled symbol after the qualified name (the symbol with a per-process
+    counter): closures that shared one name for two models loaded, in a process that used
+    both, the machine code of whichever model came first for the other.
+    """
+    py = getattr(f, "py_func", f)
+    digest = hashlib.sha256()
+
+    def feed(code: Any) -> None:
+        digest.update(code.co_code)
+        digest.update(repr(code.co_names).encode())
+        for const in code.co_consts:
+            if hasattr(const, "co_code"):
+                feed(const)
+            else:
+                digest.update(repr(const).encode())
+
+    feed(py.__code__)
+    name = re.sub(r"\W", "_", f"{py.__module__}_{py.__qualname__}")
+    return f"{name}_{digest.hexdigest()[:12]}"
+
+
+def kernel_stamp(f: Any) -> str:
+    """The source file of kernel f as numba stamps it (path, modification time, size): a
+    kernel's code hash does not see the module globals it reads as constants, its file's stamp
+    does. "nofile" for a kernel with no source file (numba cannot cache those anyway)."""
+    py = getattr(f, "py_func", f)
+    try:
+        path = inspect.getfile(py)
+        st = os.stat(path)
+    except (OSError, TypeError):
+        return "nofile"
+    raw = f"{os.path.abspath(path)}:{st.st_mtime_ns}:{st.st_size}".encode()
+    return hashlib.sha256(raw).hexdigest()[:12]
+
+
+def compile_tagged(fn: Any, tag: str, stamp: str, *, fast: bool = False) -> Any:
+    """njit(cache=True) for a closure made for one kernel: its qualified name gets the kernel's
+    tag (the cache file and the compiled symbol are then the kernel's own), and its UUID, which
+    numba pickles into the cache key of every closure that calls it, holds the tag and the
+    kernel's source stamp (an edited kernel is compiled anew)."""
+    fn.__qualname__ = f"{tag}.{fn.__name__}"
+    d = njit(cache=True, fastmath=FASTMATH if fast else False)(fn)
+    stable_uuids(stamp, d)
+    return d
+
+
+_INTEGRATORS: dict[str, Integrators] = {}
+
+
+def integrators_for(f: Any) -> Integrators:
+    """The RK4 integrators compiled for the dynamics kernel f (made once per kernel)."""
+    tag = kernel_tag(f)
+    if tag not in _INTEGRATORS:
+        _INTEGRATORS[tag] = _make_integrators(f, tag)
+    return _INTEGRATORS[tag]
+
+
+def _make_integrators(f: Any, tag: str) -> Integrators:
     """RK4 integrators compiled for one dynamics kernel f.
 
     The kernel is bound at compile time: passing a jitted function as an argument instead
     costs about 40 microseconds of dispatch per call, ten times the integration itself.
     """
+    stamp = kernel_stamp(f)
+    stable_uuids(stamp, f)
 
-    @njit(cache=True, fastmath=True)
     def rk4_into(x0, u, prm, dt, n_steps, pos, vel):
         """Integrate with RK4 and write p, v at every step into pos/vel (n_steps+1, 3)."""
         n = x0.shape[0]
@@ -118,7 +193,8 @@ def _make_integrators(f: Any) -> Integrators:
                 vel[s + 1, j] = x[3 + j]
         return x
 
-    @njit(cache=True)
+    rk4_into = compile_tagged(rk4_into, tag, stamp, fast=True)
+
     def gradients_into(x0, u, prm, dt, k_max, h, pos, vel, gp, gv):
         """Forward-difference sensitivities of p and v to each input at steps 0..k_max, given
         the nominal path pos, vel of input u, written into gp, gv (>= k_max+1, 3, m):
@@ -139,7 +215,8 @@ def _make_integrators(f: Any) -> Integrators:
                     gp[k, i, j] = (pp[k, i] - pos[k, i]) * inv
                     gv[k, i, j] = (vp[k, i] - vel[k, i]) * inv
 
-    @njit(cache=True)
+    gradients_into = compile_tagged(gradients_into, tag, stamp)
+
     def gradients(x0, u, prm, dt, n_steps, h, pos, vel):
         """gradients_into for every step: gp (K+1, 3, m), gv (K+1, 3, m), with K = n_steps."""
         m = u.shape[0]
@@ -148,7 +225,8 @@ def _make_integrators(f: Any) -> Integrators:
         gradients_into(x0, u, prm, dt, n_steps, h, pos, vel, gp, gv)
         return gp, gv
 
-    @njit(cache=True)
+    gradients = compile_tagged(gradients, tag, stamp)
+
     def sensitivity(x0, u, prm, dt, n_steps, h):
         """Nominal path and its sensitivities: pos (K+1,3), vel (K+1,3), gp, gv (K+1,3,m)."""
         pos = np.empty((n_steps + 1, 3))
@@ -157,7 +235,8 @@ def _make_integrators(f: Any) -> Integrators:
         gp, gv = gradients(x0, u, prm, dt, n_steps, h, pos, vel)
         return pos, vel, gp, gv
 
-    @njit(cache=True)
+    sensitivity = compile_tagged(sensitivity, tag, stamp)
+
     def path(x0, u, prm, dt, n_steps):
         """Nominal path only: pos (K+1,3), vel (K+1,3)."""
         pos = np.empty((n_steps + 1, 3))
@@ -165,16 +244,16 @@ def _make_integrators(f: Any) -> Integrators:
         rk4_into(x0, u, prm, dt, n_steps, pos, vel)
         return pos, vel
 
-    @njit(cache=True)
+    path = compile_tagged(path, tag, stamp)
+
     def advance(x0, u, prm, dt, n_steps):
         """The state after n_steps RK4 steps of dt (n_x,)."""
         pos = np.empty((n_steps + 1, 3))
         vel = np.empty((n_steps + 1, 3))
         return rk4_into(x0, u, prm, dt, n_steps, pos, vel)
 
-    name = f.py_func.__name__
-    stable_uuids(name, f, rk4_into, gradients_into, gradients, sensitivity, path, advance)
-    return Integrators(sensitivity, gradients, path, advance, rk4_into, gradients_into)
+    advance = compile_tagged(advance, tag, stamp)
+    return Integrators(sensitivity, gradients, path, advance, rk4_into, gradients_into, tag, stamp)
 
 
 def stable_uuids(name: str, *dispatchers: Any) -> None:
@@ -183,13 +262,14 @@ def stable_uuids(name: str, *dispatchers: Any) -> None:
     numba keys the cache of a closure on its captured values pickled, and a dispatcher pickles
     with its UUID, random per process unless set: every process then missed the cache of
     every closure here, compiled it again (seconds at start) and added one more entry to
-    __pycache__. Set once: numba refuses a second UUID. `_set_uuid` is numba's own (private)
-    setter; a numba without it only loses the cache of the closures, which
-    tests/test_numba_cache.py then reports.
+    __pycache__. Set once: numba refuses a second UUID (a dispatcher that has one keeps it).
+    `_set_uuid` is numba's own (private) setter; a numba without it only loses the cache of
+    the closures, which tests/test_numba_cache.py then reports.
     """
     for d in dispatchers:
         setter = getattr(d, "_set_uuid", None)
-        if setter is not None:
+        # (reading d._uuid would draw a random one: numba keeps the unset one here)
+        if setter is not None and getattr(d, "_MemoMixin__uuid", None) is None:
             setter(f"avoidance:{name}:{d.py_func.__qualname__}")
 
 
@@ -202,9 +282,11 @@ class Integrators(NamedTuple):
     advance: Any
     rk4_into: Any
     gradients_into: Any
+    tag: str  # kernel_tag of the dynamics kernel: part of every closure's name
+    stamp: str  # kernel_stamp of its source file: part of every closure's UUID
 
 
-ARDRONE = _make_integrators(ardrone_f)
-VELOCITY = _make_integrators(velocity_f)
+ARDRONE = integrators_for(ardrone_f)
+VELOCITY = integrators_for(velocity_f)
 ardrone_sensitivity, ardrone_gradients, ardrone_path, ardrone_advance = ARDRONE[:4]
 velocity_sensitivity, velocity_gradients, velocity_path, velocity_advance = VELOCITY[:4]

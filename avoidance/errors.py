@@ -11,3 +11,13 @@ class InvalidInputError(AvoidanceError, ValueError):
 
 class WorldError(AvoidanceError, ValueError):
     """An obstacle description cannot be used (wrong shape, non-finite coordinates)."""
+
+
+class NonFinitePathError(AvoidanceError):
+    """A predicted path holds a NaN or an inf before any contact: it cannot be called clear.
+
+    first_index: the first point that is not finite."""
+
+    def __init__(self, first_index: int) -> None:
+        super().__init__(f"the path is not finite from point {first_index} on")
+        self.first_index = first_index

@@ -15,6 +15,7 @@ differently, so the two loops can differ in the last bits of a float.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from typing import Any
 
@@ -22,7 +23,7 @@ import numpy as np
 from numba import njit
 
 from avoidance import geometry
-from avoidance.dynamics import stable_uuids
+from avoidance.dynamics import compile_tagged, kernel_stamp, stable_uuids
 from avoidance.qp import solve_du
 
 KIND_POSITION = 0
@@ -83,17 +84,38 @@ def _put(rows, r, a, b, kind, q, n, c, t_contact, t_eval):
 stable_uuids("fastloop", _dot3, _to_world, _row, _put)
 
 
-def make_filter_loop(integrators: Any) -> Any:
-    """The compiled iteration for one model's integrators (dynamics.Integrators)."""
+_LOOPS: dict[str, Any] = {}
+
+
+def filter_loop_for(integrators: Any) -> Any:
+    """The compiled iteration for one model's integrators (dynamics.Integrators), made once per
+    dynamics kernel."""
+    if integrators.tag not in _LOOPS:
+        _LOOPS[integrators.tag] = _make_filter_loop(integrators)
+    return _LOOPS[integrators.tag]
+
+
+def _make_filter_loop(integrators: Any) -> Any:
+    """The iteration compiled around one model's integrators: its closures are named with the
+    kernel's tag (dynamics.kernel_tag), so two models never share a cache entry or a symbol."""
     rk4_into = integrators.rk4_into
     gradients_into = integrators.gradients_into
+    tag = integrators.tag
+    # numba invalidates a cached function when its own file changes, not when a function it
+    # calls from another file does: the loop calls geometry's and qp's kernels, so their files'
+    # stamps go into the UUID of `predict`, which the loop's cache key pickles
+    stamp = hashlib.sha256(
+        ":".join(
+            [integrators.stamp, *(kernel_stamp(k) for k in (geometry.first_contact, solve_du))]
+        ).encode()
+    ).hexdigest()[:12]
 
-    @njit(cache=True)
     def predict(xh, u, prm, step, n, p0, rot, level, pos_h, vel_h, pos_w, vel_w):
         rk4_into(xh, u, prm, step, n, pos_h, vel_h)
         _to_world(pos_h, vel_h, p0, rot, level, pos_w, vel_w)
 
-    @njit(cache=True)
+    predict = compile_tagged(predict, tag, stamp)
+
     def loop(
         xh,
         p0,
@@ -131,7 +153,8 @@ def make_filter_loop(integrators: Any) -> Any:
         centres, radii, grid origin, cell size, dims, cell_start, cell_tris, cell_spheres,
         marks, stamp); offset: the thesis's offset faces instead of the swept sphere;
         sample: the steps of the path the collision test uses (empty: every step).
-        Returns (du, iterations, feasible, violation, contact_left, (n_box, n_rows),
+        Returns (du, iterations, feasible, violation, contact_left, nonfinite (a path or
+        a sensitivity held a NaN or an inf: nothing is cleared), (n_box, n_rows),
         (a, b, kind, point, normal, offset, contact_time, eval_time), safe_path,
         nominal_path): rows n_box..n_rows of the record are the halfspaces.
         """
@@ -197,6 +220,7 @@ def make_filter_loop(integrators: Any) -> Any:
         feasible = True
         violation = 0.0
         contact_left = False
+        nonfinite = False
         initial_pass = n_init > 0
         force = False
         q = np.zeros(3)
@@ -232,6 +256,9 @@ def make_filter_loop(integrators: Any) -> Any:
                     )  # fmt: skip
                     for i in range(3):
                         q[i] = qc[i]
+                if ks == geometry.NONFINITE:  # a path not finite is never clear
+                    nonfinite = True
+                    break
                 contact_left = ks >= 0
                 if not contact_left or iterations >= max_it:
                     break
@@ -315,6 +342,7 @@ def make_filter_loop(integrators: Any) -> Any:
                 gradients_into(xh, u_cur, prm, step, k_need, hdiff, pos_h, vel_h, gp, gv)
                 g_upto = k_need
             progress = False
+            first_row = n_rows
             for i in range(n_pend):
                 k = pk[i]
                 c = pc[i]
@@ -360,6 +388,15 @@ def make_filter_loop(integrators: Any) -> Any:
                     if bv - adv > violation + 1e-9:
                         progress = True
             n_pend = 0
+            # sensitivities that are not finite give no halfspace to trust
+            for r in range(first_row, n_rows):
+                ok = math.isfinite(bz[r])
+                for j in range(m):
+                    ok = ok and math.isfinite(az[r, j])
+                if not ok:
+                    nonfinite = True
+            if nonfinite:
+                break
             if force:
                 progress = True
                 force = False
@@ -377,12 +414,26 @@ def make_filter_loop(integrators: Any) -> Any:
                     du[j] = min(max(u0[j] + du[j], u_lo[j]), u_hi[j]) - u0[j]
             iterations += 1
             for j in range(m):
+                if not math.isfinite(du[j]):
+                    nonfinite = True
+            if nonfinite:
+                break
+            for j in range(m):
                 u_cur[j] = u0[j] + du[j]
             predict(xh, u_cur, prm, step, n, p0, rot, level, pos_h, vel_h, pos_w, vel_w)
             g_upto = -1
         rows = (n_box, n_rows)
-        return du, iterations, feasible, violation, contact_left, rows, record, pos_w, nominal
+        return (
+            du,
+            iterations,
+            feasible,
+            violation,
+            contact_left,
+            nonfinite,
+            rows,
+            record,
+            pos_w,
+            nominal,
+        )
 
-    # named after the integrator, whose UUID dynamics made stable (see stable_uuids)
-    stable_uuids(integrators.rk4_into._uuid, predict, loop)
-    return loop
+    return compile_tagged(loop, tag, stamp)

@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from avoidance.errors import InvalidInputError
-from avoidance.models import LinearModel, VehicleModel, _RK4Model
+from avoidance.errors import InvalidInputError, NonFinitePathError
+from avoidance.models import LinearModel, RK4Model, VehicleModel
 from avoidance.qp import MinNormSolver, box_constraints, solve_du
 from avoidance.world import Contact, World
 
@@ -46,6 +46,14 @@ class FilterStatus(enum.Enum):
     CONSTRAINED = "constrained"  # the input was changed and the new path is clear
     INFEASIBLE = "infeasible"  # no bounded input meets every constraint: least violation
     UNRESOLVED = "unresolved"  # the iteration limit came with a contact still on the path
+    # a predicted path or its sensitivities held a NaN or an inf: nothing could be cleared,
+    # and u_safe is the hover input (the caller's policy decides what flies)
+    NONFINITE = "nonfinite"
+
+    @property
+    def cleared(self) -> bool:
+        """Whether u_safe's path was checked clear (FREE or CONSTRAINED)."""
+        return self in (FilterStatus.FREE, FilterStatus.CONSTRAINED)
 
 
 @dataclass(frozen=True)
@@ -253,8 +261,11 @@ class WorldPrediction:
 
 
 # what one call's iteration returns: du, solves made, feasible, worst violation left, whether a
-# contact was left on the path, the halfspaces, the last iterate's path and the nominal path
-_Iteration = tuple[FloatArray, int, bool, float, bool, list[Constraint], FloatArray, FloatArray]
+# contact was left on the path, whether a path or a sensitivity was not finite, the halfspaces,
+# the last iterate's path and the nominal path
+_Iteration = tuple[
+    FloatArray, int, bool, float, bool, bool, list[Constraint], FloatArray, FloatArray
+]
 
 
 def _rot_z(psi: float) -> FloatArray:
@@ -304,12 +315,12 @@ class SafetyFilter:
         self._loop: Callable[..., tuple[Any, ...]] | None = None
         if segs is not None and segs < n_steps:
             self._sample = np.round(np.linspace(0, n_steps, segs + 1)).astype(np.int64)
-        if compiled and not isinstance(model, _RK4Model):
+        if compiled and not isinstance(model, RK4Model):
             raise InvalidInputError("filter: the compiled iteration needs an RK4 model")
-        if isinstance(model, _RK4Model):
+        if isinstance(model, RK4Model):
             self._path_kernel = type(model)._path
             self._params = model._params
-        if isinstance(model, _RK4Model) and compiled is not False:
+        if isinstance(model, RK4Model) and compiled is not False:
             self._loop = type(model)._filter_loop
             self._hdiff = model._difference_steps()
             self._world_args = (
@@ -414,9 +425,19 @@ class SafetyFilter:
             if not (warm != u0).any():
                 warm = None
         iterate = self._iterate_compiled if self._loop is not None else self._iterate
-        du, iterations, feasible, violation, contact_left, constraints, safe, nominal = iterate(
-            xh, p0, rot, level, u0, initial, warm
-        )
+        (
+            du,
+            iterations,
+            feasible,
+            violation,
+            contact_left,
+            nonfinite,
+            constraints,
+            safe,
+            nominal,
+        ) = iterate(xh, p0, rot, level, u0, initial, warm)
+        if nonfinite:
+            return self._not_finite(u_op, clipped, constraints, nominal, safe, iterations)
         if iterations == 0:
             status = FilterStatus.FREE
         elif not feasible:
@@ -449,9 +470,8 @@ class SafetyFilter:
                 du, safe = refined[0], refined[1].positions
         # the solve keeps the bounds to 1e-9; the clip only removes rounding past them
         u_safe = np.minimum(np.maximum(u0 + du, u_lo), u_hi)
-        if not np.isfinite(u_safe).all():  # cannot happen by construction; never send NaN
-            u_safe = model.hover_input()
-            status = FilterStatus.INFEASIBLE
+        if not (np.isfinite(u_safe).all() and np.isfinite(safe).all()):
+            return self._not_finite(u_op, clipped, constraints, nominal, safe, iterations)
         self._warm = u_safe if status == FilterStatus.CONSTRAINED else None
         return Decision(
             u_operator=u_op,
@@ -466,6 +486,32 @@ class SafetyFilter:
             iterations=iterations,
             max_violation_m=violation,
             searched=searched,
+        )
+
+    def _not_finite(
+        self,
+        u_op: FloatArray,
+        clipped: bool,
+        constraints: list[Constraint],
+        nominal: FloatArray,
+        safe: FloatArray,
+        iterations: int,
+    ) -> Decision:
+        """The decision when a path or a sensitivity was not finite: NONFINITE, hover input."""
+        self._warm = None
+        u_hover = self.model.hover_input()
+        return Decision(
+            u_operator=u_op,
+            u_safe=u_hover,
+            changed=bool((u_hover != u_op).any()),
+            clipped=clipped,
+            status=FilterStatus.NONFINITE,
+            constraints=tuple(constraints),
+            times=self._times,
+            nominal_path=nominal,
+            safe_path=safe,
+            iterations=iterations,
+            max_violation_m=math.inf,
         )
 
     def _iterate_compiled(
@@ -487,7 +533,18 @@ class SafetyFilter:
         else:
             init_q = init_n = self._no_planes
         assert self._loop is not None and self._params is not None
-        du, iterations, feasible, violation, contact_left, rows, record, safe, nominal = self._loop(
+        (
+            du,
+            iterations,
+            feasible,
+            violation,
+            contact_left,
+            nonfinite,
+            rows,
+            record,
+            safe,
+            nominal,
+        ) = self._loop(
             xh,
             p0,
             rot,
@@ -532,7 +589,17 @@ class SafetyFilter:
             )
             for r in range(*rows)
         ]
-        return du, iterations, feasible, violation, contact_left, constraints, safe, nominal
+        return (
+            du,
+            iterations,
+            feasible,
+            violation,
+            contact_left,
+            nonfinite,
+            constraints,
+            safe,
+            nominal,
+        )
 
     def _iterate(
         self,
@@ -574,6 +641,7 @@ class SafetyFilter:
         feasible = True
         violation = 0.0
         contact: Contact | None = None
+        nonfinite = False
         # planes met so far: point, normal, contact time, offset c, first step after contact
         seen: list[tuple[FloatArray, FloatArray, float, float, int]] = []
         initial_pass = bool(pending)
@@ -588,9 +656,13 @@ class SafetyFilter:
                 # (only a violation smaller than the clearance: a larger one comes from a
                 # halfspace whose gradient vanished, and would hide every obstacle)
                 slack = violation if not feasible and violation < rho else 0.0
-                contact = self.world.first_contact(
-                    path, rho - TOUCH_TOLERANCE_M - slack, cfg.collision
-                )
+                try:
+                    contact = self.world.first_contact(
+                        path, rho - TOUCH_TOLERANCE_M - slack, cfg.collision
+                    )
+                except NonFinitePathError:
+                    nonfinite = True  # a path not finite is never clear
+                    break
                 if contact is None or iterations >= cfg.max_iterations:
                     break
                 k = contact.segment
@@ -619,6 +691,7 @@ class SafetyFilter:
                     c = float(n @ q) + rho + CONSTRAINT_SLACK_M
                     seen.append((q, n, t_c, c, max(1, int(t_c / self._step))))
             progress = False
+            first_row = n_rows
             for point, normal, t_c in pending:
                 for con in self._constraints_for(point, normal, t_c, rho, pred, du):
                     if n_rows == len(bz):
@@ -635,6 +708,12 @@ class SafetyFilter:
                     if con.b - float(con.a @ du) > violation + 1e-9:
                         progress = True
             pending = []
+            # sensitivities that are not finite give no halfspace to trust
+            if not (
+                np.isfinite(az[first_row:n_rows]).all() and np.isfinite(bz[first_row:n_rows]).all()
+            ):
+                nonfinite = True
+                break
             if force:
                 progress, force = True, False
             if not progress:
@@ -647,6 +726,9 @@ class SafetyFilter:
             if not cfg.bounds_in_solve:
                 du = np.minimum(np.maximum(u0 + du, u_lo), u_hi) - u0
             iterations += 1
+            if not np.isfinite(du).all():
+                nonfinite = True
+                break
             pred = self._predict_h(xh, p0, rot, u0 + du, level)
 
         return (
@@ -655,6 +737,7 @@ class SafetyFilter:
             feasible,
             violation,
             contact is not None,
+            nonfinite,
             constraints,
             pred.positions,
             nominal.positions,
@@ -665,9 +748,11 @@ class SafetyFilter:
         path = self.predict(x, u, heading_rad).positions
         if self._sample is not None:
             path = path[self._sample]
-        return (
-            self.world.first_contact(path, rho - TOUCH_TOLERANCE_M, self.config.collision) is None
-        )
+        try:
+            contact = self.world.first_contact(path, rho - TOUCH_TOLERANCE_M, self.config.collision)
+        except NonFinitePathError:
+            return False
+        return contact is None
 
     def _refine(
         self, x: FloatArray, u0: FloatArray, du: FloatArray, heading_rad: float, rho: float

@@ -14,6 +14,19 @@ import numpy as np
 from numba import njit
 
 NO_HIT = 2.0  # a sweep parameter above 1 means no contact on the segment
+# first_contact's segment index for a path that is clear up to a point that is not finite:
+# what lies beyond is unknown, so it is not clear either
+NONFINITE = -2
+
+
+@njit(cache=True)
+def finite_prefix(path):
+    """How many of the points of path (K+1, 3) before the first one with a NaN or an inf."""
+    for k in range(path.shape[0]):
+        for i in range(3):
+            if not math.isfinite(path[k, i]):
+                return k
+    return path.shape[0]
 
 
 @njit(cache=True, inline="always")
@@ -255,13 +268,15 @@ def first_contact(
 ):
     """The first contact of a sphere of radius rho moving along the polyline path (K+1, 3).
 
-    Returns (segment k, parameter s in [0, 1], triangle index, contact point q (3,)), with
-    k = -1 when the path is clear. centers (N, 3) and radii (N,) bound each triangle by a
-    sphere. The path is taken in chunks of CHUNK segments: the triangles of the grid cells a
-    chunk overlaps are kept if their bounding sphere comes within rho of the chunk's own
-    bounding sphere, and only those are tested against each segment of the chunk, first by
-    bounding sphere, then exactly. cell_spheres (M, 4) holds the bounding sphere (centre,
-    radius) of each entry of cell_tris. marks (N,) and stamp (1,) int64 are scratch.
+    Returns (segment k, parameter s in [0, 1], triangle index, contact point q (3,)), with k =
+    -1 when the path is clear, and k = NONFINITE when it is clear only up to a point that is not
+    finite (a contact before that point is reported as usual). centers (N, 3) and radii (N,)
+    bound each triangle by a sphere. The path is taken in chunks of CHUNK segments: the
+    triangles of the grid cells a chunk overlaps are kept if their bounding sphere comes within
+    rho of the chunk's own bounding sphere, and only those are tested against each segment of
+    the chunk, first by bounding sphere, then exactly. cell_spheres (M, 4) holds the bounding
+    sphere (centre, radius) of each entry of cell_tris. marks (N,) and stamp (1,) int64 are
+    scratch.
     """
     q = np.empty(3)
     qb = np.zeros(3)
@@ -274,7 +289,8 @@ def first_contact(
     cand = np.empty(64, dtype=np.int64)
     ny = dims[1]
     nz = dims[2]
-    n_seg = path.shape[0] - 1
+    n_ok = finite_prefix(path)
+    n_seg = n_ok - 1
     for k0 in range(0, n_seg, CHUNK):
         k1 = min(k0 + CHUNK, n_seg)
         for i in range(3):
@@ -383,6 +399,8 @@ def first_contact(
                     qb[:] = q
             if best_t >= 0:
                 return k, best, best_t, qb
+    if n_ok < path.shape[0]:
+        return NONFINITE, NO_HIT, -1, qb
     return -1, NO_HIT, -1, qb
 
 
@@ -526,8 +544,9 @@ def first_contact_offset(
 
     Edges and vertices get no rounding, so there are gaps and wrong normals at seams: this is
     the faithful baseline, not the default. Returns (k, s, triangle, point on the triangle,
-    normal) with k = -1 when clear.
+    normal) with k = -1 when clear, k = NONFINITE when clear only up to a non-finite point.
     """
+    n_ok = finite_prefix(path)
     p0 = path[0]
     q = np.zeros(3)
     nb = np.zeros(3)
@@ -536,7 +555,7 @@ def first_contact_offset(
     rng = np.empty(6, dtype=np.int64)
     ny = dims[1]
     nz = dims[2]
-    for k in range(path.shape[0] - 1):
+    for k in range(n_ok - 1):
         a0 = path[k]
         a1 = path[k + 1]
         for i in range(3):
@@ -589,6 +608,8 @@ def first_contact_offset(
                         nb[0], nb[1], nb[2] = n0, n1, n2
         if best_t >= 0:
             return k, best, best_t, q, nb
+    if n_ok < path.shape[0]:
+        return NONFINITE, NO_HIT, -1, q, nb
     return -1, NO_HIT, -1, q, nb
 
 

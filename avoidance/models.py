@@ -152,11 +152,17 @@ def _times(n: int, step: float) -> FloatArray:
     return t
 
 
-class _RK4Model(VehicleModel):
-    """A nonlinear model integrated by RK4; G(t) by forward differences (section 4.3)."""
+class RK4Model(VehicleModel):
+    """A nonlinear model integrated by RK4; G(t) by forward differences (section 4.3).
+
+    A subclass sets `_kernel` to a numba kernel f(x, u, params, dx_out) (x starts with p, v in
+    the heading frame) and `_params` (a float array) per instance; the RK4 integrators and the
+    filter's compiled iteration are made for that kernel when the class is defined, named
+    after it (dynamics.kernel_tag), so that any number of models share numba's cache safely.
+    """
 
     _params: FloatArray
-    # numba kernels set by each subclass: f(x, u, params, dx_out), and its RK4 integrators
+    # a numba kernel f(x, u, params, dx_out) set by each subclass; the rest made for it
     _kernel: Callable[..., None]
     _sensitivity: Callable[..., tuple[FloatArray, FloatArray, FloatArray, FloatArray]]
     _gradients: Callable[..., tuple[FloatArray, FloatArray]]
@@ -164,6 +170,21 @@ class _RK4Model(VehicleModel):
     _advance: Callable[..., FloatArray]
     # the filter's iteration compiled for this model (avoidance.fastloop)
     _filter_loop: Callable[..., tuple[object, ...]]
+    integrators: dynamics.Integrators
+
+    def __init_subclass__(cls, **kwargs: object) -> None:
+        super().__init_subclass__(**kwargs)
+        kernel = cls.__dict__.get("_kernel")
+        if kernel is None:
+            return
+        f = kernel.__func__ if isinstance(kernel, staticmethod) else kernel
+        ig = dynamics.integrators_for(f)
+        cls.integrators = ig
+        cls._sensitivity = staticmethod(ig.sensitivity)
+        cls._gradients = staticmethod(ig.gradients)
+        cls._path = staticmethod(ig.path)
+        cls._advance = staticmethod(ig.advance)
+        cls._filter_loop = staticmethod(fastloop.filter_loop_for(ig))
 
     def advance(self, x: FloatArray, u: FloatArray, dt: float, substeps: int = 4) -> FloatArray:
         return type(self)._advance(
@@ -276,7 +297,7 @@ class ArDroneParams:
         )
 
 
-class ArDroneModel(_RK4Model):
+class ArDroneModel(RK4Model):
     """The thesis AR.Drone model (eq. 4.1-4.4), nonlinear, integrated by RK4.
 
     x = (p (m), v (m/s), r (rotation vector, rad), w (rad/s)), 12 states; r is the attitude
@@ -296,11 +317,6 @@ class ArDroneModel(_RK4Model):
     state_names = ("px", "py", "pz", "vx", "vy", "vz", "rx", "ry", "rz", "wx", "wy", "wz")
     input_names = ("vz_cmd_m_s", "roll_rad", "pitch_rad")
     _kernel = staticmethod(dynamics.ardrone_f)
-    _sensitivity = staticmethod(dynamics.ardrone_sensitivity)
-    _gradients = staticmethod(dynamics.ardrone_gradients)
-    _path = staticmethod(dynamics.ardrone_path)
-    _advance = staticmethod(dynamics.ardrone_advance)
-    _filter_loop = staticmethod(fastloop.make_filter_loop(dynamics.ARDRONE))
 
     def __init__(self, params: ArDroneParams | None = None) -> None:
         self.params = params or ArDroneParams()
@@ -427,7 +443,7 @@ class VelocityParams:
         return np.array([self.time_constant_s, self.max_accel_m_s2])
 
 
-class VelocityModel(_RK4Model):
+class VelocityModel(RK4Model):
     """x = (p, v), u = velocity setpoint in the heading frame (forward, left, up), m/s.
 
     dv/dt = (u - v) / T with its norm clipped to the acceleration limit: nonlinear once the
@@ -438,11 +454,6 @@ class VelocityModel(_RK4Model):
     state_names = ("px", "py", "pz", "vx", "vy", "vz")
     input_names = ("vx_cmd_m_s", "vy_cmd_m_s", "vz_cmd_m_s")
     _kernel = staticmethod(dynamics.velocity_f)
-    _sensitivity = staticmethod(dynamics.velocity_sensitivity)
-    _gradients = staticmethod(dynamics.velocity_gradients)
-    _path = staticmethod(dynamics.velocity_path)
-    _advance = staticmethod(dynamics.velocity_advance)
-    _filter_loop = staticmethod(fastloop.make_filter_loop(dynamics.VELOCITY))
 
     def __init__(self, params: VelocityParams | None = None) -> None:
         self.params = params or VelocityParams()

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from avoidance import geometry
-from avoidance.errors import WorldError
+from avoidance.errors import NonFinitePathError, WorldError
 
 FloatArray = np.ndarray
 
@@ -153,9 +153,12 @@ class World:
         method "swept": the exact swept sphere against faces, edges and vertices (two-sided);
         "offset": the thesis's faces offset along their normals, visible faces only.
         A triangle the sphere already overlaps at path[0] is not reported by "swept": ask
-        near() for those (the filter does, section 4.4.2).
+        near() for those (the filter does, section 4.4.2). A path with a NaN or an inf is never
+        clear: the first contact before its first non-finite point, or NonFinitePathError.
         """
         pts = np.ascontiguousarray(path, dtype=float)
+        if not np.isfinite(pts).all() and (len(self) == 0 or len(pts) < 2):
+            raise NonFinitePathError(int(geometry.finite_prefix(pts)) if len(pts) else 0)
         if len(self) == 0 or len(pts) < 2:
             return None
         if method == "offset":
@@ -170,6 +173,8 @@ class World:
                 self._stamp,
                 float(radius),
             )
+            if k == geometry.NONFINITE:
+                raise NonFinitePathError(int(geometry.finite_prefix(pts)))
             if k < 0:
                 return None
             center = pts[k] + s * (pts[k + 1] - pts[k])
@@ -189,6 +194,8 @@ class World:
             self._stamp,
             float(radius),
         )
+        if k == geometry.NONFINITE:
+            raise NonFinitePathError(int(geometry.finite_prefix(pts)))
         if k < 0:
             return None
         center = pts[k] + s * (pts[k + 1] - pts[k])
