@@ -1,7 +1,9 @@
 """A pure closed loop: the filter in the loop with a model as the plant (no I/O, no clock).
 
 The plant is integrated by RK4 with the same kernels as the prediction; it may be a different
-model (or the same model with other gains) from the one the filter predicts with.
+model (or the same model with other gains) from the one the filter predicts with. What reaches
+the plant each tick is avoidance.policy's command, the one the live loop sends: HOVER and LAND
+send the model's hover input here (the pure loop has no driver to brake or land).
 """
 
 from __future__ import annotations
@@ -12,8 +14,10 @@ from typing import Protocol
 
 import numpy as np
 
-from avoidance.filter import Decision, FilterConfig, FilterStatus
+from avoidance.errors import AvoidanceError
+from avoidance.filter import Decision, FilterConfig
 from avoidance.models import VehicleModel
+from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig
 from avoidance.world import World
 
 FloatArray = np.ndarray
@@ -53,10 +57,11 @@ class Disturbances:
 
 @dataclass(frozen=True)
 class ClosedLoopRun:
-    """t (T,) s; x (T, n_x) states; u_operator, u_safe (T, n_u); status (T,) FilterStatus
-    values as strings; clearance (T,): distance from the centre to the nearest triangle minus
-    the vehicle's radius (negative when touching), measured out to max(1 m, twice the
-    clearance): a vehicle farther than that from everything reports that distance."""
+    """t (T,) s; x (T, n_x) states; u_operator, u_safe (T, n_u) (u_safe: what was sent);
+    status (T,) FilterStatus values as strings; clearance (T,): distance from the centre to
+    the nearest triangle minus the vehicle's radius (negative when touching), measured out to
+    max(1 m, twice the clearance): a vehicle farther than that from everything reports that
+    distance; reasons (T,): the policy's reason for each tick's command (policy.Command)."""
 
     t: FloatArray
     x: FloatArray
@@ -64,6 +69,23 @@ class ClosedLoopRun:
     u_safe: FloatArray
     status: tuple[str, ...]
     clearance: FloatArray
+    reasons: tuple[str, ...] = ()
+
+    @property
+    def hover_ticks(self) -> int:
+        """Ticks on which the policy sent hover or land instead of a filtered input."""
+        return sum(r.startswith(("hover", "land")) for r in self.reasons)
+
+    @property
+    def longest_hover_s(self) -> float:
+        """The longest run of hover ticks, seconds."""
+        if len(self.t) < 2:
+            return 0.0
+        best = run = 0
+        for r in self.reasons:
+            run = run + 1 if r.startswith(("hover", "land")) else 0
+            best = max(best, run)
+        return best * float(self.t[1] - self.t[0])
 
     @property
     def min_clearance_m(self) -> float:
@@ -86,13 +108,18 @@ def run_closed_loop(
     filter_on: bool = True,
     disturbances: Disturbances | None = None,
     rng: np.random.Generator | None = None,
+    policy: PolicyConfig | None = None,
 ) -> ClosedLoopRun:
     """Fly for duration_s: each tick the operator's input goes through the filter (unless
-    filter_on is False) and is held for control_dt_s while the plant integrates. With
-    disturbances, the filter sees a late, noisy, sometimes missing state, its commands reach
-    the plant late, and gusts push the plant; rng (default seed 0) draws them."""
+    filter_on is False) and the policy's command is held for control_dt_s while the plant
+    integrates. With disturbances, the filter sees a late, noisy, sometimes missing state (its
+    age goes to the policy), its commands reach the plant late, and gusts push the plant; rng
+    (default seed 0) draws them."""
     dist = disturbances or Disturbances()
     flt.reset()
+    decide = CommandPolicy(
+        flt.model.u_min, flt.model.u_max, flt.model.hover_input(), policy or PolicyConfig()
+    )
     gen = rng if rng is not None else np.random.default_rng(0)
     plant_model = plant or flt.model
     x = np.array(x0, dtype=float)
@@ -109,22 +136,32 @@ def run_closed_loop(
     xs[0] = x
     clear[0] = flt.world.distance(x[:3], far) - radius
     seen = x.copy()
+    seen_tick = 0  # the tick whose state `seen` is
+    reasons: list[str] = []
     pending = [flt.model.hover_input()] * dist.command_latency_ticks
     for i in range(n):
         t = i * control_dt_s
         if i == 0 or gen.random() >= dist.dropout:
-            seen = xs[max(0, i - dist.pose_latency_ticks)].copy()
+            seen_tick = max(0, i - dist.pose_latency_ticks)
+            seen = xs[seen_tick].copy()
             if dist.pose_noise_m > 0:
                 seen[0:3] += gen.normal(0.0, dist.pose_noise_m, 3)
                 seen[3:6] += gen.normal(0.0, dist.pose_noise_m / 0.1, 3)
+        age = (i - seen_tick) * control_dt_s
         u = np.asarray(operator(t, seen), dtype=float)
+        decision: Decision | None = None
+        error = None
         if filter_on:
-            d = flt(seen, u)
-            u_out = d.u_safe
-            status.append(d.status.value)
+            try:
+                decision = flt(seen, u)
+            except AvoidanceError as exc:
+                error = str(exc)
+            status.append(decision.status.value if decision is not None else "error")
         else:
-            u_out = np.clip(u, flt.model.u_min, flt.model.u_max)
-            status.append(FilterStatus.FREE.value)
+            status.append("off")
+        cmd = decide(decision, u, Health(age, age, 0.0), t, filter_on=filter_on, error=error)
+        u_out = cmd.u if cmd.action is Action.SEND else flt.model.hover_input()
+        reasons.append(cmd.reason if cmd.action is Action.SEND else f"hover: {cmd.reason}")
         pending.append(u_out)
         u_cmd = pending.pop(0)
         uo[i] = u
@@ -134,4 +171,6 @@ def run_closed_loop(
             x[3:6] += gen.normal(0.0, dist.gust_m_s2, 3) * control_dt_s
         xs[i + 1] = x
         clear[i + 1] = flt.world.distance(x[:3], far) - radius
-    return ClosedLoopRun(np.arange(n + 1) * control_dt_s, xs, uo, us, tuple(status), clear)
+    return ClosedLoopRun(
+        np.arange(n + 1) * control_dt_s, xs, uo, us, tuple(status), clear, tuple(reasons)
+    )

@@ -15,199 +15,32 @@ is the same loop in Python, the reference, and the one used for the linear model
 
 from __future__ import annotations
 
-import enum
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from avoidance.config import CONSTRAINT_SLACK_M, TOUCH_TOLERANCE_M, FilterConfig
+from avoidance.decision import Constraint, Decision, FilterStatus
 from avoidance.errors import InvalidInputError, NonFinitePathError
 from avoidance.models import LinearModel, RK4Model, VehicleModel
 from avoidance.qp import MinNormSolver, box_constraints, solve_du
 from avoidance.world import Contact, World
 
 FloatArray = np.ndarray
-TOUCH_TOLERANCE_M = 1e-6  # a path this close to the offset surface counts as clear
-# Each halfspace is pushed this much further out than the clearance: the linearization of a
-# nonlinear model then lands its iterate just outside instead of just inside (section 4.3
-# offsets the thesis's halfspaces "slightly" for the same reason).
-CONSTRAINT_SLACK_M = 1e-3
-
+__all__ = [
+    "CONSTRAINT_SLACK_M",
+    "TOUCH_TOLERANCE_M",
+    "Constraint",
+    "Decision",
+    "FilterConfig",
+    "FilterStatus",
+    "SafetyFilter",
+    "WorldPrediction",
+]
 
 _KINDS = ("position", "velocity")  # fastloop's constraint kinds by number
-
-
-class FilterStatus(enum.Enum):
-    """How a decision came about."""
-
-    FREE = "free"  # the operator's own path is clear: the input goes out unchanged
-    CONSTRAINED = "constrained"  # the input was changed and the new path is clear
-    INFEASIBLE = "infeasible"  # no bounded input meets every constraint: least violation
-    UNRESOLVED = "unresolved"  # the iteration limit came with a contact still on the path
-    # a predicted path or its sensitivities held a NaN or an inf: nothing could be cleared,
-    # and u_safe is the hover input (the caller's policy decides what flies)
-    NONFINITE = "nonfinite"
-
-    @property
-    def cleared(self) -> bool:
-        """Whether u_safe's path was checked clear (FREE or CONSTRAINED)."""
-        return self in (FilterStatus.FREE, FilterStatus.CONSTRAINED)
-
-
-@dataclass(frozen=True)
-class FilterConfig:
-    """Parameters of the filter, SI units.
-
-    tau_s: the horizon; dt_s: the RK4 step (the path has round(tau/dt) segments);
-    radius_m: the vehicle's enclosing sphere; margin_m: the safety margin added to it;
-    max_iterations: the thesis's limit of 10 (section 4.8);
-    velocity_constraints: also bound the velocity at tau toward each obstacle by the gap left
-    at tau over velocity_horizon_s (the thesis's future work against the overshoot of section
-    4.7). Off by default: with deepest_point the overshoot is already gone, and this halfspace
-    only slows the approach (tests/test_scenarios.py measures both);
-    deepest_point: constrain the position at the time of deepest penetration of each
-    obstacle's plane along the current path rather than always at tau (the same as the thesis
-    when the path approaches monotonically);
-    bounds_in_solve: solve with the input limits as hard constraints (against Fig. 4.9's
-    saturation); without them the result is clipped afterwards, as the thesis did;
-    velocity_horizon_s: T_v of the velocity constraint;
-    path_segments: how many straight segments of the predicted path the collision test uses
-    (None: one per RK4 step; the thesis used 1, the first and last point, section 4.3);
-    collision: "swept" (the exact swept sphere) or "offset" (the thesis's offset faces);
-    fallback_grid: when the halfspaces leave no input (their linearization is conservative in
-    non-convex corners) or the iteration limit comes first, try this many evenly spaced values
-    per input axis over the bounds, nearest to the operator's input first (in the R-metric),
-    and take the first whose predicted path is clear; 0 turns the search off;
-    exit_time_s: a vehicle already inside the clearance is to be back out by this time (the
-    thesis: by tau);
-    refine_steps: after a clear input is found for a nonlinear model, bisect this many times
-    on the segment from the operator's input to it for the clear input nearest the operator's
-    (the halfspaces are linearized at the operator's input: where the model saturates, as the
-    velocity model's acceleration limit does, their answer can stop the vehicle far short of
-    the wall). Off (0) by default: the warm start does the same at one prediction, not five;
-    never from inside the clearance (a path that starts inside is not seen entering it);
-    warm_start: when the operator's path is not clear, linearize the first halfspace at the
-    last call's answer (if it was CONSTRAINED) rather than at the operator's input; that
-    answer is on the boundary already, so one solve usually lands on it again (sliding along
-    a wall: about one solve per call instead of two), and a saturating model is no longer
-    stopped far short of the wall (velocity vehicle: 0.53 m short without, at the margin
-    with). Every answer's path is still checked; reset() forgets the last answer;
-    weight: R of eq. 3.4, or None for the model's default.
-    """
-
-    tau_s: float = 1.25
-    dt_s: float = 0.025
-    radius_m: float = 0.3
-    margin_m: float = 0.1
-    max_iterations: int = 10
-    velocity_constraints: bool = False
-    deepest_point: bool = True
-    bounds_in_solve: bool = True
-    velocity_horizon_s: float = 0.5
-    path_segments: int | None = None
-    collision: str = "swept"
-    fallback_grid: int = 5
-    exit_time_s: float = 0.5
-    refine_steps: int = 0
-    warm_start: bool = True
-    weight: FloatArray | None = field(default=None, compare=False)
-
-    def __post_init__(self) -> None:
-        for name in ("tau_s", "dt_s", "radius_m"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise InvalidInputError(f"filter config: {name} must be > 0, got {v!r}")
-        if not (math.isfinite(self.margin_m) and self.margin_m >= 0):
-            raise InvalidInputError(f"filter config: margin_m must be >= 0, got {self.margin_m}")
-        if self.max_iterations < 1:
-            raise InvalidInputError("filter config: max_iterations must be at least 1")
-        if self.dt_s > self.tau_s:
-            raise InvalidInputError("filter config: dt_s must not exceed tau_s")
-        if self.path_segments is not None and self.path_segments < 1:
-            raise InvalidInputError("filter config: path_segments must be at least 1")
-        if self.refine_steps < 0:
-            raise InvalidInputError("filter config: refine_steps must be >= 0")
-        if self.fallback_grid < 0 or self.fallback_grid == 1:
-            raise InvalidInputError("filter config: fallback_grid must be 0 or at least 2")
-        if self.collision not in ("swept", "offset"):
-            raise InvalidInputError(
-                f"filter config: collision must be 'swept' or 'offset', got {self.collision!r}"
-            )
-
-    @classmethod
-    def thesis(cls, **overrides: object) -> FilterConfig:
-        """The thesis's own options: position constraints at tau only, the path's first and
-        last points, offset faces, the bounds applied after the solve."""
-        base: dict[str, object] = {
-            "velocity_constraints": False,
-            "deepest_point": False,
-            "bounds_in_solve": False,
-            "path_segments": 1,
-            "collision": "offset",
-            "fallback_grid": 0,
-            "exit_time_s": 1e9,
-            "refine_steps": 0,
-            "warm_start": False,
-        }
-        base.update(overrides)
-        return cls(**base)  # type: ignore[arg-type]
-
-    @property
-    def clearance_m(self) -> float:
-        """rho = radius + margin: the distance kept between the centre and every triangle."""
-        return self.radius_m + self.margin_m
-
-
-@dataclass(frozen=True)
-class Constraint:
-    """One halfspace a^T du >= b on the change of input (eq. 3.10), and where it came from.
-
-    kind: "position" (eq. 3.9: n^T p(t_eval) >= c) or "velocity" (n^T v(tau) >= 0);
-    point: the touched point on the obstacle (3,) m; normal: unit (3,) into free space;
-    offset_m: c, the plane n^T p = c at the clearance; contact_time_s: when the path touched;
-    eval_time_s: the time the constraint applies to; a (m,), b: the halfspace.
-    """
-
-    kind: str
-    point: FloatArray
-    normal: FloatArray
-    offset_m: float
-    contact_time_s: float
-    eval_time_s: float
-    a: FloatArray
-    b: float
-
-
-@dataclass(frozen=True)
-class Decision:
-    """The filter's answer for one tick.
-
-    u_operator: the input as given; u_safe: the input to send; changed: u_safe differs;
-    clipped: the operator's input was outside the bounds; status: see FilterStatus;
-    constraints: every halfspace used; times (K+1,); nominal_path, safe_path (K+1, 3): the
-    predicted positions for the operator's input and for u_safe, world frame (p(t, 0) and
-    p(t, du), Fig. 4.5); iterations: solves made; max_violation_m: the largest violation left
-    (0 unless INFEASIBLE).
-    """
-
-    u_operator: FloatArray
-    u_safe: FloatArray
-    changed: bool
-    clipped: bool
-    status: FilterStatus
-    constraints: tuple[Constraint, ...]
-    times: FloatArray
-    nominal_path: FloatArray
-    safe_path: FloatArray
-    iterations: int
-    max_violation_m: float
-    searched: bool = False
-
-    @property
-    def delta_u(self) -> FloatArray:
-        return np.asarray(self.u_safe - self.u_operator)
 
 
 class WorldPrediction:

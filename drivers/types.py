@@ -45,7 +45,10 @@ class Telemetry:
     world ENU; attitude_xyzw (4,) the body (FLU) to world (ENU) rotation, [x, y, z, w];
     yaw_rad the heading about world z, counter-clockwise from east; altitude_m above the
     ground under the vehicle; battery_pct 0-100; armed and mode where the vehicle has them
-    (MAVLink: the autopilot's flight mode by name).
+    (MAVLink: the autopilot's flight mode by name). position_t_s and velocity_t_s: when the
+    position and the velocity were last measured (the same clock), which a live link does not
+    refresh: t_s moves with every message, a frozen position keeps its own time. A telemetry
+    made without them dates its position and velocity by t_s.
     """
 
     t_s: float
@@ -58,6 +61,20 @@ class Telemetry:
     battery_pct: float | None = None
     armed: bool | None = None
     mode: str | None = None
+    position_t_s: float | None = None
+    velocity_t_s: float | None = None
+
+    def position_age_s(self, now: float) -> float | None:
+        """Seconds since the position was measured; None when there is none."""
+        if self.position_m is None:
+            return None
+        return now - (self.position_t_s if self.position_t_s is not None else self.t_s)
+
+    def velocity_age_s(self, now: float) -> float | None:
+        """Seconds since the velocity was measured; None when there is none."""
+        if self.velocity_m_s is None:
+            return None
+        return now - (self.velocity_t_s if self.velocity_t_s is not None else self.t_s)
 
 
 def quaternion_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> FloatArray:

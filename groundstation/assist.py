@@ -1,21 +1,23 @@
 """Assisted flight over any vehicle driver: telemetry -> state -> safety filter -> driver.
 
 The loop that `groundstation fly` will run with a gamepad, here with a scripted operator. It
-keeps the safety rules: only an input that passed the filter (status free or constrained) is
-sent; stale or missing telemetry, a filter error, or a path the filter could not clear sends
-hover instead.
+keeps the safety rules through avoidance.policy, the same policy the simulator and the campaign
+fly: an input that passed the filter is sent, an infeasible one brakes, and a stale position or
+velocity, a filter error or a path that is not finite sends hover instead.
 """
 
 from __future__ import annotations
 
 import asyncio
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from avoidance import FilterStatus, SafetyFilter
+from avoidance import SafetyFilter
 from avoidance.errors import AvoidanceError
+from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig
 from drivers.base import VehicleDriver
 from drivers.types import Telemetry
 
@@ -26,14 +28,16 @@ Operator = Callable[[float, Telemetry], FloatArray]  # (seconds since start, tel
 @dataclass(frozen=True)
 class AssistedFlight:
     """One row per control tick: t_s (T,), position_m (T, 3) as reported, u_operator and
-    u_sent (T, n_u; hover rows are NaN in u_sent), status (T,) (a FilterStatus value, or
-    'hover: <why>')."""
+    u_sent (T, n_u; hover rows are NaN in u_sent), status (T,) (the policy's reason for what
+    was sent: "free", "constrained", "infeasible: brake", "filter off", or "hover: <why>",
+    "land: <why>"); skipped_ticks: ticks a stall made the loop skip."""
 
     t_s: FloatArray
     position_m: FloatArray
     u_operator: FloatArray
     u_sent: FloatArray
     status: tuple[str, ...]
+    skipped_ticks: int = 0
 
     @property
     def hovered(self) -> int:
@@ -48,10 +52,16 @@ async def fly_assisted(
     *,
     rate_hz: float = 20.0,
     stale_s: float = 0.5,
+    policy: PolicyConfig | None = None,
 ) -> AssistedFlight:
     """Fly for duration_s at rate_hz. flt None flies the operator's input unfiltered (for
     comparison only). The filter's model must have the state (position, velocity) that
-    telemetry gives: the velocity model for MAVLink vehicles."""
+    telemetry gives: the velocity model for MAVLink vehicles. What is sent each tick is
+    avoidance.policy's decision, from the filter's answer and the age of the position and the
+    velocity (each its own: a live link does not make a frozen position fresh); stale_s is the
+    bound beyond which the vehicle hovers (policy, if given, overrides it). A LAND from the
+    policy lands the vehicle and ends the flight. After a stall the loop skips the ticks it
+    missed instead of firing them back to back (AssistedFlight.skipped_ticks counts them)."""
     if flt is not None and flt.model.n_x != 6:
         raise ValueError(
             f"assisted flight needs a model with state (position, velocity); {flt.model.name} "
@@ -59,6 +69,9 @@ async def fly_assisted(
         )
     if flt is not None:
         flt.reset()  # a new flight: nothing carried over from an earlier one
+    cfg = policy or PolicyConfig(stale_s=stale_s, land_after_s=max(3.0, stale_s))
+    u_hover = np.zeros(len(driver.input_names))
+    decide = CommandPolicy(driver.u_min, driver.u_max, u_hover, cfg)
     loop = asyncio.get_running_loop()
     start = loop.time()
     period = 1.0 / rate_hz
@@ -68,43 +81,56 @@ async def fly_assisted(
     uo: list[FloatArray] = []
     us: list[FloatArray] = []
     status: list[str] = []
+    skipped = 0
     tick = start
     while (now := loop.time()) - start < duration_s:
         t = driver.telemetry
-        why = None
         u_op = np.full(n_u, np.nan)
-        u_out = np.full(n_u, np.nan)
-        if t is None or t.position_m is None or t.velocity_m_s is None:
-            why = "hover: no position"
-        elif now - t.t_s > stale_s:
-            why = "hover: stale telemetry"
+        if t is None:
+            health = Health(None, None, 0.0)
         else:
+            health = Health(t.position_age_s(now), t.velocity_age_s(now), 0.0)
+        decision = None
+        error = None
+        fresh = (
+            t is not None
+            and health.position_age_s is not None
+            and health.velocity_age_s is not None
+            and health.position_age_s <= cfg.stale_s
+            and health.velocity_age_s <= cfg.stale_s
+        )
+        if fresh:
+            assert t is not None and t.position_m is not None and t.velocity_m_s is not None
             u_op = np.asarray(operator(now - start, t), dtype=float)
-            if flt is None:
-                u_out = np.clip(u_op, driver.u_min, driver.u_max)
-                status.append("unfiltered")
-            else:
+            if flt is not None:
                 x = np.concatenate([t.position_m, t.velocity_m_s])
                 try:
-                    d = flt(x, u_op, t.yaw_rad or 0.0)
+                    decision = flt(x, u_op, t.yaw_rad or 0.0)
                 except AvoidanceError as exc:
-                    why = f"hover: filter error {exc}"
-                else:
-                    if d.status in (FilterStatus.FREE, FilterStatus.CONSTRAINED):
-                        u_out = np.clip(d.u_safe, driver.u_min, driver.u_max)
-                        status.append(d.status.value)
-                    else:
-                        why = f"hover: {d.status.value}"
-        if why is None:
-            driver.send(u_out)
+                    error = str(exc)
+        cmd = decide(decision, u_op, health, now, filter_on=flt is not None, error=error)
+        u_out = np.full(n_u, np.nan)
+        if cmd.action is Action.SEND:
+            driver.send(cmd.u)
+            u_out = cmd.u
+            status.append(cmd.reason)
         else:
             driver.hover()
-            status.append(why)
-            u_out = np.full(n_u, np.nan)
+            status.append(f"{cmd.action.value}: {cmd.reason}")
         ts.append(now - start)
         ps.append(np.full(3, np.nan) if t is None or t.position_m is None else t.position_m)
         uo.append(u_op)
         us.append(u_out)
+        if cmd.action is Action.LAND:
+            await driver.land()
+            break
         tick += period
+        late = loop.time() - tick
+        if late > period:  # a stall: resume the schedule from now, without a burst
+            missed = math.floor(late / period)
+            skipped += missed
+            tick += missed * period
         await asyncio.sleep(max(0.0, tick - loop.time()))
-    return AssistedFlight(np.array(ts), np.array(ps), np.array(uo), np.array(us), tuple(status))
+    return AssistedFlight(
+        np.array(ts), np.array(ps), np.array(uo), np.array(us), tuple(status), skipped
+    )

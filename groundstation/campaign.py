@@ -29,6 +29,7 @@ from avoidance import (
 )
 from avoidance.closedloop import Disturbances, Filter, run_closed_loop
 from avoidance.models import VehicleModel
+from avoidance.policy import PolicyConfig
 from avoidance.stopslide import StopSlideFilter
 
 FloatArray = np.ndarray
@@ -180,6 +181,10 @@ class RunResult:
     collided: bool
     min_clearance_m: float
     mean_override: float
+    uncleared_ticks: int = 0  # decisions infeasible, unresolved or nonfinite
+    hover_ticks: int = 0  # ticks the policy hovered
+    longest_hover_s: float = 0.0
+    ticks: int = 0
 
 
 def _free_start(world: World, rng: np.random.Generator, keep_m: float) -> FloatArray:
@@ -214,9 +219,12 @@ def fly_one(
     duration_s: float = 10.0,
     vehicle: str = "ardrone",
     tau_s: float | None = None,
+    on_uncleared: str = "brake",
 ) -> RunResult:
     """One randomized adversarial flight, fully determined by its seed (the same start,
-    policy, plant and disturbances for every filter); tau_s None: the filter's default."""
+    policy, plant and disturbances for every filter); tau_s None: the filter's default;
+    on_uncleared: the command policy's choice for decisions it cannot send as cleared
+    (avoidance.policy)."""
     from groundstation.worlds import load_world
 
     world = _world_cache(world_spec, load_world)
@@ -239,11 +247,23 @@ def fly_one(
         filter_on=filter_kind != "none",
         disturbances=dist,
         rng=rng,
+        policy=PolicyConfig(on_uncleared=on_uncleared),
     )
     du = run.u_safe - np.clip(run.u_operator, model.u_min, model.u_max)
     w = model.default_weight()
     override = float(np.mean(np.sqrt(np.einsum("ij,jk,ik->i", du, w, du))))
-    return RunResult(seed, policy, run.collided, run.min_clearance_m, override)
+    uncleared = sum(s in ("infeasible", "unresolved", "nonfinite", "error") for s in run.status)
+    return RunResult(
+        seed,
+        policy,
+        run.collided,
+        run.min_clearance_m,
+        override,
+        uncleared,
+        run.hover_ticks,
+        run.longest_hover_s,
+        len(run.status),
+    )
 
 
 _WORLDS: dict[str, World] = {}
@@ -255,7 +275,7 @@ def _world_cache(spec: str, load: Callable[[str], World]) -> World:
     return _WORLDS[spec]
 
 
-def _fly_args(args: tuple[str, str, int, float, str, float | None]) -> RunResult:
+def _fly_args(args: tuple[str, str, int, float, str, float | None, str]) -> RunResult:
     return fly_one(*args)
 
 
@@ -269,9 +289,10 @@ def run_campaign(
     vehicle: str = "ardrone",
     duration_s: float = 10.0,
     tau_s: float | None = None,
+    on_uncleared: str = "brake",
 ) -> dict[str, object]:
     """runs flights with seeds derived from seed; the report of the README (tau_s None: each
-    filter's default horizon, default_tau)."""
+    filter's default horizon, default_tau; on_uncleared: see fly_one)."""
     if filter_kind not in FILTERS:
         raise ValueError(f"unknown filter {filter_kind!r}; known: {', '.join(FILTERS)}")
     if filter_kind == "stop-slide" and vehicle != "velocity":
@@ -280,7 +301,8 @@ def run_campaign(
     if tau_s is not None and not (math.isfinite(tau_s) and tau_s > 0):
         raise ValueError(f"the horizon must be a positive number of seconds, got {tau_s}")
     seeds = [int(s) for s in np.random.SeedSequence(seed).generate_state(runs, dtype=np.uint32)]
-    work = [(world_spec, filter_kind, s, duration_s, vehicle, tau_s) for s in seeds]
+    PolicyConfig(on_uncleared=on_uncleared)  # a bad choice fails here, not in a worker
+    work = [(world_spec, filter_kind, s, duration_s, vehicle, tau_s, on_uncleared) for s in seeds]
     t0 = time.perf_counter()
     results: list[RunResult] = []
     n_jobs = jobs or os.cpu_count() or 1
@@ -311,6 +333,12 @@ def run_campaign(
         "mean_override": float(np.mean([r.mean_override for r in results])),
         "wall_s": wall,
         "collided_seeds": [r.seed for r in results if r.collided],
+        "on_uncleared": on_uncleared,
+        "uncleared_tick_fraction": sum(r.uncleared_ticks for r in results)
+        / max(1, sum(r.ticks for r in results)),
+        "hover_tick_fraction": sum(r.hover_ticks for r in results)
+        / max(1, sum(r.ticks for r in results)),
+        "longest_hover_s": max((r.longest_hover_s for r in results), default=0.0),
         "collisions_by_policy": {
             p: sum(r.collided for r in results if r.policy == p) for p in POLICIES
         },

@@ -69,8 +69,10 @@ def _campaign_line(r: dict[str, object]) -> str:
         f"(tau {r['tau_s']} s): "
         f"{r['collisions']} collisions; worst min clearance "
         f"{r['worst_min_clearance_m']:.3f} m (seed {r['worst_seed']}), 1st percentile "
-        f"{r['p1_min_clearance_m']:.3f} m; mean override {r['mean_override']:.3f};"
-        f" {r['wall_s']:.1f} s"
+        f"{r['p1_min_clearance_m']:.3f} m; mean override {r['mean_override']:.3f}; "
+        f"uncleared {100 * float(r['uncleared_tick_fraction']):.2f} % of ticks, "  # type: ignore[arg-type]
+        f"hover {100 * float(r['hover_tick_fraction']):.2f} % (longest "  # type: ignore[arg-type]
+        f"{r['longest_hover_s']:.2f} s); {r['wall_s']:.1f} s"
     )
 
 
@@ -108,6 +110,7 @@ def _campaign(args: argparse.Namespace) -> int:
                     progress=progress,
                     vehicle=args.vehicle,
                     tau_s=args.tau,
+                    on_uncleared=args.on_uncleared,
                 )
             )
     except (WorldFileError, ValueError) as exc:
@@ -306,6 +309,15 @@ def build_parser() -> argparse.ArgumentParser:
         "vehicle only), none, or all of them on the same seeds",
     )
     _add_vehicle_and_tau(camp)
+    from avoidance.policy import UNCLEARED_CHOICES
+
+    camp.add_argument(
+        "--on-uncleared",
+        choices=UNCLEARED_CHOICES,
+        default="brake",
+        help="what the command policy sends when the filter could not clear a path: brake "
+        "(default: the least-violating input), hover, or last (the last cleared input)",
+    )
     camp.add_argument("--json", action="store_true", help="print one JSON object")
     camp.add_argument("--quiet", action="store_true", help="no progress bar")
     camp.set_defaults(func=_campaign)

@@ -291,8 +291,17 @@ def fly_scenario(
         "duration_s": duration,
         "realtime_factor": duration / wall_s if wall_s > 0 else math.inf,
         "final_position_m": [float(v) for v in run.x[-1, :3]],
+        # what the policy did with decisions it could not send as cleared
+        "uncleared_fraction": float(
+            np.mean([s in UNCLEARED for s in run.status]) if run.status else 0.0
+        ),
+        "hover_fraction": run.hover_ticks / max(1, len(run.reasons)),
+        "longest_hover_s": run.longest_hover_s,
     }
     return ScenarioRun(report, run, model, rho, flt.world)
+
+
+UNCLEARED = ("infeasible", "unresolved", "nonfinite", "error")
 
 
 def format_report(r: dict[str, object]) -> str:

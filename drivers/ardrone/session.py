@@ -147,6 +147,7 @@ def telemetry_from_navdata(nav: Navdata, t_s: float) -> Telemetry:
         t_s=t_s,
         flight_state=state,
         velocity_m_s=rotate_z(v_body, yaw),
+        velocity_t_s=t_s,
         attitude_xyzw=quaternion_from_euler(roll, pitch, yaw),
         yaw_rad=yaw,
         altitude_m=demo.altitude_mm / 1000.0,

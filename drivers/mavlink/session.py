@@ -199,6 +199,8 @@ class MavlinkSession:
         self._battery: float | None = None
         self._position: FloatArray | None = None
         self._velocity: FloatArray | None = None
+        self._position_t: float | None = None  # when each was last measured (receipt time)
+        self._velocity_t: float | None = None
         self._attitude: FloatArray | None = None
         self._yaw: float | None = None
         self.telemetry: Telemetry | None = None
@@ -354,6 +356,7 @@ class MavlinkSession:
         elif kind == "LOCAL_POSITION_NED":
             self._position = ned_to_enu(np.array([msg.x, msg.y, msg.z]))
             self._velocity = ned_to_enu(np.array([msg.vx, msg.vy, msg.vz]))
+            self._position_t = self._velocity_t = now
             updated = True
         elif kind == "ATTITUDE":
             r = attitude_enu_flu(msg.roll, msg.pitch, msg.yaw)
@@ -367,12 +370,14 @@ class MavlinkSession:
             updated = True
         elif kind == "ODOMETRY" and msg.frame_id == mav.MAV_FRAME_LOCAL_NED:
             self._position = ned_to_enu(np.array([msg.x, msg.y, msg.z]))
+            self._position_t = now
             r = quaternion_wxyz_to_rotation_enu(np.array(msg.q))
             self._attitude = r.as_quat()
             self._yaw = float(r.as_euler("ZYX")[0])
             if msg.child_frame_id == mav.MAV_FRAME_BODY_FRD:
                 v_flu = np.array([msg.vx, -msg.vy, -msg.vz])
                 self._velocity = r.apply(v_flu)
+                self._velocity_t = now
             updated = True
         elif kind == "SYS_STATUS":
             if msg.battery_remaining >= 0:
@@ -405,6 +410,8 @@ class MavlinkSession:
                 battery_pct=self._battery,
                 armed=self._armed,
                 mode=self._mode,
+                position_t_s=self._position_t,
+                velocity_t_s=self._velocity_t,
             )
             events.append(TelemetryUpdated(self.telemetry))
         return events

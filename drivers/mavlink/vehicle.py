@@ -146,6 +146,9 @@ class SitlVehicleCore:
         self._attitude_target: tuple[Rotation | None, float, float] | None = None
         self._accel_h = np.zeros(3)
         self._streams: dict[int, list[float]] = {}  # id -> [interval, next due]
+        # fault injection: message ids the vehicle stops sending (a lost position estimate,
+        # a mocap bridge that died) while the rest of the link stays alive
+        self.muted: set[int] = set()
         self._outbox: list[Message] = []
         self._next_heartbeat_s = now
         self._ready_announced = False
@@ -502,6 +505,8 @@ class SitlVehicleCore:
             self._next_heartbeat_s = now + 1.0
             out.append(self._message(mav.MAVLINK_MSG_ID_HEARTBEAT))
         for msg_id, entry in self._streams.items():
+            if msg_id in self.muted:
+                continue
             if now >= entry[1]:
                 entry[1] = max(entry[1] + entry[0], now)
                 if entry[1] <= now:

@@ -272,4 +272,6 @@ class SimVehicle:
             attitude_xyzw=rot.as_quat(),
             yaw_rad=yaw,
             altitude_m=float(x[2] - (floor or 0.0)),
+            position_t_s=t,
+            velocity_t_s=t,
         )

@@ -1,0 +1,189 @@
+"""What is sent: the one function that turns the filter's decision and the health of every input
+into the command of a tick (ARCHITECTURE.md, "Safety rules").
+
+The closed-loop simulator (avoidance.closedloop, and so the scenarios and the campaign), the
+assisted flight over a driver (groundstation.assist) and the live loop all call
+`CommandPolicy.__call__`: what the campaign measures is what flies.
+
+The rules, in order:
+1. A position or a velocity older than `stale_s` (or none yet) means HOVER; older than
+   `land_after_s`, LAND. An operator input older than `input_stale_s` (a lost gamepad) the same.
+2. With the filter off, the operator's input, clipped to the bounds, is sent.
+3. With the filter on, only a decision whose path was checked clear (FREE, CONSTRAINED) sends
+   its u_safe. For the others `on_uncleared` decides: "brake" sends the decision's own answer
+   for INFEASIBLE (the least-violating input, which brakes as hard as the bounds allow) and
+   UNRESOLVED (the last iterate), "hover" sends hover, "last" repeats the last cleared input
+   for at most `last_for_s`, then brakes. A filter error or a NONFINITE decision (no path to
+   trust) always hovers. The default, "brake", was chosen by measurement (README, "The command
+   policy").
+4. A NaN or out-of-range input never leaves: every SEND is finite and within the bounds.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from avoidance.decision import Decision, FilterStatus
+from avoidance.errors import InvalidInputError
+
+FloatArray = np.ndarray
+UNCLEARED_CHOICES = ("brake", "hover", "last")
+
+
+class Action(enum.Enum):
+    """What the vehicle is told to do this tick."""
+
+    SEND = "send"  # fly the command's u
+    HOVER = "hover"  # the driver's hover (hold still / brake to a stop)
+    LAND = "land"  # the driver's land
+
+
+@dataclass(frozen=True)
+class Health:
+    """How old each input is at the moment of the decision, seconds; None: never received."""
+
+    position_age_s: float | None
+    velocity_age_s: float | None
+    input_age_s: float | None = 0.0
+
+    @classmethod
+    def fresh(cls) -> Health:
+        """Every input just arrived (the pure closed loop with no dropout)."""
+        return cls(0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """stale_s: an input older than this means hover; land_after_s: older than this, land;
+    input_stale_s: the operator's input's bound; on_uncleared: brake, hover or last (see the
+    module); last_for_s: how long "last" may repeat a cleared input."""
+
+    stale_s: float = 0.5
+    land_after_s: float = 3.0
+    input_stale_s: float = 0.5
+    on_uncleared: str = "brake"
+    last_for_s: float = 0.2
+
+    def __post_init__(self) -> None:
+        for name in ("stale_s", "land_after_s", "input_stale_s", "last_for_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise InvalidInputError(
+                    f"policy config: {name} must be a finite number of seconds > 0, got {v!r}"
+                )
+        if self.land_after_s < self.stale_s:
+            raise InvalidInputError("policy config: land_after_s must be at least stale_s")
+        if self.on_uncleared not in UNCLEARED_CHOICES:
+            raise InvalidInputError(
+                f"policy config: on_uncleared must be one of {', '.join(UNCLEARED_CHOICES)}, "
+                f"got {self.on_uncleared!r}"
+            )
+
+
+@dataclass(frozen=True)
+class Command:
+    """The outcome of one tick: the action, the input u (n_u,) to send for SEND (the hover
+    input otherwise), and why, in a few words ("free", "constrained", "infeasible: brake",
+    "stale position 0.62 s", ...)."""
+
+    action: Action
+    u: FloatArray
+    reason: str
+
+    @property
+    def overridden(self) -> bool:
+        """The filter or a failsafe changed what the operator asked for."""
+        return self.reason != "free" and self.reason != "filter off"
+
+
+class CommandPolicy:
+    """The decision-to-command policy for one vehicle (input bounds u_min, u_max and hover
+    input u_hover); it remembers the last cleared input for "last" (reset() forgets it)."""
+
+    def __init__(
+        self,
+        u_min: FloatArray,
+        u_max: FloatArray,
+        u_hover: FloatArray,
+        config: PolicyConfig | None = None,
+    ) -> None:
+        self.u_min = np.asarray(u_min, dtype=float)
+        self.u_max = np.asarray(u_max, dtype=float)
+        self.u_hover = np.asarray(u_hover, dtype=float)
+        self.config = config or PolicyConfig()
+        self._last: FloatArray | None = None
+        self._last_t = -math.inf
+
+    def reset(self) -> None:
+        """A new flight: nothing carried over."""
+        self._last = None
+        self._last_t = -math.inf
+
+    def _stop(self, age: float | None, what: str) -> Command | None:
+        cfg = self.config
+        bound = cfg.input_stale_s if what == "input" else cfg.stale_s
+        if age is not None and age <= bound:
+            return None
+        if age is None:
+            return Command(Action.HOVER, self.u_hover, f"no {what}")
+        if age > cfg.land_after_s:
+            return Command(Action.LAND, self.u_hover, f"stale {what} {age:.2f} s: land")
+        return Command(Action.HOVER, self.u_hover, f"stale {what} {age:.2f} s")
+
+    def __call__(
+        self,
+        decision: Decision | None,
+        u_operator: FloatArray,
+        health: Health,
+        now_s: float,
+        *,
+        filter_on: bool = True,
+        error: str | None = None,
+    ) -> Command:
+        """The command for this tick. decision: the filter's (None when the filter was not run
+        or raised; `error` then says why); u_operator: the operator's input; now_s: the time
+        of the tick (for "last")."""
+        for age, what in (
+            (health.position_age_s, "position"),
+            (health.velocity_age_s, "velocity"),
+            (health.input_age_s, "input"),
+        ):
+            stop = self._stop(age, what)
+            if stop is not None:
+                return stop
+        if not filter_on:
+            u = np.asarray(u_operator, dtype=float)
+            if u.shape != self.u_hover.shape or not np.isfinite(u).all():
+                return Command(Action.HOVER, self.u_hover, "operator input not finite")
+            return Command(Action.SEND, np.clip(u, self.u_min, self.u_max), "filter off")
+        if decision is None:
+            return Command(Action.HOVER, self.u_hover, f"filter error: {error or 'no decision'}")
+        status = decision.status
+        if status.cleared:
+            cleared = self._bounded(decision.u_safe)
+            if cleared is None:
+                return Command(Action.HOVER, self.u_hover, "filter answer not finite")
+            self._last, self._last_t = cleared, now_s
+            return Command(Action.SEND, cleared, status.value)
+        if status is FilterStatus.NONFINITE:
+            return Command(Action.HOVER, self.u_hover, "nonfinite: hover")
+        choice = self.config.on_uncleared
+        if choice == "hover":
+            return Command(Action.HOVER, self.u_hover, f"{status.value}: hover")
+        if choice == "last" and self._last is not None:
+            if now_s - self._last_t <= self.config.last_for_s:
+                return Command(Action.SEND, self._last, f"{status.value}: last cleared")
+        brake = self._bounded(decision.u_safe)
+        if brake is None:
+            return Command(Action.HOVER, self.u_hover, "filter answer not finite")
+        return Command(Action.SEND, brake, f"{status.value}: brake")
+
+    def _bounded(self, u: FloatArray) -> FloatArray | None:
+        arr = np.asarray(u, dtype=float)
+        if arr.shape != self.u_hover.shape or not np.isfinite(arr).all():
+            return None
+        return np.asarray(np.clip(arr, self.u_min, self.u_max))
