@@ -143,7 +143,7 @@ async def test_a_frozen_position_on_a_live_link_hovers_within_the_bound() -> Non
 async def test_after_a_stall_the_loop_resumes_its_schedule_without_a_burst() -> None:
     import time as _time
 
-    core, world = make_sitl("lab", "velocity", (-2.0, 0.0))
+    core, _world = make_sitl("lab", "velocity", (-2.0, 0.0))
     server = SitlServer(core, "udpin:127.0.0.1:0")
     await server.start()
     stalled = False
