@@ -41,6 +41,10 @@ class FilterConfig:
     non-convex corners) or the iteration limit comes first, try this many evenly spaced values
     per input axis over the bounds, nearest to the operator's input first (in the R-metric),
     and take the first whose predicted path is clear; 0 turns the search off;
+    fallback_budget_steps: the most RK4 steps the search may integrate in one call (a
+    candidate's path is checked as it is integrated and dropped at its first contact, so most
+    cost a few steps); when they are spent the search gives up and the least-violating answer
+    stands: this bounds a call's worst case (README, bench);
     exit_time_s: a vehicle already inside the clearance is to be back out by this time (the
     thesis: by tau);
     refine_steps: after a clear input is found for a nonlinear model, bisect this many times
@@ -70,6 +74,7 @@ class FilterConfig:
     path_segments: int | None = None
     collision: str = "swept"
     fallback_grid: int = 5
+    fallback_budget_steps: int = 1500
     exit_time_s: float = 0.5
     refine_steps: int = 0
     warm_start: bool = True
@@ -90,6 +95,8 @@ class FilterConfig:
             raise InvalidInputError("filter config: path_segments must be at least 1")
         if self.refine_steps < 0:
             raise InvalidInputError("filter config: refine_steps must be >= 0")
+        if self.fallback_budget_steps < 1:
+            raise InvalidInputError("filter config: fallback_budget_steps must be at least 1")
         if self.fallback_grid < 0 or self.fallback_grid == 1:
             raise InvalidInputError("filter config: fallback_grid must be 0 or at least 2")
         if self.collision not in ("swept", "offset"):

@@ -7,23 +7,13 @@ signature ``f(x, u, params, dx_out)`` and writes dx/dt into ``dx_out``.
 
 from __future__ import annotations
 
-import hashlib
-import inspect
 import math
-import os
-import re
 from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
 
-# Of fastmath's flags, only "arcp" (a division may become a multiplication by the reciprocal):
-# it gives most of fastmath's speed here (30 us for an AR.Drone path against 27 us with every
-# flag, 38 us with none) and, unlike "nnan" and "ninf", keeps a NaN or an inf what it is for
-# the checks downstream (with those, LLVM may fold a comparison with a NaN away). One flag: the
-# options are pickled into the cache key of every closure that calls a kernel, and a set of
-# several strings pickles in an order that changes from process to process.
-FASTMATH = {"arcp"}
+from avoidance.jit import FASTMATH, compile_tagged, kernel_stamp, kernel_tag, stable_uuids
 
 
 @njit(cache=True, fastmath=FASTMATH)
@@ -90,57 +80,6 @@ def velocity_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) ->
     dx[3] = a0
     dx[4] = a1
     dx[5] = a2
-
-
-def kernel_tag(f: Any) -> str:
-    """A name for the dynamics kernel f that differs for every kernel: its module, its name and
-    a hash of its code (the code of any function nested in it included).
-
-    Every compiled closure made for f carries this tag in its qualified name. numba names a
-    cache file and a compiled symbol after the qualified name (the symbol with a per-process
-    counter): closures that shared one name for two models loaded, in a process that used
-    both, the machine code of whichever model came first for the other.
-    """
-    py = getattr(f, "py_func", f)
-    digest = hashlib.sha256()
-
-    def feed(code: Any) -> None:
-        digest.update(code.co_code)
-        digest.update(repr(code.co_names).encode())
-        for const in code.co_consts:
-            if hasattr(const, "co_code"):
-                feed(const)
-            else:
-                digest.update(repr(const).encode())
-
-    feed(py.__code__)
-    name = re.sub(r"\W", "_", f"{py.__module__}_{py.__qualname__}")
-    return f"{name}_{digest.hexdigest()[:12]}"
-
-
-def kernel_stamp(f: Any) -> str:
-    """The source file of kernel f as numba stamps it (path, modification time, size): a
-    kernel's code hash does not see the module globals it reads as constants, its file's stamp
-    does. "nofile" for a kernel with no source file (numba cannot cache those anyway)."""
-    py = getattr(f, "py_func", f)
-    try:
-        path = inspect.getfile(py)
-        st = os.stat(path)
-    except (OSError, TypeError):
-        return "nofile"
-    raw = f"{os.path.abspath(path)}:{st.st_mtime_ns}:{st.st_size}".encode()
-    return hashlib.sha256(raw).hexdigest()[:12]
-
-
-def compile_tagged(fn: Any, tag: str, stamp: str, *, fast: bool = False) -> Any:
-    """njit(cache=True) for a closure made for one kernel: its qualified name gets the kernel's
-    tag (the cache file and the compiled symbol are then the kernel's own), and its UUID, which
-    numba pickles into the cache key of every closure that calls it, holds the tag and the
-    kernel's source stamp (an edited kernel is compiled anew)."""
-    fn.__qualname__ = f"{tag}.{fn.__name__}"
-    d = njit(cache=True, fastmath=FASTMATH if fast else False)(fn)
-    stable_uuids(stamp, d)
-    return d
 
 
 _INTEGRATORS: dict[str, Integrators] = {}
@@ -254,23 +193,6 @@ def _make_integrators(f: Any, tag: str) -> Integrators:
 
     advance = compile_tagged(advance, tag, stamp)
     return Integrators(sensitivity, gradients, path, advance, rk4_into, gradients_into, tag, stamp)
-
-
-def stable_uuids(name: str, *dispatchers: Any) -> None:
-    """Give each dispatcher a UUID made of name and its own qualified name, before first use.
-
-    numba keys the cache of a closure on its captured values pickled, and a dispatcher pickles
-    with its UUID, random per process unless set: every process then missed the cache of
-    every closure here, compiled it again (seconds at start) and added one more entry to
-    __pycache__. Set once: numba refuses a second UUID (a dispatcher that has one keeps it).
-    `_set_uuid` is numba's own (private) setter; a numba without it only loses the cache of
-    the closures, which tests/test_numba_cache.py then reports.
-    """
-    for d in dispatchers:
-        setter = getattr(d, "_set_uuid", None)
-        # (reading d._uuid would draw a random one: numba keeps the unset one here)
-        if setter is not None and getattr(d, "_MemoMixin__uuid", None) is None:
-            setter(f"avoidance:{name}:{d.py_func.__qualname__}")
 
 
 class Integrators(NamedTuple):

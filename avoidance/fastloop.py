@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit
 
 from avoidance import geometry
-from avoidance.dynamics import compile_tagged, kernel_stamp, stable_uuids
+from avoidance.jit import compile_tagged, kernel_stamp, stable_uuids
 from avoidance.qp import solve_du
 
 KIND_POSITION = 0
@@ -88,8 +88,8 @@ _LOOPS: dict[str, Any] = {}
 
 
 def filter_loop_for(integrators: Any) -> Any:
-    """The compiled iteration for one model's integrators (dynamics.Integrators), made once per
-    dynamics kernel."""
+    """The compiled iteration and fallback search for one model's integrators
+    (dynamics.Integrators), made once per dynamics kernel: (loop, search)."""
     if integrators.tag not in _LOOPS:
         _LOOPS[integrators.tag] = _make_filter_loop(integrators)
     return _LOOPS[integrators.tag]
@@ -436,4 +436,81 @@ def _make_filter_loop(integrators: Any) -> Any:
             nominal,
         )
 
-    return compile_tagged(loop, tag, stamp)
+    loop = compile_tagged(loop, tag, stamp)
+
+    def search(xh, p0, rot, level, cand, prm, step, n, world, offset, sample, radius, budget):
+        """The fallback search (SafetyFilter._search) in one call: the index into cand (G, m)
+        of the first candidate, in order, whose predicted path is clear (a path that is not
+        finite is not), or -1 when none is.
+
+        With the swept test at every step, each path is integrated and checked a chunk of
+        geometry.CHUNK steps at a time, and a candidate is dropped at its first contact: when
+        the search runs, most candidates collide early, and their paths are never finished.
+        (The same contacts as checking the whole path: the swept test of a segment does not
+        depend on the others.) budget: the most RK4 steps the search may integrate in all; it
+        gives up (-1) when they are spent, which bounds its worst case.
+        Returns (index, steps integrated)."""
+        (tris, nrm, has_face, two_sided, centers, radii, origin, cell_h, dims, cell_start,
+         cell_tris, cell_spheres, marks, stamp_) = world  # fmt: skip
+        pos_h = np.empty((n + 1, 3))
+        vel_h = np.empty((n + 1, 3))
+        pos_w = np.empty((n + 1, 3))
+        vel_w = np.empty((n + 1, 3))
+        n_sample = sample.shape[0]
+        chunked = n_sample == 0 and not offset and tris.shape[0] > 0
+        ch = geometry.CHUNK
+        ph = np.empty((ch + 1, 3))
+        vh = np.empty((ch + 1, 3))
+        pw = np.empty((ch + 1, 3))
+        vw = np.empty((ch + 1, 3))
+        pts = np.empty((max(n_sample, 1), 3))
+        spent = 0
+        for g in range(cand.shape[0]):
+            if spent >= budget:
+                return -1, spent
+            u = cand[g]
+            if chunked:
+                x = xh
+                k = 0
+                clear = True
+                while k < n:
+                    steps = min(ch, n - k)
+                    x = rk4_into(x, u, prm, step, steps, ph, vh)
+                    spent += steps
+                    _to_world(ph[: steps + 1], vh[: steps + 1], p0, rot, level, pw, vw)
+                    ks = geometry.first_contact(
+                        pw[: steps + 1], tris, nrm, has_face, centers, radii, origin, cell_h,
+                        dims, cell_start, cell_tris, cell_spheres, marks, stamp_, radius,
+                    )[0]  # fmt: skip
+                    if ks != -1:
+                        clear = False
+                        break
+                    k += steps
+                if clear:
+                    return g, spent
+                continue
+            predict(xh, u, prm, step, n, p0, rot, level, pos_h, vel_h, pos_w, vel_w)
+            spent += n
+            if n_sample > 0:
+                for j in range(n_sample):
+                    for i in range(3):
+                        pts[j, i] = pos_w[sample[j], i]
+            else:
+                pts = pos_w
+            if tris.shape[0] == 0:
+                ks = -1 if geometry.finite_prefix(pts) == pts.shape[0] else geometry.NONFINITE
+            elif offset:
+                ks = geometry.first_contact_offset(
+                    pts, tris, nrm, has_face, two_sided, origin, cell_h, dims, cell_start,
+                    cell_tris, marks, stamp_, radius,
+                )[0]  # fmt: skip
+            else:
+                ks = geometry.first_contact(
+                    pts, tris, nrm, has_face, centers, radii, origin, cell_h, dims,
+                    cell_start, cell_tris, cell_spheres, marks, stamp_, radius,
+                )[0]  # fmt: skip
+            if ks == -1:
+                return g, spent
+        return -1, spent
+
+    return loop, compile_tagged(search, tag, stamp)

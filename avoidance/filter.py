@@ -146,6 +146,7 @@ class SafetyFilter:
         self._path_kernel: Callable[..., tuple[FloatArray, FloatArray]] | None = None
         self._params: FloatArray | None = None
         self._loop: Callable[..., tuple[Any, ...]] | None = None
+        self._search_kernel: Callable[..., tuple[int, int]] | None = None
         if segs is not None and segs < n_steps:
             self._sample = np.round(np.linspace(0, n_steps, segs + 1)).astype(np.int64)
         if compiled and not isinstance(model, RK4Model):
@@ -155,6 +156,7 @@ class SafetyFilter:
             self._params = model._params
         if isinstance(model, RK4Model) and compiled is not False:
             self._loop = type(model)._filter_loop
+            self._search_kernel = type(model)._fallback_search
             self._hdiff = model._difference_steps()
             self._world_args = (
                 world.triangles,
@@ -624,7 +626,32 @@ class SafetyFilter:
         grid = self._candidates()
         d = grid - u0
         order = np.argsort(np.einsum("ij,jk,ik->i", d, self.solver.weight, d), kind="stable")
+        if self._search_kernel is not None:  # the same search in one compiled call
+            cand = np.ascontiguousarray(grid[order])
+            xh, p0, rot = self._heading_state(x, heading_rad)
+            g, _spent = self._search_kernel(
+                xh,
+                p0,
+                rot,
+                heading_rad == 0.0,
+                cand,
+                self._params,
+                self._step,
+                self._n_steps,
+                self._world_args,
+                self.config.collision == "offset",
+                self._sample_steps,
+                rho - TOUCH_TOLERANCE_M,
+                self.config.fallback_budget_steps,
+            )
+            if g < 0:
+                return None
+            return cand[g].copy(), self.predict(x, cand[g], heading_rad)
+        spent = 0
         for i in order:
+            if spent >= self.config.fallback_budget_steps:
+                break
+            spent += self._n_steps
             if self._clear(x, grid[i], heading_rad, rho):
                 return grid[i].copy(), self.predict(x, grid[i], heading_rad)
         return None

@@ -170,6 +170,7 @@ class RK4Model(VehicleModel):
     _advance: Callable[..., FloatArray]
     # the filter's iteration compiled for this model (avoidance.fastloop)
     _filter_loop: Callable[..., tuple[object, ...]]
+    _fallback_search: Callable[..., tuple[int, int]]
     integrators: dynamics.Integrators
 
     def __init_subclass__(cls, **kwargs: object) -> None:
@@ -184,7 +185,9 @@ class RK4Model(VehicleModel):
         cls._gradients = staticmethod(ig.gradients)
         cls._path = staticmethod(ig.path)
         cls._advance = staticmethod(ig.advance)
-        cls._filter_loop = staticmethod(fastloop.filter_loop_for(ig))
+        loop, search = fastloop.filter_loop_for(ig)
+        cls._filter_loop = staticmethod(loop)
+        cls._fallback_search = staticmethod(search)
 
     def advance(self, x: FloatArray, u: FloatArray, dt: float, substeps: int = 4) -> FloatArray:
         return type(self)._advance(

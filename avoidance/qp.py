@@ -22,6 +22,7 @@ import numpy as np
 from numba import njit
 
 from avoidance.errors import InvalidInputError
+from avoidance.jit import compile_tagged, stable_uuids
 
 FloatArray = np.ndarray
 EPS = 1e-10
@@ -61,10 +62,10 @@ def _solve1(a, b, n):
     return out, True
 
 
-def _make_level(lower: Any) -> Any:
-    """The solver one dimension above `lower`."""
+def _make_level(lower: Any, dim: int) -> Any:
+    """The solver of dimension dim, one above `lower` (its closure named for dim: see
+    avoidance.jit)."""
 
-    @njit(cache=True)
     def solve(a, b, n):
         d = a.shape[1]
         z = np.zeros(d)
@@ -124,12 +125,13 @@ def _make_level(lower: Any) -> Any:
                 z[r] = acc
         return z, True
 
-    return solve
+    return compile_tagged(solve, f"dim{dim}", "qp")
 
 
-_solve2 = _make_level(_solve1)
-_solve3 = _make_level(_solve2)
-_solve4 = _make_level(_solve3)
+stable_uuids("qp", _solve1)
+_solve2 = _make_level(_solve1, 2)
+_solve3 = _make_level(_solve2, 3)
+_solve4 = _make_level(_solve3, 4)
 MAX_DIM = 4
 
 
@@ -219,6 +221,9 @@ def solve_z(a, b, soft):
     return z, False, t_hi
 
 
+BISECTION_TOL = 1e-5
+
+
 @njit(cache=True)
 def _bisect(an, bn, wn, crit, t_hi, z):
     """The least t in [0, t_hi] for which the rows relaxed by t (by t_hi where crit) are
@@ -228,7 +233,8 @@ def _bisect(an, bn, wn, crit, t_hi, z):
     t_lo = 0.0
     t_top = t_hi
     for _ in range(80):
-        if t_top - t_lo <= 1e-8 * max(1.0, t_top):
+        # to 10 micrometres of violation (1e-5 of a larger one): finer only costs solves
+        if t_top - t_lo <= BISECTION_TOL * max(1.0, t_top):
             break
         t = 0.5 * (t_lo + t_top)
         for i in range(k):

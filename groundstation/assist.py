@@ -18,6 +18,7 @@ import numpy as np
 from avoidance import SafetyFilter
 from avoidance.errors import AvoidanceError
 from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig
+from avoidance.warmup import WarmUp, warm_up
 from drivers.base import VehicleDriver
 from drivers.types import Telemetry
 
@@ -30,7 +31,8 @@ class AssistedFlight:
     """One row per control tick: t_s (T,), position_m (T, 3) as reported, u_operator and
     u_sent (T, n_u; hover rows are NaN in u_sent), status (T,) (the policy's reason for what
     was sent: "free", "constrained", "infeasible: brake", "filter off", or "hover: <why>",
-    "land: <why>"); skipped_ticks: ticks a stall made the loop skip."""
+    "land: <why>"); skipped_ticks: ticks a stall made the loop skip; warmup: how long loading
+    the filter's kernels took before the first tick, and whether the cache was cold."""
 
     t_s: FloatArray
     position_m: FloatArray
@@ -38,6 +40,7 @@ class AssistedFlight:
     u_sent: FloatArray
     status: tuple[str, ...]
     skipped_ticks: int = 0
+    warmup: WarmUp | None = None  # the kernels' warm-up before the first tick (filtered only)
 
     @property
     def hovered(self) -> int:
@@ -67,7 +70,10 @@ async def fly_assisted(
             f"assisted flight needs a model with state (position, velocity); {flt.model.name} "
             f"has {flt.model.n_x} states"
         )
+    warm = None
     if flt is not None:
+        # every kernel the flight can reach, loaded (or compiled) before the first tick
+        warm = warm_up(flt)
         flt.reset()  # a new flight: nothing carried over from an earlier one
     cfg = policy or PolicyConfig(stale_s=stale_s, land_after_s=max(3.0, stale_s))
     u_hover = np.zeros(len(driver.input_names))
@@ -132,5 +138,5 @@ async def fly_assisted(
             tick += missed * period
         await asyncio.sleep(max(0.0, tick - loop.time()))
     return AssistedFlight(
-        np.array(ts), np.array(ps), np.array(uo), np.array(us), tuple(status), skipped
+        np.array(ts), np.array(ps), np.array(uo), np.array(us), tuple(status), skipped, warm
     )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Sequence
 
@@ -212,10 +213,44 @@ def _count(text: str) -> int:
     return value
 
 
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+
+
 def _positive(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    """A duration: a finite number of seconds > 0."""
+    value = _number(text)
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text}")
+    return value
+
+
+def _non_negative_seconds(text: str) -> float:
+    value = _number(text)
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds >= 0, got {text}")
+    return value
+
+
+def _factor(text: str) -> float:
+    """A ratio (--speedup): a finite number > 0."""
+    value = _number(text)
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite factor > 0, got {text}")
+    return value
+
+
+def _system_id(text: str) -> int:
+    """A MAVLink system id: 1-255 (0 is the broadcast address)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if not 1 <= value <= 255:
+        raise argparse.ArgumentTypeError(f"must be a MAVLink system id in 1-255, got {text}")
     return value
 
 
@@ -347,14 +382,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sitl.add_argument("--world", default="lab", help="a shipped world, a .toml or a mesh file")
     sitl.add_argument("--start", type=_xy, default=None, help="X,Y on the floor (default: centre)")
-    sitl.add_argument("--speedup", type=_positive, default=1.0, help="simulated time per second")
+    sitl.add_argument(
+        "--speedup", type=_factor, default=1.0, help="simulated seconds per second of wall time"
+    )
     sitl.add_argument(
         "--key", default=None, help="signing key file (64 hex digits or a passphrase)"
     )
-    sitl.add_argument("--sysid", type=int, default=1, help="the vehicle's MAVLink system id")
+    sitl.add_argument(
+        "--sysid", type=_system_id, default=1, help="the vehicle's MAVLink system id (1-255)"
+    )
     sitl.add_argument(
         "--ready-s",
-        type=float,
+        type=_non_negative_seconds,
         default=1.0,
         help="seconds until the position estimate and GPS fix are ready",
     )

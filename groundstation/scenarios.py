@@ -18,9 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from avoidance import ArDroneModel, World, lab
+from avoidance import ArDroneModel, SafetyFilter, World, lab
 from avoidance.closedloop import ClosedLoopRun, run_closed_loop
 from avoidance.models import VehicleModel
+from avoidance.warmup import warm_up
 
 FloatArray = np.ndarray
 
@@ -259,6 +260,7 @@ def fly_scenario(
             rng=gen,
         )
 
+    warm = warm_up(flt, plant) if isinstance(flt, SafetyFilter) else None
     fly(np.random.default_rng(0))
     model.predict_path(x0.copy(), model.hover_input(), 0.1, 0.025)
     t0 = time.perf_counter()
@@ -297,6 +299,9 @@ def fly_scenario(
         ),
         "hover_fraction": run.hover_ticks / max(1, len(run.reasons)),
         "longest_hover_s": run.longest_hover_s,
+        # loading every kernel the flight can reach, before it (avoidance.warmup)
+        "warmup_s": warm.seconds if warm is not None else None,
+        "warmup_cold": warm.cold if warm is not None else None,
     }
     return ScenarioRun(report, run, model, rho, flt.world)
 

@@ -27,6 +27,7 @@ Every problem raises WorldFileError naming the file and what is wrong with it.
 
 from __future__ import annotations
 
+import math
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
@@ -139,7 +140,10 @@ _KEYS = {
 
 
 def _vector(path: Path, where: str, value: object) -> FloatArray:
-    arr = np.asarray(value, dtype=float) if isinstance(value, list) else np.zeros(0)
+    numbers = isinstance(value, list) and all(
+        isinstance(v, int | float) and not isinstance(v, bool) for v in value
+    )
+    arr = np.asarray(value, dtype=float) if numbers else np.zeros(0)
     if arr.shape != (3,) or not np.all(np.isfinite(arr)):
         raise WorldFileError(
             f"{path}: {where} must be a list of three finite numbers, got {value!r}"
@@ -189,7 +193,12 @@ def _load_toml(path: Path) -> World:
                     if not np.linalg.norm(normal) > 0:
                         raise WorldFileError(f"{path}: {where}.normal must not be zero")
                     half = entry.get("half_size", 50.0)
-                    if not (isinstance(half, int | float) and half > 0):
+                    if not (
+                        isinstance(half, int | float)
+                        and not isinstance(half, bool)
+                        and math.isfinite(half)
+                        and half > 0
+                    ):
                         raise WorldFileError(f"{path}: {where}.half_size must be > 0")
                     parts.append(
                         plane(_vector(path, f"{where}.point", entry["point"]), normal, float(half))

@@ -50,11 +50,20 @@ def test_bench_times_the_python_loop_and_the_scenarios(bench_json: dict[str, obj
     py, fast = cases["lab-ardrone-python-loop"], cases["lab-ardrone"]
     # the same samples through both loops: the same steps
     assert py["iterations"] == fast["iterations"] and py["statuses"] == fast["statuses"]
-    assert bench_json["compiled_speedup"] == pytest.approx(py["median_s"] / fast["median_s"])
     speeds = bench_json["scenarios"]
     assert set(speeds) == {"wall", "edge", "speed-bump", "angled-wall", "protrusion", "tau-wall"}
     assert all(v > 0 for v in speeds.values())  # type: ignore[attr-defined]
-    assert bench_json["targets"]["scenario_realtime_factor"] == 100.0  # type: ignore[index]
+
+
+def test_bench_times_every_call_it_reports(bench_json: dict[str, object]) -> None:
+    """Every call counted once, the worst one included: the statuses add up to the calls, and
+    the random states reach the cases a flight rarely does (no bounded input clears the path),
+    whose time is the worst case the README bounds."""
+    for c in bench_json["cases"]:  # type: ignore[attr-defined]
+        assert sum(c["statuses"].values()) == c["calls"] == 300  # --quick
+        assert 0 < c["median_s"] <= c["p99_s"] <= c["max_s"]
+    rand = {c["name"]: c for c in bench_json["cases"]}["lab-ardrone-random-states"]  # type: ignore[attr-defined]
+    assert rand["statuses"].get("infeasible", 0) > 0
 
 
 def test_bench_compares_with_generic_solvers(bench_json: dict[str, object]) -> None:

@@ -64,7 +64,31 @@ def test_bad_arguments_are_named(capsys: pytest.CaptureFixture[str]) -> None:
             main(args)
         assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert "invalid choice: 'moon'" in err and "positive" in err and "'magic'" in err
+    assert "invalid choice: 'moon'" in err and "seconds > 0, got 0" in err and "'magic'" in err
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["scenario", "wall", "--tau", "inf"], "--tau: must be a finite number of seconds > 0"),
+        (["scenario", "wall", "--tau", "nan"], "--tau: must be a finite number of seconds > 0"),
+        (["scenario", "wall", "--tau", "soon"], "--tau: must be a number, got 'soon'"),
+        (["sitl", "--sysid", "999"], "--sysid: must be a MAVLink system id in 1-255, got 999"),
+        (["sitl", "--sysid", "0"], "--sysid: must be a MAVLink system id in 1-255, got 0"),
+        (["sitl", "--speedup", "0"], "--speedup: must be a finite factor > 0, got 0"),
+        (["sitl", "--ready-s", "-1"], "--ready-s: must be a finite number of seconds >= 0"),
+        (["campaign", "--on-uncleared", "pray"], "--on-uncleared: invalid choice: 'pray'"),
+    ],
+)
+def test_out_of_range_arguments_are_refused_at_the_cli(
+    capsys: pytest.CaptureFixture[str], args: list[str], message: str
+) -> None:
+    """Refused before anything starts (a sysid of 999 used to kill the link task with a struct
+    error that showed only at Ctrl-C)."""
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
 
 
 def test_record_then_replay_flies_the_same(

@@ -67,6 +67,12 @@ def test_mesh_files_are_two_sided_worlds(tmp_path: Path, suffix: str) -> None:
     [
         ("[[room]]\nlo = [0, 0, 0]\n", "room[0]: missing key 'hi'"),
         ("[[box]]\nlo = [0, 0]\nhi = [1, 1, 1]\n", "box[0].lo must be a list of three"),
+        ('[[box]]\nlo = [0, 0, 0]\nhi = [1, 1, "a"]\n', "box[0].hi must be a list of three"),
+        ("[[box]]\nlo = [0, 0, 0]\nhi = [1, 1, true]\n", "box[0].hi must be a list of three"),
+        (
+            "[[plane]]\npoint = [0, 0, 0]\nnormal = [0, 0, 1]\nhalf_size = inf\n",
+            "plane[0].half_size must be > 0",
+        ),
         ("[[box]]\nlo = [0, 0, 0]\nhi = [1, 1, 1]\ncolour = 'red'\n", "unknown key 'colour'"),
         ("[[box]]\nlo = [1, 1, 1]\nhi = [0, 0, 0]\n", "box[0]: box needs lo < hi"),
         ("walls = 4\n", "unknown key 'walls'"),

@@ -1,0 +1,74 @@
+"""warm_up loads every kernel a flight reaches: nothing is compiled or loaded in the loop after it.
+
+Run the way it matters, in fresh processes from an empty cache: the first warm-up compiles and
+says so (cold), flights after it (adversarial campaign runs, random states with unavoidable
+collisions, states inside the clearance and behind faces) add no compiled code, and a second
+process finds everything in the cache (not cold).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from tests.conftest import REPO
+
+SCRIPT = r"""
+import json, sys
+import numpy as np
+from avoidance import ArDroneModel, FilterConfig, SafetyFilter, VelocityModel, lab
+from avoidance.closedloop import run_closed_loop
+from avoidance.warmup import loaded_overloads, warm_up
+from groundstation.bench import _random_states
+from groundstation.campaign import fly_one
+
+out = {}
+for name in sys.argv[1:]:
+    model = ArDroneModel() if name == "ardrone" else VelocityModel()
+    flt = SafetyFilter(model, lab(), FilterConfig(tau_s=1.0 if name == "velocity" else 1.25))
+    rng = np.random.default_rng(3)
+    samples = _random_states(flt, 150, rng)  # (drawing them runs kernels of its own)
+    inside = _random_states(flt, 60, rng)
+    w = warm_up(flt, model)
+    before = loaded_overloads()
+    for x, u, psi in samples:
+        flt(x, u, psi)
+    for x, u, psi in inside:
+        x = x.copy()
+        x[0] = 2.75  # inside the far wall's clearance, or (3.05) behind it
+        flt(x, u, psi)
+        x[0] = 3.05
+        flt(x, u, psi)
+    for seed in range(3):
+        fly_one("lab", "best", seed, duration_s=3.0, vehicle=name)
+    out[name] = {"cold": w.cold, "compiled": w.compiled, "loaded": w.loaded,
+                 "seconds": w.seconds, "added": loaded_overloads() - before}
+print(json.dumps(out))
+"""
+
+
+def _run(cache: Path, *models: str) -> dict[str, dict[str, object]]:
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "PYTHONPATH": str(REPO)}
+    proc = subprocess.run(
+        [sys.executable, "-c", SCRIPT, *models],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return dict(json.loads(proc.stdout.strip().splitlines()[-1]))
+
+
+def test_nothing_compiles_after_the_warm_up_cold_or_warm(tmp_path: Path) -> None:
+    cold = _run(tmp_path, "ardrone", "velocity")
+    warm = _run(tmp_path, "velocity", "ardrone")
+    for name in ("ardrone", "velocity"):
+        assert cold[name]["added"] == 0, cold
+        assert warm[name]["added"] == 0, warm
+        assert warm[name]["cold"] is False and warm[name]["loaded"] > 0, warm
+    assert cold["ardrone"]["cold"] is True and cold["ardrone"]["compiled"] > 0
