@@ -74,7 +74,7 @@ class FilterConfig:
     path_segments: int | None = None
     collision: str = "swept"
     fallback_grid: int = 5
-    fallback_budget_steps: int = 1500
+    fallback_budget_steps: int = 500
     exit_time_s: float = 0.5
     refine_steps: int = 0
     warm_start: bool = True

@@ -1,16 +1,20 @@
 """The filter's iteration compiled (numba): predict, first contact, halfspaces, solve, repeat.
 
-SafetyFilter.__call__ runs this loop in one compiled call for an RK4 model with the swept
-collision test at every step of the path (the project's own configuration); the Python loop in
-filter.py stays as the reference and for every other configuration (the thesis's offset faces
-and two-point paths, the linear model). The two are the same algorithm step for step:
-tests/test_fastloop.py flies both on the same inputs and compares the answers.
+SafetyFilter.__call__ runs this loop in one compiled call for every RK4 model (the AR.Drone
+and the velocity vehicle, and any RK4Model a user defines), with any FilterConfig: the
+project's swept test at every step, and the thesis's offset faces and sampled paths too. The
+fallback grid search is compiled here as well. The Python loop in filter.py stays as the
+reference, and as the only loop for the linear model. The two are the same algorithm step
+for step: tests/test_fastloop.py flies both on the same inputs and compares the answers.
 
 The only intended difference is the work done: the input sensitivities of a path are computed
 up to the latest step a halfspace needs (they are integrated forward, so the steps before it
 come out the same), and no Python objects are made until the loop has finished.
 Sums of three products are written out left to right; numpy's BLAS may order or fuse them
 differently, so the two loops can differ in the last bits of a float.
+
+Every closure here is compiled through avoidance.jit.compile_tagged, named for its model's
+dynamics kernel: two models never share a cache entry or a compiled symbol.
 """
 
 from __future__ import annotations

@@ -9,8 +9,12 @@ halfspaces allow none, a grid of bounded inputs is searched for a clear path; if
 either, the input with the smallest worst violation goes out, marked
 INFEASIBLE. The tests check the promise on random lab states against 150 random inputs each.
 
-The iteration runs compiled (avoidance.fastloop) for an RK4 model; SafetyFilter._iterate below
-is the same loop in Python, the reference, and the one used for the linear model.
+Where each part lives: the configuration in avoidance.config, the decision types in
+avoidance.decision, the iteration in Python (the reference, and the only loop for the linear
+model) in avoidance.iteration, the same iteration compiled for RK4 models in
+avoidance.fastloop, the fallback search and the refinement in avoidance.search; this file ties
+them together (the state in the heading frame, the obstacles already inside the clearance, the
+status).
 """
 
 from __future__ import annotations
@@ -21,12 +25,15 @@ from typing import Any
 
 import numpy as np
 
+from avoidance import iteration, search
 from avoidance.config import CONSTRAINT_SLACK_M, TOUCH_TOLERANCE_M, FilterConfig
 from avoidance.decision import Constraint, Decision, FilterStatus
-from avoidance.errors import InvalidInputError, NonFinitePathError
+from avoidance.errors import InvalidInputError
+from avoidance.iteration import IterationResult
 from avoidance.models import LinearModel, RK4Model, VehicleModel
-from avoidance.qp import MinNormSolver, box_constraints, solve_du
-from avoidance.world import Contact, World
+from avoidance.prediction import WorldPrediction
+from avoidance.qp import MinNormSolver, box_constraints
+from avoidance.world import World
 
 FloatArray = np.ndarray
 __all__ = [
@@ -41,64 +48,6 @@ __all__ = [
 ]
 
 _KINDS = ("position", "velocity")  # fastloop's constraint kinds by number
-
-
-class WorldPrediction:
-    """A prediction turned into the world frame.
-
-    times (K+1,); positions, velocities (K+1, 3) world ENU; the input sensitivities are kept in
-    the heading frame and turned on demand by gp(k) and gv(k) (3, m), which the filter needs
-    at one or two steps only. They are computed on first use: most paths the filter predicts
-    are only checked for contact (the operator's clear path, the last iterate).
-    """
-
-    __slots__ = ("_gp", "_gv", "_load", "positions", "rotation", "times", "velocities")
-
-    def __init__(
-        self,
-        times: FloatArray,
-        positions: FloatArray,
-        velocities: FloatArray,
-        rotation: FloatArray,
-        load: Callable[[], tuple[FloatArray, FloatArray]],
-    ) -> None:
-        self.times = times
-        self.positions = positions
-        self.velocities = velocities
-        self.rotation = rotation
-        self._gp: FloatArray | None = None
-        self._gv: FloatArray | None = None
-        self._load = load
-
-    @property
-    def heading_gp(self) -> FloatArray:
-        """d p(t_k) / d u for every k, heading frame (K+1, 3, m)."""
-        if self._gp is None:
-            self._gp, self._gv = self._load()
-        return self._gp
-
-    @property
-    def heading_gv(self) -> FloatArray:
-        """d v(t_k) / d u for every k, heading frame (K+1, 3, m)."""
-        if self._gv is None:
-            self._gp, self._gv = self._load()
-        return self._gv
-
-    def gp(self, k: int) -> FloatArray:
-        """d p(t_k) / d u in the world frame (G(t_k) of eq. 3.7), (3, m)."""
-        return np.asarray(self.rotation @ self.heading_gp[k])
-
-    def gv(self, k: int) -> FloatArray:
-        """d v(t_k) / d u in the world frame, (3, m)."""
-        return np.asarray(self.rotation @ self.heading_gv[k])
-
-
-# what one call's iteration returns: du, solves made, feasible, worst violation left, whether a
-# contact was left on the path, whether a path or a sensitivity was not finite, the halfspaces,
-# the last iterate's path and the nominal path
-_Iteration = tuple[
-    FloatArray, int, bool, float, bool, bool, list[Constraint], FloatArray, FloatArray
-]
 
 
 def _rot_z(psi: float) -> FloatArray:
@@ -358,7 +307,7 @@ class SafetyFilter:
         u0: FloatArray,
         initial: list[tuple[FloatArray, FloatArray, float]],
         warm: FloatArray | None,
-    ) -> _Iteration:
+    ) -> IterationResult:
         """_iterate in one compiled call (avoidance.fastloop): the same steps, no Python
         objects until the end."""
         model, cfg = self.model, self.config
@@ -436,225 +385,14 @@ class SafetyFilter:
             nominal,
         )
 
-    def _iterate(
-        self,
-        xh: FloatArray,
-        p0: FloatArray,
-        rot: FloatArray,
-        level: bool,
-        u0: FloatArray,
-        initial: list[tuple[FloatArray, FloatArray, float]],
-        warm: FloatArray | None,
-    ) -> _Iteration:
-        """The iteration in Python (the reference for avoidance.fastloop, and the only one for
-        the linear model): predict, find the first contact, add its halfspaces, solve,
-        repeat."""
-        model, cfg = self.model, self.config
-        u_lo, u_hi = model.u_min, model.u_max
-        rho = cfg.clearance_m
-        nominal = self._predict_h(xh, p0, rot, u0, level)
-        m = model.n_u
-        cap = 2 * m + 2 * (cfg.max_iterations + 6)
-        az = np.empty((cap, m))  # constraint rows a^T du >= b
-        bz = np.empty(cap)
-        soft = np.ones(cap)
-        n_rows = 0
-        tz = self.solver.transform
-        if cfg.bounds_in_solve:
-            # u_min <= u0 + du <= u_max as rows (qp.box_constraints), the identity rows made once
-            n_rows = 2 * m
-            az[:n_rows] = self._box_rows
-            bz[:m] = u_lo - u0
-            bz[m:n_rows] = -(u_hi - u0)
-            soft[:n_rows] = 0.0
-        constraints: list[Constraint] = []
-        du = np.zeros(m)
-        pred = nominal
-        sample = self._sample
-        pending = list(initial)
-        iterations = 0
-        feasible = True
-        violation = 0.0
-        contact: Contact | None = None
-        nonfinite = False
-        # planes met so far: point, normal, contact time, offset c, first step after contact
-        seen: list[tuple[FloatArray, FloatArray, float, float, int]] = []
-        initial_pass = bool(pending)
-        force = False
-        while True:
-            if not pending:
-                path = pred.positions if sample is None else pred.positions[sample]
-                # when the constraints cannot all be met, the path is checked with the
-                # clearance less the violation accepted: the obstacle that cannot be cleared in
-                # time no longer hides the others farther along the path, which get their
-                # halfspaces too (in a corner the least-violating input must respect all walls)
-                # (only a violation smaller than the clearance: a larger one comes from a
-                # halfspace whose gradient vanished, and would hide every obstacle)
-                slack = violation if not feasible and violation < rho else 0.0
-                try:
-                    contact = self.world.first_contact(
-                        path, rho - TOUCH_TOLERANCE_M - slack, cfg.collision
-                    )
-                except NonFinitePathError:
-                    nonfinite = True  # a path not finite is never clear
-                    break
-                if contact is None or iterations >= cfg.max_iterations:
-                    break
-                k = contact.segment
-                t0, t1 = (k, k + 1) if sample is None else (sample[k], sample[k + 1])
-                t_c = float(pred.times[t0] + contact.fraction * (pred.times[t1] - pred.times[t0]))
-                pending = [(contact.point, contact.normal, t_c)]
-                if iterations == 0 and warm is not None:
-                    # linearize at the last tick's answer: near the boundary already, where
-                    # the operator's own input may be far inside a saturated region
-                    du = warm - u0
-                    pred = self._predict_h(xh, p0, rot, warm, level)
-                    force = True
-                if cfg.deepest_point:
-                    # planes met before that the current path crosses again are constrained
-                    # anew at this iterate: in corners the iteration then converges in a few
-                    # steps instead of alternating between the walls
-                    for q, n, tq, c, kq in seen:
-                        if (
-                            float(n @ contact.normal) > 0.9999
-                            and abs(float(n @ (q - contact.point))) < 1e-9
-                        ):
-                            continue
-                        if float((c - pred.positions[kq:] @ n).max()) > CONSTRAINT_SLACK_M:
-                            pending.append((q, n, tq))
-                    q, n = contact.point, contact.normal
-                    c = float(n @ q) + rho + CONSTRAINT_SLACK_M
-                    seen.append((q, n, t_c, c, max(1, int(t_c / self._step))))
-            progress = False
-            first_row = n_rows
-            for point, normal, t_c in pending:
-                for con in self._constraints_for(point, normal, t_c, rho, pred, du):
-                    if n_rows == len(bz):
-                        az = np.vstack([az, np.empty_like(az)])
-                        bz = np.concatenate([bz, np.empty_like(bz)])
-                        soft = np.concatenate([soft, np.ones_like(soft)])
-                    constraints.append(con)
-                    az[n_rows] = con.a
-                    bz[n_rows] = con.b
-                    n_rows += 1
-                    # a constraint that the current input already meets as well as the last
-                    # solve could meet any (its violation within the worst one left) adds
-                    # nothing: solving again would return the same input
-                    if con.b - float(con.a @ du) > violation + 1e-9:
-                        progress = True
-            pending = []
-            # sensitivities that are not finite give no halfspace to trust
-            if not (
-                np.isfinite(az[first_row:n_rows]).all() and np.isfinite(bz[first_row:n_rows]).all()
-            ):
-                nonfinite = True
-                break
-            if force:
-                progress, force = True, False
-            if not progress:
-                if initial_pass:  # the overlaps already heal: now check the path itself
-                    initial_pass = False
-                    continue
-                break
-            initial_pass = False
-            du, feasible, violation = solve_du(az[:n_rows], bz[:n_rows], soft[:n_rows], tz)
-            if not cfg.bounds_in_solve:
-                du = np.minimum(np.maximum(u0 + du, u_lo), u_hi) - u0
-            iterations += 1
-            if not np.isfinite(du).all():
-                nonfinite = True
-                break
-            pred = self._predict_h(xh, p0, rot, u0 + du, level)
-
-        return (
-            du,
-            iterations,
-            feasible,
-            violation,
-            contact is not None,
-            nonfinite,
-            constraints,
-            pred.positions,
-            nominal.positions,
-        )
-
-    def _clear(self, x: FloatArray, u: FloatArray, heading_rad: float, rho: float) -> bool:
-        """Whether the predicted path of input u is clear (its sensitivities are not computed)."""
-        path = self.predict(x, u, heading_rad).positions
-        if self._sample is not None:
-            path = path[self._sample]
-        try:
-            contact = self.world.first_contact(path, rho - TOUCH_TOLERANCE_M, self.config.collision)
-        except NonFinitePathError:
-            return False
-        return contact is None
-
-    def _refine(
-        self, x: FloatArray, u0: FloatArray, du: FloatArray, heading_rad: float, rho: float
-    ) -> tuple[FloatArray, WorldPrediction] | None:
-        """The clear input nearest u0 on the segment u0 + s du, s in (0, 1], by bisection (s = 1
-        is clear, s = 0 is not); None when no shorter step is clear."""
-        # one probe close to the answer first: where the linearization is good (the AR.Drone
-        # model) it collides, and the answer stands after a single extra prediction
-        probe = 1.0 - 0.5 ** (self.config.refine_steps - 1)
-        if not self._clear(x, u0 + probe * du, heading_rad, rho):
-            return None
-        lo, hi = 0.0, probe
-        for _ in range(self.config.refine_steps):
-            mid = 0.5 * (lo + hi)
-            if self._clear(x, u0 + mid * du, heading_rad, rho):
-                hi = mid
-            else:
-                lo = mid
-        return hi * du, self.predict(x, u0 + hi * du, heading_rad)
-
-    def _candidates(self) -> FloatArray:
-        """The fallback grid over the input bounds (G^m, m), made on first use."""
-        if self._grid is None:
-            m = self.model
-            axes = [
-                np.linspace(lo, hi, self.config.fallback_grid)
-                for lo, hi in zip(m.u_min, m.u_max, strict=True)
-            ]
-            self._grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, m.n_u)
-        return self._grid
-
-    def _search(
-        self, x: FloatArray, u0: FloatArray, heading_rad: float, rho: float
-    ) -> tuple[FloatArray, WorldPrediction] | None:
-        """The bounded grid input nearest u0 (R-metric) whose predicted path is clear."""
-        grid = self._candidates()
-        d = grid - u0
-        order = np.argsort(np.einsum("ij,jk,ik->i", d, self.solver.weight, d), kind="stable")
-        if self._search_kernel is not None:  # the same search in one compiled call
-            cand = np.ascontiguousarray(grid[order])
-            xh, p0, rot = self._heading_state(x, heading_rad)
-            g, _spent = self._search_kernel(
-                xh,
-                p0,
-                rot,
-                heading_rad == 0.0,
-                cand,
-                self._params,
-                self._step,
-                self._n_steps,
-                self._world_args,
-                self.config.collision == "offset",
-                self._sample_steps,
-                rho - TOUCH_TOLERANCE_M,
-                self.config.fallback_budget_steps,
-            )
-            if g < 0:
-                return None
-            return cand[g].copy(), self.predict(x, cand[g], heading_rad)
-        spent = 0
-        for i in order:
-            if spent >= self.config.fallback_budget_steps:
-                break
-            spent += self._n_steps
-            if self._clear(x, grid[i], heading_rad, rho):
-                return grid[i].copy(), self.predict(x, grid[i], heading_rad)
-        return None
+    # the Python loop (avoidance.iteration), the fallback search and the refinement
+    # (avoidance.search), each in a file of its own
+    _iterate = iteration.iterate
+    _constraints_for = iteration.constraints_for
+    _clear = search.clear
+    _refine = search.refine
+    _candidates = search.candidates
+    _search = search.search
 
     def _initial_planes(
         self, p0: FloatArray, rho: float
@@ -697,46 +435,3 @@ class SafetyFilter:
             else:
                 unique.append((q, n, t_c))
         return unique[:6]
-
-    def _constraints_for(
-        self,
-        point: FloatArray,
-        normal: FloatArray,
-        t_contact: float,
-        rho: float,
-        pred: WorldPrediction,
-        du: FloatArray,
-    ) -> list[Constraint]:
-        """The halfspaces of eq. 3.9-3.10 for the plane through point + rho normal, linearized
-        about the current iterate du (so that the iteration converges for nonlinear models)."""
-        cfg = self.config
-        c = float(normal @ point) + rho + CONSTRAINT_SLACK_M
-        k = len(pred.times) - 1
-        if t_contact == 0.0:
-            # an obstacle already inside the clearance at t = 0 is left by exit_time_s
-            # (eq. 4.15 with eq. 3.9): by tau alone, the push back is too gentle to beat a gust
-            k = self._exit_k
-        # one the path runs into is kept out of at the path's deepest point
-        if cfg.deepest_point and t_contact > 0.0:
-            # only from the contact on: the plane is tangent to the obstacle there, and the
-            # path before it, clear of the obstacle, may lie behind the plane far from it
-            k0 = max(1, min(k, int(t_contact / pred.times[1])))
-            depth = c - pred.positions[k0:] @ normal
-            kd = int(depth.argmax())
-            if depth[kd] > 0:
-                k = k0 + kd
-        a = pred.gp(k).T @ normal
-        b = c - float(normal @ pred.positions[k]) + float(a @ du)
-        out = [Constraint("position", point, normal, c, t_contact, float(pred.times[k]), a, b)]
-        if cfg.velocity_constraints:
-            # n^T (p(tau) + T_v v(tau)) >= c: at tau the vehicle may still approach the plane,
-            # but no faster than the gap left divided by T_v, so it arrives with zero speed
-            tv = cfg.velocity_horizon_s
-            kt = len(pred.times) - 1
-            av = (pred.gp(kt) + tv * pred.gv(kt)).T @ normal
-            bv = c - float(normal @ (pred.positions[-1] + tv * pred.velocities[-1]))
-            bv += float(av @ du)
-            out.append(
-                Constraint("velocity", point, normal, c, t_contact, float(pred.times[-1]), av, bv)
-            )
-        return out

@@ -208,6 +208,14 @@ def solve_z(a, b, soft):
     for j in range(k):
         if wn[j] <= 0.0:
             continue
+        # z meets every row at t_hi; if it meets row j at the tighter level too, it is itself
+        # the proof that row j can do better: no solve needed (most rows are slack at z)
+        s = 0.0
+        for c in range(d):
+            s += an[j, c] * z[c]
+        if s >= bn[j] - tight * wn[j]:
+            any_free = True
+            continue
         for i in range(k):
             bt[i] = bn[i] - t_hi * wn[i]
         bt[j] = bn[j] - tight * wn[j]
@@ -221,7 +229,7 @@ def solve_z(a, b, soft):
     return z, False, t_hi
 
 
-BISECTION_TOL = 1e-5
+BISECTION_TOL = 1e-8
 
 
 @njit(cache=True)
@@ -233,7 +241,6 @@ def _bisect(an, bn, wn, crit, t_hi, z):
     t_lo = 0.0
     t_top = t_hi
     for _ in range(80):
-        # to 10 micrometres of violation (1e-5 of a larger one): finer only costs solves
         if t_top - t_lo <= BISECTION_TOL * max(1.0, t_top):
             break
         t = 0.5 * (t_lo + t_top)

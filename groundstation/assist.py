@@ -18,9 +18,9 @@ import numpy as np
 from avoidance import SafetyFilter
 from avoidance.errors import AvoidanceError
 from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig
-from avoidance.warmup import WarmUp, warm_up
 from drivers.base import VehicleDriver
 from drivers.types import Telemetry
+from groundstation.warmup import WarmUp, warm_up
 
 FloatArray = np.ndarray
 Operator = Callable[[float, Telemetry], FloatArray]  # (seconds since start, telemetry) -> u

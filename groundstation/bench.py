@@ -312,6 +312,9 @@ def run_bench(quick: bool = False, seed: int = 0) -> dict[str, object]:
         "targets": {
             "lab-ardrone_p99_s": 1e-3,
             "indoor-mesh-ardrone_p99_s": 2e-3,
+            # every call, the fallback search included (issue 11)
+            "lab-ardrone-random-states_p99_s": 1e-3,
+            "lab-ardrone-random-states_max_s": 2e-3,
             "scenario_realtime_factor": 100.0,
         },
         "quick": quick,

@@ -21,7 +21,7 @@ import numpy as np
 from avoidance import ArDroneModel, SafetyFilter, World, lab
 from avoidance.closedloop import ClosedLoopRun, run_closed_loop
 from avoidance.models import VehicleModel
-from avoidance.warmup import warm_up
+from groundstation.warmup import warm_up
 
 FloatArray = np.ndarray
 
@@ -299,7 +299,7 @@ def fly_scenario(
         ),
         "hover_fraction": run.hover_ticks / max(1, len(run.reasons)),
         "longest_hover_s": run.longest_hover_s,
-        # loading every kernel the flight can reach, before it (avoidance.warmup)
+        # loading every kernel the flight can reach, before it (groundstation.warmup)
         "warmup_s": warm.seconds if warm is not None else None,
         "warmup_cold": warm.cold if warm is not None else None,
     }

@@ -47,7 +47,7 @@ def test_the_horizon_is_each_filters_unless_given(capsys: pytest.CaptureFixture[
     with pytest.raises(SystemExit) as exc:
         main(["campaign", "--runs", "2", "--tau", "0", "--quiet"])
     assert exc.value.code == 2
-    assert "--tau: must be a positive number" in capsys.readouterr().err
+    assert "--tau: must be a finite number of seconds > 0" in capsys.readouterr().err
 
 
 def test_a_run_is_replayed_exactly_from_its_seed() -> None:

@@ -127,8 +127,9 @@ def test_a_seed_brings_model_error_and_noise_and_replays_exactly(
     b = _run(capsys, "edge", "--seed", "7")
     c = _run(capsys, "edge")
     assert a["seed"] == 7 and c["seed"] is None
-    assert {k: v for k, v in a.items() if k != "realtime_factor"} == {
-        k: v for k, v in b.items() if k != "realtime_factor"
+    clocks = ("realtime_factor", "warmup_s", "warmup_cold")
+    assert {k: v for k, v in a.items() if k not in clocks} == {
+        k: v for k, v in b.items() if k not in clocks
     }
     assert a["final_position_m"] != c["final_position_m"]
     assert a["collided"] is False

@@ -21,7 +21,7 @@ import json, sys
 import numpy as np
 from avoidance import ArDroneModel, FilterConfig, SafetyFilter, VelocityModel, lab
 from avoidance.closedloop import run_closed_loop
-from avoidance.warmup import loaded_overloads, warm_up
+from groundstation.warmup import loaded_overloads, warm_up
 from groundstation.bench import _random_states
 from groundstation.campaign import fly_one
 

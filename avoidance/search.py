@@ -1,0 +1,138 @@
+"""The fallback search and the refinement: clear inputs found by trying, not by halfspaces.
+
+When the halfspaces allow no input (their linearization is conservative in non-convex corners)
+or the iterations run out, search() tries a grid of bounded inputs nearest the operator's
+first and takes the first whose predicted path is clear (compiled in avoidance.fastloop for
+the RK4 models, within FilterConfig.fallback_budget_steps). refine() bisects toward the
+operator's input from a clear answer (FilterConfig.refine_steps, off by default).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from avoidance.config import TOUCH_TOLERANCE_M
+from avoidance.errors import NonFinitePathError
+from avoidance.geometry import CHUNK
+
+if TYPE_CHECKING:
+    from avoidance.filter import SafetyFilter as SafetyFilterLike
+    from avoidance.prediction import WorldPrediction
+
+FloatArray = np.ndarray
+
+
+def clear(
+    self: SafetyFilterLike, x: FloatArray, u: FloatArray, heading_rad: float, rho: float
+) -> bool:
+    """Whether the predicted path of input u is clear (its sensitivities are not computed)."""
+    path = self.predict(x, u, heading_rad).positions
+    if self._sample is not None:
+        path = path[self._sample]
+    try:
+        contact = self.world.first_contact(path, rho - TOUCH_TOLERANCE_M, self.config.collision)
+    except NonFinitePathError:
+        return False
+    return contact is None
+
+
+def refine(
+    self: SafetyFilterLike,
+    x: FloatArray,
+    u0: FloatArray,
+    du: FloatArray,
+    heading_rad: float,
+    rho: float,
+) -> tuple[FloatArray, WorldPrediction] | None:
+    """The clear input nearest u0 on the segment u0 + s du, s in (0, 1], by bisection (s = 1
+    is clear, s = 0 is not); None when no shorter step is clear."""
+    # one probe close to the answer first: where the linearization is good (the AR.Drone
+    # model) it collides, and the answer stands after a single extra prediction
+    probe = 1.0 - 0.5 ** (self.config.refine_steps - 1)
+    if not self._clear(x, u0 + probe * du, heading_rad, rho):
+        return None
+    lo, hi = 0.0, probe
+    for _ in range(self.config.refine_steps):
+        mid = 0.5 * (lo + hi)
+        if self._clear(x, u0 + mid * du, heading_rad, rho):
+            hi = mid
+        else:
+            lo = mid
+    return hi * du, self.predict(x, u0 + hi * du, heading_rad)
+
+
+def candidates(self: SafetyFilterLike) -> FloatArray:
+    """The fallback grid over the input bounds (G^m, m), made on first use."""
+    if self._grid is None:
+        m = self.model
+        axes = [
+            np.linspace(lo, hi, self.config.fallback_grid)
+            for lo, hi in zip(m.u_min, m.u_max, strict=True)
+        ]
+        self._grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, m.n_u)
+    return self._grid
+
+
+def search(
+    self: SafetyFilterLike, x: FloatArray, u0: FloatArray, heading_rad: float, rho: float
+) -> tuple[FloatArray, WorldPrediction] | None:
+    """The bounded grid input nearest u0 (R-metric) whose predicted path is clear."""
+    grid = self._candidates()
+    d = grid - u0
+    order = np.argsort(np.einsum("ij,jk,ik->i", d, self.solver.weight, d), kind="stable")
+    if self._search_kernel is not None:  # the same search in one compiled call
+        cand = np.ascontiguousarray(grid[order])
+        xh, p0, rot = self._heading_state(x, heading_rad)
+        g, _spent = self._search_kernel(
+            xh,
+            p0,
+            rot,
+            heading_rad == 0.0,
+            cand,
+            self._params,
+            self._step,
+            self._n_steps,
+            self._world_args,
+            self.config.collision == "offset",
+            self._sample_steps,
+            rho - TOUCH_TOLERANCE_M,
+            self.config.fallback_budget_steps,
+        )
+        if g < 0:
+            return None
+        return cand[g].copy(), self.predict(x, cand[g], heading_rad)
+    spent = 0
+    for i in order:
+        if spent >= self.config.fallback_budget_steps:
+            break
+        ok, steps = _checked(self, x, grid[i], heading_rad, rho)
+        spent += steps
+        if ok:
+            return grid[i].copy(), self.predict(x, grid[i], heading_rad)
+    return None
+
+
+def _checked(
+    self: SafetyFilterLike, x: FloatArray, u: FloatArray, heading_rad: float, rho: float
+) -> tuple[bool, int]:
+    """clear(), and the RK4 steps the compiled search spends on u: with the swept test at every
+    step it integrates chunk by chunk and stops at the chunk of the first contact (or of the
+    first point that is not finite); otherwise the whole path."""
+    n = self._n_steps
+    chunked = self._sample is None and self.config.collision == "swept" and len(self.world) > 0
+
+    def upto(segment: int) -> int:
+        return min(n, (segment // CHUNK + 1) * CHUNK) if chunked else n
+
+    path = self.predict(x, u, heading_rad).positions
+    if self._sample is not None:
+        path = path[self._sample]
+    try:
+        contact = self.world.first_contact(path, rho - TOUCH_TOLERANCE_M, self.config.collision)
+    except NonFinitePathError as exc:
+        return False, upto(max(0, exc.first_index - 1))
+    if contact is None:
+        return True, n
+    return False, upto(contact.segment)
