@@ -209,17 +209,10 @@ class SafetyFilter:
             if not (warm != u0).any():
                 warm = None
         iterate = self._iterate_compiled if self._loop is not None else self._iterate
-        (
-            du,
-            iterations,
-            feasible,
-            violation,
-            contact_left,
-            nonfinite,
-            constraints,
-            safe,
-            nominal,
-        ) = iterate(xh, p0, rot, level, u0, initial, warm)
+        r = iterate(xh, p0, rot, level, u0, initial, warm)
+        du, iterations, violation = r.du, r.iterations, r.violation_m
+        constraints, safe, nominal = r.constraints, r.safe_path, r.nominal_path
+        feasible, contact_left, nonfinite = r.feasible, r.contact_left, r.nonfinite
         if nonfinite:
             return self._not_finite(u_op, clipped, constraints, nominal, safe, iterations)
         if iterations == 0:
@@ -317,18 +310,9 @@ class SafetyFilter:
         else:
             init_q = init_n = self._no_planes
         assert self._loop is not None and self._params is not None
-        (
-            du,
-            iterations,
-            feasible,
-            violation,
-            contact_left,
-            nonfinite,
-            rows,
-            record,
-            safe,
-            nominal,
-        ) = self._loop(
+        # (du, iterations, feasible, violation, contact_left, nonfinite, rows, record, safe,
+        # nominal): see fastloop's loop
+        out = self._loop(
             xh,
             p0,
             rot,
@@ -359,6 +343,7 @@ class SafetyFilter:
             self.solver.transform,
             self._box_rows,
         )
+        rows, record = out[6], out[7]
         az, bz, kind, cq, cn, cc, ctc, cte = record
         constraints = [
             Constraint(
@@ -373,7 +358,8 @@ class SafetyFilter:
             )
             for r in range(*rows)
         ]
-        return (
+        du, iterations, feasible, violation, contact_left, nonfinite = out[:6]
+        return IterationResult(
             du,
             iterations,
             feasible,
@@ -381,8 +367,8 @@ class SafetyFilter:
             contact_left,
             nonfinite,
             constraints,
-            safe,
-            nominal,
+            out[8],
+            out[9],
         )
 
     # the Python loop (avoidance.iteration), the fallback search and the refinement

@@ -8,7 +8,7 @@ forces it. tests/test_fastloop.py flies both on the same inputs and compares the
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -24,12 +24,19 @@ if TYPE_CHECKING:
 
 FloatArray = np.ndarray
 
-# what one call's iteration returns: du, solves made, feasible, worst violation left, whether a
-# contact was left on the path, whether a path or a sensitivity was not finite, the halfspaces,
-# the last iterate's path and the nominal path
-IterationResult = tuple[
-    FloatArray, int, bool, float, bool, bool, list[Constraint], FloatArray, FloatArray
-]
+
+class IterationResult(NamedTuple):
+    """What one call's iteration returns, compiled or not."""
+
+    du: FloatArray  # the change of input (m,)
+    iterations: int  # solves made
+    feasible: bool  # the last solve met every halfspace
+    violation_m: float  # the worst violation it left (0 when feasible)
+    contact_left: bool  # the last iterate's path still touches an obstacle
+    nonfinite: bool  # a path or a sensitivity held a NaN or an inf: nothing is cleared
+    constraints: list[Constraint]  # the halfspaces, in the order they were added
+    safe_path: FloatArray  # the last iterate's positions (K+1, 3), world frame
+    nominal_path: FloatArray  # the operator input's positions (K+1, 3)
 
 
 def iterate(
@@ -162,7 +169,7 @@ def iterate(
             break
         pred = self._predict_h(xh, p0, rot, u0 + du, level)
 
-    return (
+    return IterationResult(
         du,
         iterations,
         feasible,
