@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -21,6 +25,24 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
+
+
+def json_from_process(
+    argv: list[str],
+    cache: Path,
+    *,
+    path: list[Path] | None = None,
+    env: dict[str, str] | None = None,
+) -> Any:
+    """Run `python ARGV...` in a fresh interpreter with numba's cache in `cache` (and the
+    repository, then `path`, on PYTHONPATH); the JSON on the last line of its stdout."""
+    full = {**os.environ, **(env or {}), "NUMBA_CACHE_DIR": str(cache)}
+    full["PYTHONPATH"] = os.pathsep.join(str(p) for p in [REPO, *(path or [])])
+    proc = subprocess.run(
+        [sys.executable, *argv], cwd=REPO, env=full, capture_output=True, text=True, timeout=900
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 @pytest.fixture

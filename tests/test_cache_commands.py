@@ -8,13 +8,9 @@ on a warm one; every figure but the wall-clock ones must agree.
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
-from tests.conftest import REPO
+from tests.conftest import json_from_process
 
 SCENARIO = ["scenario", "wall", "--seed", "1", "--json"]
 CAMPAIGN = [
@@ -24,18 +20,8 @@ CAMPAIGN = [
 CLOCKS = {"realtime_factor", "wall_s", "warmup_s", "warmup_cold"}
 
 
-def _run(cache: Path, args: list[str]) -> dict[str, object]:
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "PYTHONPATH": str(REPO)}
-    proc = subprocess.run(
-        [sys.executable, "-m", "groundstation", *args],
-        cwd=REPO,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return _without_clocks(json.loads(proc.stdout.strip().splitlines()[-1]))
+def _run(cache: Path, args: list[str]) -> object:
+    return _without_clocks(json_from_process(["-m", "groundstation", *args], cache))
 
 
 def _without_clocks(value: object) -> object:

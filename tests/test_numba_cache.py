@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.conftest import REPO
+from tests.conftest import REPO, json_from_process
 
 PROBE = REPO / "tests" / "cache_probe.py"
 
@@ -55,21 +55,8 @@ class UserModel(RK4Model):
 def _probe(
     models: list[str], cache: Path, user_dir: Path, *, jit: bool = True
 ) -> dict[str, dict[str, object]]:
-    env = dict(os.environ)
-    env["NUMBA_CACHE_DIR"] = str(cache)
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO), str(user_dir)])
-    if not jit:
-        env["NUMBA_DISABLE_JIT"] = "1"
-    proc = subprocess.run(
-        [sys.executable, str(PROBE), *models],
-        cwd=REPO,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return dict(json.loads(proc.stdout.strip().splitlines()[-1]))
+    env = {} if jit else {"NUMBA_DISABLE_JIT": "1"}
+    return dict(json_from_process([str(PROBE), *models], cache, path=[user_dir], env=env))
 
 
 def _same(got: dict[str, object], want: dict[str, object], where: str) -> None:

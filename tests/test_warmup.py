@@ -8,13 +8,9 @@ process finds everything in the cache (not cold).
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
-from tests.conftest import REPO
+from tests.conftest import json_from_process
 
 SCRIPT = r"""
 import json, sys
@@ -51,17 +47,7 @@ print(json.dumps(out))
 
 
 def _run(cache: Path, *models: str) -> dict[str, dict[str, object]]:
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "PYTHONPATH": str(REPO)}
-    proc = subprocess.run(
-        [sys.executable, "-c", SCRIPT, *models],
-        cwd=REPO,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return dict(json.loads(proc.stdout.strip().splitlines()[-1]))
+    return dict(json_from_process(["-c", SCRIPT, *models], cache))
 
 
 def test_nothing_compiles_after_the_warm_up_cold_or_warm(tmp_path: Path) -> None:
