@@ -84,7 +84,7 @@ def _put(rows, r, a, b, kind, q, n, c, t_contact, t_eval):
     cte[r] = t_eval
 
 
-# the closures below pickle the kernels they call into their cache keys (dynamics.stable_uuids)
+# the closures below pickle the kernels they call into their cache keys (jit.stable_uuids)
 stable_uuids("fastloop", _dot3, _to_world, _row, _put)
 
 
