@@ -206,9 +206,3 @@ class Integrators(NamedTuple):
     gradients_into: Any
     tag: str  # kernel_tag of the dynamics kernel: part of every closure's name
     stamp: str  # kernel_stamp of its source file: part of every closure's UUID
-
-
-ARDRONE = integrators_for(ardrone_f)
-VELOCITY = integrators_for(velocity_f)
-ardrone_sensitivity, ardrone_gradients, ardrone_path, ardrone_advance = ARDRONE[:4]
-velocity_sensitivity, velocity_gradients, velocity_path, velocity_advance = VELOCITY[:4]
