@@ -15,6 +15,11 @@ TOUCH_TOLERANCE_M = 1e-6  # a path this close to the offset surface counts as cl
 # nonlinear model then lands its iterate just outside instead of just inside (section 4.3
 # offsets the thesis's halfspaces "slightly" for the same reason).
 CONSTRAINT_SLACK_M = 1e-3
+# A new halfspace that the current input violates by no more than this beyond the worst
+# violation the last solve left adds nothing, and is not solved for again. Far above the
+# rounding of the least violation (the exact LP gives it continuously: two loops that differ
+# in the last bits then agree on every such choice), far below anything physical.
+PROGRESS_TOLERANCE_M = 1e-6
 
 
 @dataclass(frozen=True)

@@ -138,6 +138,7 @@ def _make_filter_loop(integrators: Any) -> Any:
         rho,
         tol,
         slack_c,
+        progress_tol,
         max_it,
         bounds_in_solve,
         deepest,
@@ -357,7 +358,7 @@ def _make_filter_loop(integrators: Any) -> Any:
                 b = c - _dot3(pn[i], pos_w[k]) + ad
                 _put(record, n_rows, a_row, b, KIND_POSITION, pq[i], pn[i], c, pt[i], k * step)
                 n_rows += 1
-                if b - ad > violation + 1e-9:
+                if b - ad > violation + progress_tol:
                     progress = True
                 if vel_con:
                     # n^T (p(tau) + T_v v(tau)) >= c, linearized like the position row
@@ -389,7 +390,7 @@ def _make_filter_loop(integrators: Any) -> Any:
                         record, n_rows, v_row, bv, KIND_VELOCITY, pq[i], pn[i], c, pt[i], kk * step
                     )
                     n_rows += 1
-                    if bv - adv > violation + 1e-9:
+                    if bv - adv > violation + progress_tol:
                         progress = True
             n_pend = 0
             # sensitivities that are not finite give no halfspace to trust

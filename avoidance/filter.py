@@ -26,7 +26,12 @@ from typing import Any
 import numpy as np
 
 from avoidance import iteration, search
-from avoidance.config import CONSTRAINT_SLACK_M, TOUCH_TOLERANCE_M, FilterConfig
+from avoidance.config import (
+    CONSTRAINT_SLACK_M,
+    PROGRESS_TOLERANCE_M,
+    TOUCH_TOLERANCE_M,
+    FilterConfig,
+)
 from avoidance.decision import Constraint, Decision, FilterStatus
 from avoidance.errors import InvalidInputError
 from avoidance.iteration import IterationResult
@@ -330,6 +335,7 @@ class SafetyFilter:
             cfg.clearance_m,
             TOUCH_TOLERANCE_M,
             CONSTRAINT_SLACK_M,
+            PROGRESS_TOLERANCE_M,
             cfg.max_iterations,
             cfg.bounds_in_solve,
             cfg.deepest_point,

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from avoidance.config import CONSTRAINT_SLACK_M, TOUCH_TOLERANCE_M
+from avoidance.config import CONSTRAINT_SLACK_M, PROGRESS_TOLERANCE_M, TOUCH_TOLERANCE_M
 from avoidance.decision import Constraint
 from avoidance.errors import NonFinitePathError
 from avoidance.qp import solve_du
@@ -143,7 +143,7 @@ def iterate(
                 # a constraint that the current input already meets as well as the last
                 # solve could meet any (its violation within the worst one left) adds
                 # nothing: solving again would return the same input
-                if con.b - float(con.a @ du) > violation + 1e-9:
+                if con.b - float(con.a @ du) > violation + PROGRESS_TOLERANCE_M:
                     progress = True
         pending = []
         # sensitivities that are not finite give no halfspace to trust

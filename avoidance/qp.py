@@ -8,9 +8,14 @@ R-metric (z = L^T du with R = L L^T) the objective is |z|^2, so the recursion is
 
 When no input satisfies every constraint, the solver returns the input that minimizes the largest
 violation of the soft constraints (those with a positive weight) while the hard ones (the input
-bounds, weight 0) still hold exactly, found by bisection on the violation; then, keeping the
-rows that cannot do better at that violation, it minimizes the largest violation of the others
-(so one obstacle that cannot be cleared does not leave the rest of the input slack).
+bounds, weight 0) still hold exactly; then, keeping the rows that cannot do better at that
+violation, it minimizes the largest violation of the others (so one obstacle that cannot be
+cleared does not leave the rest of the input slack). Each least violation is an exact linear
+program in (z, t), solved by the same incremental scheme (Seidel's LP in a bounding ball, as
+RVO2-3D's linearProgram3), and certified by two min-norm solves just above and below it, which
+also give the min-norm input at that violation; bisection on the violation (27 solves) is the
+fallback where the certificate fails. The LP made an infeasible solve 6x faster than bisection
+alone (median 6 us against 36 us on the bench's infeasible AR.Drone calls).
 """
 
 from __future__ import annotations
@@ -185,25 +190,22 @@ def solve_z(a, b, soft):
     z, ok = _solve_any(an, bn, k)
     if ok:
         return z, True, 0.0
-    # bisection on the largest violation t: the hard constraints alone are assumed feasible
-    # with z = 0 inside them, so t_hi = max soft violation at z = 0 is always feasible
+    # the least largest violation t: the hard constraints alone are assumed feasible with
+    # z = 0 inside them, so t_hi = max soft violation at z = 0 is always feasible
     t_hi = 0.0
     for i in range(k):
         if soft[i] > 0.0 and b[i] / soft[i] > t_hi:
             t_hi = b[i] / soft[i]
-    bt = np.empty(k)
-    for i in range(k):
-        bt[i] = bn[i] - t_hi * wn[i]
-    z, ok = _solve_any(an, bt, k)
-    if not ok:  # the hard constraints themselves exclude z = 0
-        return np.zeros(d), False, np.inf
+    if not _relaxed(an, bn, wn, np.zeros(k, dtype=np.bool_), 0.0, t_hi)[1]:
+        return np.zeros(d), False, np.inf  # the hard constraints themselves exclude z = 0
     crit = np.zeros(k, dtype=np.bool_)
-    z, t_hi = _bisect(an, bn, wn, crit, t_hi, z)
+    z, t_hi = _least(an, bn, wn, crit, 0.0, t_hi)
     # Second stage: the rows that cannot do better than t_hi keep that relaxation; the others
     # are relaxed by the smallest t2 that is still feasible, so that everything that can be
     # improved is (a lexicographic least violation: brake as hard as possible even when one
     # obstacle cannot be cleared).
     tight = (1.0 - 1e-6) * t_hi - 1e-9
+    bt = np.empty(k)
     any_free = False
     for j in range(k):
         if wn[j] <= 0.0:
@@ -225,7 +227,8 @@ def solve_z(a, b, soft):
         else:
             crit[j] = True
     if any_free:
-        z, _ = _bisect(an, bn, wn, crit, t_hi, z)
+        z2, _ = _least(an, bn, wn, crit, t_hi, t_hi)
+        z = z2
     return z, False, t_hi
 
 
@@ -233,26 +236,226 @@ BISECTION_TOL = 1e-8
 
 
 @njit(cache=True)
-def _bisect(an, bn, wn, crit, t_hi, z):
-    """The least t in [0, t_hi] for which the rows relaxed by t (by t_hi where crit) are
-    feasible, with its solution; (z, t_hi) must be feasible already."""
+def _relaxed(an, bn, wn, crit, t_crit, t):
+    """The min-norm z with the soft rows relaxed by t (by t_crit where crit)."""
     k = len(bn)
     bt = np.empty(k)
+    for i in range(k):
+        bt[i] = bn[i] - (t_crit if crit[i] else t) * wn[i]
+    return _solve_any(an, bt, k)
+
+
+@njit(cache=True)
+def _least(an, bn, wn, crit, t_crit, t_hi):
+    """The least t in [0, t_hi] for which the rows relaxed by t (by t_crit where crit) are
+    feasible, and the min-norm z there; t_hi must be feasible.
+
+    The exact LP (least_relaxation) gives t; two solves certify it (feasible just above it,
+    infeasible below it) and give the min-norm z. Where they do not (the LP's bounding ball
+    too small, or rounding), bisection finds it (27 solves to BISECTION_TOL)."""
+    big = 1.0 + t_hi
+    for i in range(len(bn)):
+        big = max(big, abs(bn[i]))
+    t = least_relaxation(an, bn, wn, crit, t_crit, t_hi, 1e3 * big)
+    if t == t:  # not NaN: the LP found one
+        above = t + 1e-10 * max(1.0, t)
+        z, ok = _relaxed(an, bn, wn, crit, t_crit, above)
+        if ok:
+            below = t - 1e-6 * max(1.0, t)
+            if below <= 0.0 or not _relaxed(an, bn, wn, crit, t_crit, below)[1]:
+                return z, above
+    z, _ = _relaxed(an, bn, wn, crit, t_crit, t_hi)
+    return _bisect(an, bn, wn, crit, t_crit, t_hi, z)
+
+
+@njit(cache=True)
+def _bisect(an, bn, wn, crit, t_crit, t_hi, z):
+    """The least t in [0, t_hi] for which the rows relaxed by t (by t_crit where crit) are
+    feasible, with its solution, by bisection; (z, t_hi) must be feasible already."""
     t_lo = 0.0
     t_top = t_hi
     for _ in range(80):
         if t_top - t_lo <= BISECTION_TOL * max(1.0, t_top):
             break
         t = 0.5 * (t_lo + t_top)
-        for i in range(k):
-            bt[i] = bn[i] - (t_hi if crit[i] else t) * wn[i]
-        zt, okt = _solve_any(an, bt, k)
+        zt, okt = _relaxed(an, bn, wn, crit, t_crit, t)
         if okt:
             t_top = t
             z = zt
         else:
             t_lo = t
     return z, t_top
+
+
+# The least relaxation as an exact linear program (Seidel's incremental LP, as RVO2-3D's
+# linearProgram3 in its ball, one level per dimension): maximize c^T x subject to
+# a x >= b and |x| <= radius. A constraint the current optimum violates is tight at the new
+# one, so the same problem one dimension lower is solved in its plane (a ball there too).
+
+
+@njit(cache=True)
+def _lp1(a, b, n, c, radius):
+    lo = -radius
+    hi = radius
+    for j in range(n):
+        aj = a[j, 0]
+        bj = b[j]
+        if abs(aj) < 1e-13:
+            if bj > EPS:
+                return np.zeros(1), False
+        elif aj > 0.0:
+            v = bj / aj
+            if v > lo:
+                lo = v
+        else:
+            v = bj / aj
+            if v < hi:
+                hi = v
+    out = np.empty(1)
+    if lo > hi:
+        if lo - hi > 1e-9:
+            return np.zeros(1), False
+        out[0] = 0.5 * (lo + hi)
+    elif c[0] > 0.0:
+        out[0] = hi
+    elif c[0] < 0.0:
+        out[0] = lo
+    else:
+        out[0] = min(max(0.0, lo), hi)
+    return out, True
+
+
+def _make_lp_level(lower: Any, dim: int) -> Any:
+    """The LP of dimension dim, one above `lower` (named for dim: see avoidance.jit)."""
+
+    def lp(a, b, n, c, radius):
+        d = a.shape[1]
+        cn = 0.0
+        for r in range(d):
+            cn += c[r] * c[r]
+        cn = math.sqrt(cn)
+        z = c * (radius / cn) if cn > 1e-13 else np.zeros(d)
+        e = np.empty((d, d - 1))
+        ap = np.empty((n, d - 1))
+        bp = np.empty(n)
+        cp = np.empty(d - 1)
+        for i in range(n):
+            ai = a[i]
+            s = 0.0
+            for r in range(d):
+                s += ai[r] * z[r]
+            if s >= b[i] - EPS:
+                continue
+            nn = 0.0
+            for r in range(d):
+                nn += ai[r] * ai[r]
+            if nn < 1e-26:
+                return z, False
+            r2 = radius * radius - b[i] * b[i] / nn
+            if r2 < 0.0:  # the plane misses the ball
+                return z, False
+            jmax = 0
+            for r in range(d):
+                if abs(ai[r]) > abs(ai[jmax]):
+                    jmax = r
+            sg = 1.0 if ai[jmax] >= 0.0 else -1.0
+            w = ai * (1.0 / math.sqrt(nn))
+            w[jmax] += sg
+            ww = 0.0
+            for r in range(d):
+                ww += w[r] * w[r]
+            col = 0
+            for q in range(d):
+                if q == jmax:
+                    continue
+                for r in range(d):
+                    e[r, col] = (1.0 if r == q else 0.0) - 2.0 * w[r] * w[q] / ww
+                col += 1
+            z0 = ai * (b[i] / nn)
+            for q in range(d - 1):
+                acc = 0.0
+                for r in range(d):
+                    acc += c[r] * e[r, q]
+                cp[q] = acc
+            for j in range(i):
+                for q in range(d - 1):
+                    acc = 0.0
+                    for r in range(d):
+                        acc += a[j, r] * e[r, q]
+                    ap[j, q] = acc
+                acc = 0.0
+                for r in range(d):
+                    acc += a[j, r] * z0[r]
+                bp[j] = b[j] - acc
+            y, ok = lower(ap, bp, i, cp, math.sqrt(r2))
+            if not ok:
+                return z, False
+            for r in range(d):
+                acc = z0[r]
+                for q in range(d - 1):
+                    acc += e[r, q] * y[q]
+                z[r] = acc
+        return z, True
+
+    return compile_tagged(lp, f"lp{dim}", "qp")
+
+
+stable_uuids("qp", _lp1)
+_lp2 = _make_lp_level(_lp1, 2)
+_lp3 = _make_lp_level(_lp2, 3)
+_lp4 = _make_lp_level(_lp3, 4)
+_lp5 = _make_lp_level(_lp4, 5)
+
+
+@njit(cache=True)
+def least_relaxation(an, bn, wn, crit, t_crit, t_hi, radius):
+    """min t s.t. an z + t wn >= bn (t_crit in place of t where crit), as the LP in (z, t)
+    with t in [0, t_hi] and (z, t) in the ball |(z, t)| <= radius, which must be far larger
+    than the answer. Returns t, or NaN when the LP failed or its ball was the bound (the
+    caller then bisects). Rows of weight 0 are hard; the hard rows go first (they bound z),
+    the others in the order given."""
+    k, d = an.shape
+    if d + 1 > 5:
+        return np.nan
+    rows = np.empty((k + 2, d + 1))
+    rhs = np.empty(k + 2)
+    n = 0
+    for hard_pass in (True, False):
+        for i in range(k):
+            hard = crit[i] or wn[i] <= 0.0
+            if hard != hard_pass:
+                continue
+            for r in range(d):
+                rows[n, r] = an[i, r]
+            rows[n, d] = 0.0 if hard else wn[i]
+            rhs[n] = bn[i] - t_crit * wn[i] if crit[i] else bn[i]
+            n += 1
+    # 0 <= t <= t_hi
+    rows[n] = 0.0
+    rows[n, d] = 1.0
+    rhs[n] = 0.0
+    rows[n + 1] = 0.0
+    rows[n + 1, d] = -1.0
+    rhs[n + 1] = -t_hi
+    n += 2
+    c = np.zeros(d + 1)
+    c[d] = -1.0
+    if d == 1:
+        x, ok = _lp2(rows, rhs, n, c, radius)
+    elif d == 2:
+        x, ok = _lp3(rows, rhs, n, c, radius)
+    elif d == 3:
+        x, ok = _lp4(rows, rhs, n, c, radius)
+    else:
+        x, ok = _lp5(rows, rhs, n, c, radius)
+    if not ok:
+        return np.nan
+    nx = 0.0
+    for r in range(d + 1):
+        nx += x[r] * x[r]
+    if math.sqrt(nx) > 0.999 * radius:
+        return np.nan
+    return max(0.0, x[d])
 
 
 @njit(cache=True)

@@ -67,10 +67,9 @@ def test_compiled_loop_takes_the_python_loops_steps(model_name: str, config_name
         assert a.searched == b.searched
         assert [c.kind for c in a.constraints] == [c.kind for c in b.constraints]
         # a FREE or CONSTRAINED answer is the same to rounding (measured: 3e-9 at most); an
-        # INFEASIBLE one is a bisection to 1e-8 of a violation scaled by the inverse of a
+        # INFEASIBLE one is a least violation (certified to 1e-10) scaled by the inverse of a
         # gradient that may all but vanish, and an UNRESOLVED one the tenth iterate of such
-        # problems: measured 1.1e-4 and 5e-6 at most, and the halfspaces found at their
-        # iterates differ to about that too
+        # problems: they differ by more, and the halfspaces found at their iterates too
         exact = a.status in (FilterStatus.FREE, FilterStatus.CONSTRAINED)
         tol = 1e-7 if exact else 1e-3
         for ca, cb in zip(a.constraints, b.constraints, strict=True):

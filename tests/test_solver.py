@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from scipy.optimize import linprog
 
 from avoidance.errors import InvalidInputError
-from avoidance.qp import MinNormSolver, box_constraints
+from avoidance.qp import MinNormSolver, _bisect, _least, _relaxed, box_constraints, least_relaxation
 
 
 def _spd(rng: np.random.Generator, m: int) -> np.ndarray:
@@ -73,7 +73,7 @@ def _least_violation(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarra
 
 instances = st.tuples(
     st.integers(min_value=0, max_value=2**31 - 1),
-    st.integers(min_value=1, max_value=3),  # dimension of the input
+    st.integers(min_value=1, max_value=4),  # dimension of the input
     st.integers(min_value=1, max_value=14),  # number of collision constraints
     st.floats(min_value=0.05, max_value=2.0),  # size of the input box
 )
@@ -145,3 +145,78 @@ def test_bad_weight_and_constraints_are_named_errors() -> None:
         MinNormSolver(np.ones((2, 3)))
     with pytest.raises(InvalidInputError, match="not finite"):
         MinNormSolver(np.eye(2)).solve(np.array([[np.nan, 1.0]]), np.array([1.0]))
+
+
+def _weighted_least(
+    a: np.ndarray, b: np.ndarray, w: np.ndarray, crit: np.ndarray, t_crit: float
+) -> float:
+    """min t s.t. a z + t w >= b (t_crit w where crit, w = 0 hard), by scipy's HiGHS."""
+    d = a.shape[1]
+    wt = np.where(crit, 0.0, w)
+    bt = np.where(crit, b - t_crit * w, b)
+    c = np.zeros(d + 1)
+    c[-1] = 1.0
+    res = linprog(
+        c,
+        A_ub=-np.hstack([a, wt[:, None]]),
+        b_ub=-bt,
+        bounds=[(None, None)] * d + [(0.0, None)],
+        method="highs",
+    )
+    assert res.status == 0
+    return float(res.x[-1])
+
+
+@given(
+    st.integers(min_value=0, max_value=2**31 - 1),
+    st.integers(min_value=1, max_value=4),
+    st.integers(min_value=1, max_value=30),
+    st.booleans(),
+)
+def test_least_relaxation_lp_is_the_linear_programs_optimum(
+    seed: int, d: int, k: int, with_crit: bool
+) -> None:
+    """The exact LP of the least violation (weighted rows, hard box rows, rows held at an
+    earlier stage's level) against HiGHS, and the certified answer against bisection."""
+    rng = np.random.default_rng(seed)
+    box = rng.uniform(0.1, 3.0, d)
+    hard_a = np.vstack([np.eye(d), -np.eye(d)])
+    hard_b = -np.concatenate([box, box])
+    soft_a = rng.normal(size=(k, d))
+    soft_a /= np.linalg.norm(soft_a, axis=1, keepdims=True)
+    soft_b = rng.normal(size=k) + 0.5
+    an = np.vstack([hard_a, soft_a])
+    bn = np.concatenate([hard_b, soft_b])
+    wn = np.concatenate([np.zeros(2 * d), rng.uniform(0.2, 5.0, k)])
+    crit = np.zeros(len(bn), dtype=np.bool_)
+    t_hi = float(max(0.0, (soft_b / wn[2 * d :]).max()))
+    t_crit = 0.0
+    if with_crit:
+        # an earlier stage's level: its least violation, with one row held at it
+        t_crit = _weighted_least(an, bn, wn, crit, 0.0)
+        crit[2 * d + int(rng.integers(k))] = True
+        t_crit = t_crit + 0.1
+    best = _weighted_least(an, bn, wn, crit, t_crit)
+    big = 1.0 + t_hi + np.abs(bn).max()
+    got = least_relaxation(an, bn, wn, crit, t_crit, max(t_hi, t_crit), 1e3 * big)
+    assert got == pytest.approx(best, rel=1e-7, abs=1e-9)
+    # certified by the min-norm solves: the same answer as bisection, to its tolerance
+    z, t = _least(an, bn, wn, crit, t_crit, max(t_hi, t_crit))
+    z0, _ = _relaxed(an, bn, wn, crit, t_crit, max(t_hi, t_crit))
+    zb, tb = _bisect(an, bn, wn, crit, t_crit, max(t_hi, t_crit), z0)
+    assert t == pytest.approx(tb, rel=1e-7, abs=1e-8)
+    np.testing.assert_allclose(z, zb, atol=1e-5)
+    # every row holds at the level returned
+    slack = an @ z + np.where(crit, t_crit, t) * wn - bn
+    assert slack.min() >= -1e-8
+
+
+def test_least_relaxation_refuses_a_ball_too_small() -> None:
+    """The LP's bounding ball must hold the answer: where it does not, the LP says so (NaN)
+    and the caller bisects; it never returns the ball's own optimum as the answer."""
+    an = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]])
+    bn = np.array([5.0, 5.0, -10.0])  # z >= (5, 5): far outside a ball of radius 2
+    wn = np.array([0.0, 1.0, 0.0])
+    crit = np.zeros(3, dtype=np.bool_)
+    assert np.isnan(least_relaxation(an, bn, wn, crit, 0.0, 5.0, 2.0))
+    assert least_relaxation(an, bn, wn, crit, 0.0, 5.0, 1e3) == pytest.approx(0.0, abs=1e-12)
