@@ -349,20 +349,22 @@ class SafetyFilter:
             self.solver.transform,
             self._box_rows,
         )
-        rows, record = out[6], out[7]
+        (r0, r1), record = out[6], out[7]
         az, bz, kind, cq, cn, cc, ctc, cte = record
+        # the scalars as Python floats in one conversion per array (not one per element)
         constraints = [
-            Constraint(
-                _KINDS[kind[r]],
-                cq[r],
-                cn[r],
-                float(cc[r]),
-                float(ctc[r]),
-                float(cte[r]),
-                az[r],
-                float(bz[r]),
+            Constraint(_KINDS[k], q, n, c, tc, te, a, b)
+            for k, q, n, c, tc, te, a, b in zip(
+                kind[r0:r1].tolist(),
+                cq[r0:r1],
+                cn[r0:r1],
+                cc[r0:r1].tolist(),
+                ctc[r0:r1].tolist(),
+                cte[r0:r1].tolist(),
+                az[r0:r1],
+                bz[r0:r1].tolist(),
+                strict=True,
             )
-            for r in range(*rows)
         ]
         du, iterations, feasible, violation, contact_left, nonfinite = out[:6]
         return IterationResult(
@@ -404,7 +406,8 @@ class SafetyFilter:
             if not world.two_sided and world.has_face[t]:
                 signed = float(n @ (p0 - q))
                 foot = p0 - float(n @ (p0 - world.triangles[t, 0])) * n
-                if signed < 0 and np.linalg.norm(foot - q) < 1e-9:
+                off = foot - q
+                if signed < 0 and float(off @ off) < 1e-18:
                     if not world.segment_crosses(p0, q, skip=int(t)):
                         planes.append((q, n.copy(), 0.0))
                         continue

@@ -1,7 +1,7 @@
 """What is sent: the one function that turns the filter's decision and the health of every input
 into the command of a tick (ARCHITECTURE.md, "Safety rules").
 
-The closed-loop simulator (avoidance.closedloop, and so the scenarios and the campaign), the
+The closed-loop simulator (groundstation.closedloop, and so the scenarios and the campaign), the
 assisted flight over a driver (groundstation.assist) and the live loop all call
 `CommandPolicy.__call__`: what the campaign measures is what flies.
 
@@ -24,14 +24,18 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
 from avoidance.decision import Decision, FilterStatus
-from avoidance.errors import InvalidInputError
+from avoidance.errors import AvoidanceError, InvalidInputError
 
 FloatArray = np.ndarray
 UNCLEARED_CHOICES = ("brake", "hover", "last")
+# Ages are differences of clocks (a tick's time less a pose's): one exactly at a bound must
+# not fall either side of it by rounding, which differs between a loop's clock and another's
+AGE_TOLERANCE_S = 1e-9
 
 
 class Action(enum.Enum):
@@ -100,6 +104,22 @@ class Command:
         return self.reason != "free" and self.reason != "filter off"
 
 
+class FilterCall(Protocol):
+    """What tick() needs of a filter: SafetyFilter's call."""
+
+    def __call__(self, x: Any, u: Any, heading_rad: float = 0.0) -> Decision: ...
+
+
+class Tick(NamedTuple):
+    """What one tick decided: the command; the filter's decision (None when it was not run
+    or raised); the error it raised; whether it was run."""
+
+    command: Command
+    decision: Decision | None
+    error: str | None
+    filtered: bool
+
+
 class CommandPolicy:
     """The decision-to-command policy for one vehicle (input bounds u_min, u_max and hover
     input u_hover); it remembers the last cleared input for "last" (reset() forgets it)."""
@@ -126,11 +146,11 @@ class CommandPolicy:
     def _stop(self, age: float | None, what: str) -> Command | None:
         cfg = self.config
         bound = cfg.input_stale_s if what == "input" else cfg.stale_s
-        if age is not None and age <= bound:
+        if age is not None and age <= bound + AGE_TOLERANCE_S:
             return None
         if age is None:
             return Command(Action.HOVER, self.u_hover, f"no {what}")
-        if age > cfg.land_after_s:
+        if age > cfg.land_after_s + AGE_TOLERANCE_S:
             return Command(Action.LAND, self.u_hover, f"stale {what} {age:.2f} s: land")
         return Command(Action.HOVER, self.u_hover, f"stale {what} {age:.2f} s")
 
@@ -156,10 +176,10 @@ class CommandPolicy:
             if stop is not None:
                 return stop
         if not filter_on:
-            u = np.asarray(u_operator, dtype=float)
-            if u.shape != self.u_hover.shape or not np.isfinite(u).all():
+            u = self._bounded(u_operator)
+            if u is None:
                 return Command(Action.HOVER, self.u_hover, "operator input not finite")
-            return Command(Action.SEND, np.clip(u, self.u_min, self.u_max), "filter off")
+            return Command(Action.SEND, u, "filter off")
         if decision is None:
             return Command(Action.HOVER, self.u_hover, f"filter error: {error or 'no decision'}")
         status = decision.status
@@ -182,8 +202,41 @@ class CommandPolicy:
             return Command(Action.HOVER, self.u_hover, "filter answer not finite")
         return Command(Action.SEND, brake, f"{status.value}: brake")
 
+    def tick(
+        self,
+        flt: FilterCall | None,
+        x: FloatArray | None,
+        u_operator: FloatArray,
+        heading_rad: float,
+        health: Health,
+        now_s: float,
+    ) -> Tick:
+        """One control tick as every loop runs it (the closed loop, the assisted flight, the
+        live loop): the filter flt (None: off) is asked only about a state whose position and
+        velocity are fresh (a stale one is not worth a filter call: the answer is hover
+        whatever it says), its errors are caught, and __call__ turns the outcome into the
+        command."""
+        decision: Decision | None = None
+        error = None
+        fresh = (
+            x is not None
+            and health.position_age_s is not None
+            and health.velocity_age_s is not None
+            and health.position_age_s <= self.config.stale_s + AGE_TOLERANCE_S
+            and health.velocity_age_s <= self.config.stale_s + AGE_TOLERANCE_S
+        )
+        if flt is not None and fresh:
+            try:
+                decision = flt(x, u_operator, heading_rad)
+            except AvoidanceError as exc:
+                error = str(exc)
+        cmd = self(decision, u_operator, health, now_s, filter_on=flt is not None, error=error)
+        return Tick(cmd, decision, error, flt is not None and fresh)
+
     def _bounded(self, u: FloatArray) -> FloatArray | None:
         arr = np.asarray(u, dtype=float)
-        if arr.shape != self.u_hover.shape or not np.isfinite(arr).all():
+        # a NaN or an inf anywhere makes the sum non-finite (so would sums past 1e308: also
+        # refused); a quarter of np.isfinite(...).all()'s time, and np.clip's
+        if arr.shape != self.u_hover.shape or not math.isfinite(float(arr.sum())):
             return None
-        return np.asarray(np.clip(arr, self.u_min, self.u_max))
+        return np.minimum(np.maximum(arr, self.u_min), self.u_max)

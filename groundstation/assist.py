@@ -16,7 +16,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from avoidance import SafetyFilter
-from avoidance.errors import AvoidanceError
 from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig
 from drivers.base import VehicleDriver
 from drivers.types import Telemetry
@@ -92,29 +91,17 @@ async def fly_assisted(
     while (now := loop.time()) - start < duration_s:
         t = driver.telemetry
         u_op = np.full(n_u, np.nan)
+        x = None
+        heading = 0.0
         if t is None:
             health = Health(None, None, 0.0)
         else:
             health = Health(t.position_age_s(now), t.velocity_age_s(now), 0.0)
-        decision = None
-        error = None
-        fresh = (
-            t is not None
-            and health.position_age_s is not None
-            and health.velocity_age_s is not None
-            and health.position_age_s <= cfg.stale_s
-            and health.velocity_age_s <= cfg.stale_s
-        )
-        if fresh:
-            assert t is not None and t.position_m is not None and t.velocity_m_s is not None
-            u_op = np.asarray(operator(now - start, t), dtype=float)
-            if flt is not None:
+            if t.position_m is not None and t.velocity_m_s is not None:
+                u_op = np.asarray(operator(now - start, t), dtype=float)
                 x = np.concatenate([t.position_m, t.velocity_m_s])
-                try:
-                    decision = flt(x, u_op, t.yaw_rad or 0.0)
-                except AvoidanceError as exc:
-                    error = str(exc)
-        cmd = decide(decision, u_op, health, now, filter_on=flt is not None, error=error)
+                heading = t.yaw_rad or 0.0
+        cmd = decide.tick(flt, x, u_op, heading, health, now).command
         u_out = np.full(n_u, np.nan)
         if cmd.action is Action.SEND:
             driver.send(cmd.u)

@@ -20,9 +20,9 @@ from avoidance import (
     lab,
     linear_ardrone_model,
 )
-from avoidance.closedloop import run_closed_loop
 from avoidance.qp import MinNormSolver, box_constraints, solve_du
 from avoidance.scenes import indoor_scene
+from groundstation.closedloop import run_closed_loop
 from groundstation.scenarios import SCENARIOS, run_scenario
 
 Sample = tuple[np.ndarray, np.ndarray, float]  # state, operator input, heading

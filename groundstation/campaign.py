@@ -8,7 +8,9 @@ latency of 0-60 ms, 5 % dropped poses, command latency of 0-40 ms and gusts, and
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import itertools
 import math
 import os
 import time
@@ -27,15 +29,17 @@ from avoidance import (
     VelocityParams,
     World,
 )
-from avoidance.closedloop import Disturbances, Filter, run_closed_loop
 from avoidance.models import VehicleModel
 from avoidance.policy import PolicyConfig
 from avoidance.stopslide import StopSlideFilter
+from drivers.sim import SimConfig
+from groundstation.closedloop import Filter, run_closed_loop
 
 FloatArray = np.ndarray
 Operator = Callable[[float, FloatArray], FloatArray]
 POLICIES = ("nearest", "corner", "switch", "dive", "wait-reverse")
 FILTERS = ("best", "thesis", "stop-slide", "none")
+MISMATCH = 0.3  # the plant's gains each off by up to +-30 % from the filter's model
 VEHICLES = ("ardrone", "velocity")
 CONTROL_DT_S = 0.02
 # the best filter's horizon per model: the thesis's 1.25 s for the AR.Drone (section 4.7); 1.0 s
@@ -63,10 +67,20 @@ def make_filter(kind: str, model: VehicleModel, world: World, tau_s: float | Non
 
 
 def make_vehicle(
-    vehicle: str, rng: np.random.Generator | None = None, spread: float = 0.3
+    vehicle: str,
+    rng: np.random.Generator | None = None,
+    spread: float = MISMATCH,
+    speed_m_s: float | None = None,
 ) -> tuple[VehicleModel, VehicleModel]:
     """(the filter's model, the plant): the plant's gains each off by up to +-spread, drawn
-    from rng (the same as the model without one)."""
+    from rng (the same as the model without one); speed_m_s: the velocity vehicle's top
+    horizontal speed (full stick), None its default."""
+    if speed_m_s is not None and vehicle != "velocity":
+        raise ValueError("speed sets the velocity vehicle's top speed: use --vehicle velocity")
+    if speed_m_s is not None and not (math.isfinite(speed_m_s) and speed_m_s > 0):
+        raise ValueError(f"speed must be a positive number of m/s, got {speed_m_s}")
+    if not (math.isfinite(spread) and 0 <= spread < 1):
+        raise ValueError(f"mismatch must be in [0, 1), got {spread}")
 
     def k(n: int) -> FloatArray:
         return np.ones(n) if rng is None else rng.uniform(1 - spread, 1 + spread, n)
@@ -86,25 +100,34 @@ def make_vehicle(
         return ArDroneModel(), plant
     if vehicle == "velocity":
         q = VelocityParams()
+        if speed_m_s is not None:
+            q = dataclasses.replace(q, max_speed_xy_m_s=speed_m_s)
         g = k(2)
         plant_v = VelocityModel(
-            VelocityParams(
-                time_constant_s=q.time_constant_s * g[0], max_accel_m_s2=q.max_accel_m_s2 * g[1]
+            dataclasses.replace(
+                q, time_constant_s=q.time_constant_s * g[0], max_accel_m_s2=q.max_accel_m_s2 * g[1]
             )
         )
-        return VelocityModel(), plant_v
+        return VelocityModel(q), plant_v
     raise ValueError(f"unknown vehicle {vehicle!r}; known: {', '.join(VEHICLES)}")
 
 
-def draw_disturbances(rng: np.random.Generator) -> Disturbances:
-    """The campaign's imperfections: 1 cm pose noise, 0-60 ms pose latency, 5 % dropped poses,
-    0-40 ms command latency, gusts up to 0.5 m/s^2 (at 50 Hz ticks)."""
-    return Disturbances(
+def draw_disturbances(rng: np.random.Generator) -> SimConfig:
+    """The campaign's imperfections, as the simulator's configuration (drivers.sim.SimConfig):
+    1 cm pose noise, 0-60 ms pose delay, 5 % dropped poses, 0-40 ms command latency, a vehicle
+    that takes a new command every frame or every 20 or 30 ms (the AR.Drone's AT rate), and
+    gusts with a 0.5 s correlation time of standard deviation up to 0.25 m/s^2 (a draft of up
+    to about 0.5 m/s through the AR.Drone's drag; at 0.5 m/s^2 the filter, which has no
+    disturbance model, touches in about 2 % of adversarial runs). No floor: the
+    world's own surfaces are what the vehicle can hit."""
+    return SimConfig(
         pose_noise_m=0.01,
-        pose_latency_ticks=int(rng.integers(0, 4)),
-        dropout=0.05,
-        command_latency_ticks=int(rng.integers(0, 3)),
-        gust_m_s2=float(rng.uniform(0.0, 0.5)),
+        pose_delay_s=0.02 * int(rng.integers(0, 4)),
+        pose_dropout=0.05,
+        command_latency_s=0.02 * int(rng.integers(0, 3)),
+        command_period_s=(0.0, 0.02, 0.03)[int(rng.integers(0, 3))],
+        gust_m_s2=float(rng.uniform(0.0, 0.25)),
+        floor_z_m=None,
     )
 
 
@@ -220,16 +243,18 @@ def fly_one(
     vehicle: str = "ardrone",
     tau_s: float | None = None,
     on_uncleared: str = "brake",
+    speed_m_s: float | None = None,
+    mismatch: float = MISMATCH,
 ) -> RunResult:
     """One randomized adversarial flight, fully determined by its seed (the same start,
     policy, plant and disturbances for every filter); tau_s None: the filter's default;
     on_uncleared: the command policy's choice for decisions it cannot send as cleared
-    (avoidance.policy)."""
+    (avoidance.policy); speed_m_s, mismatch: see make_vehicle."""
     from groundstation.worlds import load_world
 
     world = _world_cache(world_spec, load_world)
     rng = np.random.default_rng(seed)
-    model, plant = make_vehicle(vehicle, rng)
+    model, plant = make_vehicle(vehicle, rng, mismatch, speed_m_s)
     flt = make_filter(filter_kind, model, world, tau_s)
     config = flt.config
     policy = POLICIES[int(rng.integers(len(POLICIES)))]
@@ -245,7 +270,7 @@ def fly_one(
         control_dt_s=CONTROL_DT_S,
         plant=plant,
         filter_on=filter_kind != "none",
-        disturbances=dist,
+        sim=dist,
         rng=rng,
         policy=PolicyConfig(on_uncleared=on_uncleared),
     )
@@ -275,7 +300,10 @@ def _world_cache(spec: str, load: Callable[[str], World]) -> World:
     return _WORLDS[spec]
 
 
-def _fly_args(args: tuple[str, str, int, float, str, float | None, str]) -> RunResult:
+Work = tuple[str, str, int, float, str, float | None, str, float | None, float]
+
+
+def _fly_args(args: Work) -> RunResult:
     return fly_one(*args)
 
 
@@ -290,56 +318,207 @@ def run_campaign(
     duration_s: float = 10.0,
     tau_s: float | None = None,
     on_uncleared: str = "brake",
+    cluster: str | None = None,
+    speed_m_s: float | None = None,
+    mismatch: float = MISMATCH,
 ) -> dict[str, object]:
     """runs flights with seeds derived from seed; the report of the README (tau_s None: each
-    filter's default horizon, default_tau; on_uncleared: see fly_one)."""
-    if filter_kind not in FILTERS:
-        raise ValueError(f"unknown filter {filter_kind!r}; known: {', '.join(FILTERS)}")
-    if filter_kind == "stop-slide" and vehicle != "velocity":
+    filter's default horizon, default_tau; on_uncleared: see fly_one; speed_m_s, mismatch:
+    see make_vehicle). cluster: None flies on `jobs` local processes; "auto" or
+    "ray://HOST:PORT" on Ray (groundstation.cluster): the same flights, the same report."""
+    case = Case(filter_kind, tau_s, speed_m_s, mismatch)
+    work = campaign_work(world_spec, runs, seed, case, vehicle, duration_s, on_uncleared)
+    t0 = time.perf_counter()
+    results = execute(work, jobs, progress, cluster)
+    return report(
+        world_spec, seed, case, vehicle, on_uncleared, results, time.perf_counter() - t0, cluster
+    )
+
+
+@dataclass(frozen=True)
+class Case:
+    """What a campaign varies: the filter, its horizon (None: its default), the velocity
+    vehicle's top speed (None: its default) and the plant's mismatch."""
+
+    filter_kind: str = "best"
+    tau_s: float | None = None
+    speed_m_s: float | None = None
+    mismatch: float = MISMATCH
+
+
+def campaign_work(
+    world_spec: str,
+    runs: int,
+    seed: int,
+    case: Case,
+    vehicle: str,
+    duration_s: float,
+    on_uncleared: str,
+) -> list[Work]:
+    """The flights of a campaign (fly_one's arguments), checked here so that a bad value
+    fails in this process, not in a worker. The seeds depend on `seed` only: every case of a
+    sweep flies the same ones."""
+    if case.filter_kind not in FILTERS:
+        raise ValueError(f"unknown filter {case.filter_kind!r}; known: {', '.join(FILTERS)}")
+    if case.filter_kind == "stop-slide" and vehicle != "velocity":
         raise ValueError("--filter stop-slide limits velocity setpoints: use --vehicle velocity")
-    model, _ = make_vehicle(vehicle)  # an unknown vehicle fails here, not in a worker
+    make_vehicle(vehicle, None, case.mismatch, case.speed_m_s)  # unknown vehicle, bad values
+    tau_s = case.tau_s
     if tau_s is not None and not (math.isfinite(tau_s) and tau_s > 0):
         raise ValueError(f"the horizon must be a positive number of seconds, got {tau_s}")
+    PolicyConfig(on_uncleared=on_uncleared)
     seeds = [int(s) for s in np.random.SeedSequence(seed).generate_state(runs, dtype=np.uint32)]
-    PolicyConfig(on_uncleared=on_uncleared)  # a bad choice fails here, not in a worker
-    work = [(world_spec, filter_kind, s, duration_s, vehicle, tau_s, on_uncleared) for s in seeds]
-    t0 = time.perf_counter()
-    results: list[RunResult] = []
+    return [
+        (
+            world_spec,
+            case.filter_kind,
+            s,
+            duration_s,
+            vehicle,
+            tau_s,
+            on_uncleared,
+            case.speed_m_s,
+            case.mismatch,
+        )
+        for s in seeds
+    ]
+
+
+def execute(
+    work: list[Work],
+    jobs: int | None,
+    progress: Callable[[int, int], None] | None = None,
+    cluster: str | None = None,
+) -> list[RunResult]:
+    """fly_one for every item of work, in its order: in this process (jobs 1), on local
+    processes, or on Ray (cluster)."""
+    total = len(work)
+    if cluster is not None:
+        from groundstation.cluster import run_on_ray
+
+        return run_on_ray(cluster, _fly_args, work, workers=jobs, progress=progress)
     n_jobs = jobs or os.cpu_count() or 1
+    results: list[RunResult] = []
     if n_jobs == 1:
         for i, a in enumerate(work):
             results.append(_fly_args(a))
             if progress:
-                progress(i + 1, runs)
-    else:
-        with ProcessPoolExecutor(n_jobs) as pool:
-            for i, r in enumerate(pool.map(_fly_args, work, chunksize=4)):
-                results.append(r)
-                if progress:
-                    progress(i + 1, runs)
-    wall = time.perf_counter() - t0
+                progress(i + 1, total)
+        return results
+    with ProcessPoolExecutor(n_jobs) as pool:
+        for i, r in enumerate(pool.map(_fly_args, work, chunksize=4)):
+            results.append(r)
+            if progress:
+                progress(i + 1, total)
+    return results
+
+
+def report(
+    world_spec: str,
+    seed: int,
+    case: Case,
+    vehicle: str,
+    on_uncleared: str,
+    results: list[RunResult],
+    wall_s: float,
+    cluster: str | None = None,
+) -> dict[str, object]:
+    """A campaign's report (README, `groundstation campaign`)."""
+    model, _ = make_vehicle(vehicle, None, case.mismatch, case.speed_m_s)
     clear = np.array([r.min_clearance_m for r in results])
+    ticks = max(1, sum(r.ticks for r in results))
     return {
         "world": world_spec,
-        "filter": filter_kind,
+        "filter": case.filter_kind,
         "vehicle": vehicle,
-        "tau_s": tau_s if tau_s is not None else default_tau(filter_kind, model),
-        "runs": runs,
+        "tau_s": case.tau_s if case.tau_s is not None else default_tau(case.filter_kind, model),
+        "speed_m_s": float(model.u_max[0]) if vehicle == "velocity" else None,
+        "mismatch": case.mismatch,
+        "runs": len(results),
         "seed": seed,
         "collisions": int(sum(r.collided for r in results)),
         "worst_min_clearance_m": float(clear.min()),
         "worst_seed": results[int(clear.argmin())].seed,
         "p1_min_clearance_m": float(np.percentile(clear, 1)),
         "mean_override": float(np.mean([r.mean_override for r in results])),
-        "wall_s": wall,
+        "wall_s": wall_s,
         "collided_seeds": [r.seed for r in results if r.collided],
         "on_uncleared": on_uncleared,
-        "uncleared_tick_fraction": sum(r.uncleared_ticks for r in results)
-        / max(1, sum(r.ticks for r in results)),
-        "hover_tick_fraction": sum(r.hover_ticks for r in results)
-        / max(1, sum(r.ticks for r in results)),
+        "engine": "local" if cluster is None else f"ray:{cluster}",
+        "uncleared_tick_fraction": sum(r.uncleared_ticks for r in results) / ticks,
+        "hover_tick_fraction": sum(r.hover_ticks for r in results) / ticks,
         "longest_hover_s": max((r.longest_hover_s for r in results), default=0.0),
         "collisions_by_policy": {
             p: sum(r.collided for r in results if r.policy == p) for p in POLICIES
         },
     }
+
+
+SWEEP_KEYS = ("tau", "speed", "mismatch")
+
+
+def parse_sweep(specs: list[str]) -> dict[str, list[float]]:
+    """--sweep KEY=V1,V2,... (repeatable) as {key: values}; a bad one names itself."""
+    axes: dict[str, list[float]] = {}
+    for spec in specs:
+        key, sep, values = spec.partition("=")
+        key = key.strip()
+        if not sep or key not in SWEEP_KEYS:
+            raise ValueError(
+                f"--sweep {spec!r}: give KEY=V1,V2,... with KEY one of {', '.join(SWEEP_KEYS)}"
+            )
+        if key in axes:
+            raise ValueError(f"--sweep {key} is given twice")
+        try:
+            vals = [float(v) for v in values.split(",") if v.strip()]
+        except ValueError:
+            raise ValueError(f"--sweep {spec!r}: the values must be numbers") from None
+        if not vals or not all(math.isfinite(v) for v in vals):
+            raise ValueError(f"--sweep {spec!r}: give at least one finite number")
+        axes[key] = vals
+    return axes
+
+
+def run_sweep(
+    world_spec: str,
+    runs: int,
+    seed: int,
+    axes: dict[str, list[float]],
+    *,
+    jobs: int | None = None,
+    filter_kind: str = "best",
+    progress: Callable[[int, int], None] | None = None,
+    vehicle: str = "ardrone",
+    duration_s: float = 10.0,
+    tau_s: float | None = None,
+    on_uncleared: str = "brake",
+    cluster: str | None = None,
+) -> dict[str, object]:
+    """Every combination of the axes (tau, speed, mismatch; one not swept keeps the campaign's
+    value) flown on the same `runs` seeds, all in one pool (or one Ray session): the report
+    of each case, in the order of the combinations."""
+    keys = [k for k in SWEEP_KEYS if k in axes]
+    cases = []
+    for combo in itertools.product(*(axes[k] for k in keys)):
+        v = dict(zip(keys, combo, strict=True))
+        cases.append(
+            Case(
+                filter_kind,
+                v.get("tau", tau_s),
+                v.get("speed"),
+                v.get("mismatch", MISMATCH),
+            )
+        )
+    works = [
+        campaign_work(world_spec, runs, seed, c, vehicle, duration_s, on_uncleared) for c in cases
+    ]
+    t0 = time.perf_counter()
+    flat = execute([w for ws in works for w in ws], jobs, progress, cluster)
+    wall = time.perf_counter() - t0
+    reports = []
+    for i, c in enumerate(cases):
+        part = flat[i * runs : (i + 1) * runs]
+        reports.append(
+            report(world_spec, seed, c, vehicle, on_uncleared, part, wall / len(cases), cluster)
+        )
+    return {"axes": {k: axes[k] for k in keys}, "runs": runs, "wall_s": wall, "cases": reports}

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -77,8 +78,67 @@ def _campaign_line(r: dict[str, object]) -> str:
     )
 
 
+def _sweep(args: argparse.Namespace, progress: Callable[[int, int], None]) -> int:
+    from groundstation.campaign import parse_sweep, run_sweep
+
+    if args.filter == "all":
+        raise ValueError("--sweep flies one filter: give --filter best, thesis, ... not all")
+    axes = parse_sweep(args.sweep)
+    r = run_sweep(
+        args.world,
+        args.runs,
+        args.seed,
+        axes,
+        jobs=args.jobs,
+        filter_kind=args.filter,
+        progress=progress,
+        vehicle=args.vehicle,
+        tau_s=args.tau,
+        on_uncleared=args.on_uncleared,
+        cluster=args.cluster,
+    )
+    if args.json:
+        print(json.dumps({"sweep": r}))
+        return 0
+    print(
+        f"{'tau s':>6} {'speed':>6} {'mismatch':>8} {'collisions':>10} {'worst m':>8} "
+        f"{'p1 m':>7} {'override':>8} {'uncleared':>9}"
+    )
+    for c in r["cases"]:  # type: ignore[attr-defined]
+        speed = "-" if c["speed_m_s"] is None else f"{c['speed_m_s']:g}"
+        print(
+            f"{c['tau_s']:>6g} {speed:>6} {c['mismatch']:>8g} "
+            f"{c['collisions']:>4}/{c['runs']:<5} {c['worst_min_clearance_m']:>+8.3f} "
+            f"{c['p1_min_clearance_m']:>+7.3f} {c['mean_override']:>8.3f} "
+            f"{100 * c['uncleared_tick_fraction']:>8.2f}%"
+        )
+    return 0
+
+
+def _campaigns(
+    args: argparse.Namespace, kinds: list[str], progress: Callable[[int, int], None]
+) -> list[dict[str, object]]:
+    from groundstation.campaign import run_campaign
+
+    return [
+        run_campaign(
+            args.world,
+            args.runs,
+            args.seed,
+            jobs=args.jobs,
+            filter_kind=kind,
+            progress=progress,
+            vehicle=args.vehicle,
+            tau_s=args.tau,
+            on_uncleared=args.on_uncleared,
+            cluster=args.cluster,
+        )
+        for kind in kinds
+    ]
+
+
 def _campaign(args: argparse.Namespace) -> int:
-    from groundstation.campaign import FILTERS, run_campaign
+    from groundstation.campaign import FILTERS
     from groundstation.worlds import WorldFileError, load_world
 
     def progress(done: int, total: int) -> None:
@@ -97,24 +157,20 @@ def _campaign(args: argparse.Namespace) -> int:
         if args.filter != "all"
         else [k for k in FILTERS if k != "stop-slide" or args.vehicle == "velocity"]
     )
-    results = []
+    from groundstation.cluster import ClusterError, check_address, session
+
     try:
         load_world(args.world)  # fail early, in this process, on a bad world
-        for kind in kinds:
-            results.append(
-                run_campaign(
-                    args.world,
-                    args.runs,
-                    args.seed,
-                    jobs=args.jobs,
-                    filter_kind=kind,
-                    progress=progress,
-                    vehicle=args.vehicle,
-                    tau_s=args.tau,
-                    on_uncleared=args.on_uncleared,
-                )
-            )
-    except (WorldFileError, ValueError) as exc:
+        ray = (
+            session(check_address(args.cluster), args.jobs)
+            if args.cluster is not None
+            else contextlib.nullcontext()
+        )
+        with ray:
+            if args.sweep:
+                return _sweep(args, progress)
+            results = _campaigns(args, kinds, progress)
+    except (WorldFileError, ValueError, ClusterError) as exc:
         print(f"groundstation campaign: {exc}", file=sys.stderr)
         return 2
     if args.json:
@@ -352,6 +408,22 @@ def build_parser() -> argparse.ArgumentParser:
         default="brake",
         help="what the command policy sends when the filter could not clear a path: brake "
         "(default: the least-violating input), hover, or last (the last cleared input)",
+    )
+    from groundstation.cluster import ENGINE_HELP
+
+    camp.add_argument(
+        "--cluster",
+        default=None,
+        metavar="ADDRESS",
+        help=f"fly on Ray: {ENGINE_HELP} (pip install '.[cluster]'; default: local processes)",
+    )
+    camp.add_argument(
+        "--sweep",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2",
+        help="fly every combination on the same seeds: tau=S,... speed=M_S,... (velocity "
+        "vehicle) mismatch=F,... (the plant's gains off by up to +-F); repeatable",
     )
     camp.add_argument("--json", action="store_true", help="print one JSON object")
     camp.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -61,7 +61,12 @@ class EmulatedDrone:
 
 
 def _vehicle(
-    world_spec: str, start_xy: tuple[float, float] | None, plant: object, n_x: int, seed: int
+    world_spec: str,
+    start_xy: tuple[float, float] | None,
+    plant: object,
+    n_x: int,
+    seed: int,
+    frame_s: float = SimConfig.frame_s,
 ) -> tuple[World, SimVehicle]:
     world = load_world(world_spec)
     lo, hi = world.bounds()
@@ -76,7 +81,7 @@ def _vehicle(
     vehicle = SimVehicle(
         plant,  # type: ignore[arg-type]
         x0,
-        config=SimConfig(floor_z_m=floor),
+        config=SimConfig(floor_z_m=floor, frame_s=frame_s),
         rng=np.random.default_rng(seed),
         clearance=clearance,
     )
@@ -114,8 +119,10 @@ def make_sitl(
         plant = VelocityModel()
     else:
         plant = ArDroneModel(ArDroneParams(max_tilt_rad=0.52, max_vz_m_s=2.5))
-    world, vehicle = _vehicle(world_spec, start_xy, plant, plant.n_x, seed)
-    return SitlVehicleCore(vehicle, model, config), world
+    cfg = config or SitlConfig()
+    # the vehicle's frames are the autopilot's control steps
+    world, vehicle = _vehicle(world_spec, start_xy, plant, plant.n_x, seed, cfg.control_step_s)
+    return SitlVehicleCore(vehicle, model, cfg), world
 
 
 def summary(drone: EmulatedDrone) -> dict[str, object]:

@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from avoidance import ArDroneModel, SafetyFilter, World, lab
-from avoidance.closedloop import ClosedLoopRun, run_closed_loop
 from avoidance.models import VehicleModel
+from groundstation.closedloop import ClosedLoopRun, run_closed_loop
 from groundstation.warmup import warm_up
 
 FloatArray = np.ndarray
@@ -256,7 +256,7 @@ def fly_scenario(
             control_dt_s=CONTROL_DT_S,
             plant=plant,
             filter_on=filter_kind != "none",
-            disturbances=dist,
+            sim=dist,
             rng=gen,
         )
 

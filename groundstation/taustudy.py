@@ -38,7 +38,7 @@ from avoidance import (
     World,
     lab,
 )
-from avoidance.closedloop import run_closed_loop
+from groundstation.closedloop import run_closed_loop
 
 TAUS = (0.75, 1.25, 1.75)
 K_DRAG = 2.0

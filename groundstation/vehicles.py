@@ -2,11 +2,12 @@
 is one of the avoidance models.
 
 ``sim://WORLD[?model=ardrone|velocity&speedup=1&seed=0&x=X&y=Y&noise_m=0&latency_s=0
-&pose_delay_s=0&dropout=0&gust=0&mismatch=0&takeoff_m=1]``: WORLD is a shipped world's name or
-a world file (``sim://lab``, ``sim:///home/me/room.toml``); the vehicle starts on the floor at
-(x, y) (default the centre); mismatch scales the plant's gains (AR.Drone) or time constant
-(velocity) by 1 + mismatch, so the filter's model is wrong by that much; the rest are
-`drivers.sim.SimConfig`'s imperfections.
+&pose_delay_s=0&dropout=0&command_period_s=0&gust=0&mismatch=0&takeoff_m=1]``: WORLD is a
+shipped world's name or a world file (``sim://lab``, ``sim:///home/me/room.toml``); the
+vehicle starts on the floor at (x, y) (default the centre); mismatch scales the plant's gains
+(AR.Drone) or time constant (velocity) by 1 + mismatch, so the filter's model is wrong by that
+much; the rest are `drivers.sim.SimConfig`'s imperfections (the campaign's
+`draw_disturbances` draws the same ones: one simulator flies both).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ _FLOATS = {
     "latency_s": 0.0,
     "pose_delay_s": 0.0,
     "dropout": 0.0,
+    "command_period_s": 0.0,
     "gust": 0.0,
     "mismatch": 0.0,
     "takeoff_m": 1.0,
@@ -84,6 +86,7 @@ def sim_driver(uri: str) -> SimDriver:
             pose_noise_m=values["noise_m"],
             pose_delay_s=values["pose_delay_s"],
             pose_dropout=values["dropout"],
+            command_period_s=values["command_period_s"],
             gust_m_s2=values["gust"],
             floor_z_m=floor,
         )

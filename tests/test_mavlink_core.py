@@ -22,7 +22,7 @@ from drivers.mavlink.session import (
     VehicleLost,
 )
 from drivers.mavlink.vehicle import SitlConfig, SitlVehicleCore
-from drivers.sim import SimVehicle
+from drivers.sim import SimConfig, SimVehicle
 from drivers.types import FlightState
 
 
@@ -99,7 +99,7 @@ class Pair:
             if kind == "velocity"
             else ArDroneModel(ArDroneParams(max_tilt_rad=0.52, max_vz_m_s=2.5))
         )
-        vehicle = SimVehicle(plant, np.zeros(plant.n_x))
+        vehicle = SimVehicle(plant, np.zeros(plant.n_x), config=SimConfig(frame_s=0.01))
         self.core = SitlVehicleCore(vehicle, kind, SitlConfig(**cfg))  # type: ignore[arg-type]
         self.vcodec = MavCodec(1, 1, key=key, wall_time_s=1.7e9)
         self.gcs_codec = MavCodec(255, 190, key=key, wall_time_s=1.7e9)
@@ -329,3 +329,17 @@ def test_px4_modes_by_name() -> None:
     assert set_mode_params(mav.MAV_AUTOPILOT_ARDUPILOTMEGA, "GUIDED") == (1.0, 4.0, 0.0)
     assert set_mode_params(mav.MAV_AUTOPILOT_ARDUPILOTMEGA, "OFFBOARD") is None
     assert mode_name(mav.MAV_AUTOPILOT_ARDUPILOTMEGA, mav.MAV_TYPE_QUADROTOR, 4) == "GUIDED"
+
+
+def test_the_vehicle_takes_every_control_step_of_the_autopilot() -> None:
+    """The SITL autopilot gives its vehicle an input every control step: a simulated vehicle
+    whose frames are longer would take only some of them, and is refused by name."""
+    from drivers.errors import DriverError
+
+    plant = VelocityModel()
+    with pytest.raises(DriverError, match="frame_s"):
+        SitlVehicleCore(SimVehicle(plant, np.zeros(6)), "velocity", SitlConfig())
+    ok = SitlVehicleCore(
+        SimVehicle(plant, np.zeros(6), config=SimConfig(frame_s=0.01)), "velocity", SitlConfig()
+    )
+    assert ok.vehicle.config.frame_s <= ok.config.control_step_s

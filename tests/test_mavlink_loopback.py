@@ -20,7 +20,7 @@ from drivers.mavlink.driver import MavlinkDriver, parse_uri
 from drivers.mavlink.session import VehicleLost
 from drivers.mavlink.sitl import SitlServer
 from drivers.mavlink.vehicle import SitlConfig, SitlVehicleCore
-from drivers.sim import SimVehicle
+from drivers.sim import SimConfig, SimVehicle
 from drivers.types import FlightState, Telemetry
 
 Factory = Callable[..., Awaitable[SitlServer]]
@@ -39,7 +39,7 @@ async def sitl() -> AsyncIterator[Factory]:
             else ArDroneModel(ArDroneParams(max_tilt_rad=0.52, max_vz_m_s=2.5))
         )
         core = SitlVehicleCore(
-            SimVehicle(plant, np.zeros(plant.n_x)),
+            SimVehicle(plant, np.zeros(plant.n_x), config=SimConfig(frame_s=0.01)),
             kind,  # type: ignore[arg-type]
             SitlConfig(ready_s=0.5),
         )

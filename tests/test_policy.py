@@ -8,10 +8,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from avoidance import FilterConfig, FilterStatus, SafetyFilter, VelocityModel, lab
-from avoidance.closedloop import Disturbances, run_closed_loop
 from avoidance.decision import Decision
 from avoidance.errors import InvalidInputError
 from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig
+from drivers.sim import SimConfig
+from groundstation.closedloop import run_closed_loop
 
 U_MIN = np.array([-1.0, -2.0, -2.0])
 U_MAX = -U_MIN
@@ -149,7 +150,7 @@ def test_the_closed_loop_flies_the_policy() -> None:
         if st_ == "infeasible":
             assert r == "hover: infeasible: hover" and np.array_equal(u, np.zeros(3))
     run = run_closed_loop(
-        flt, x0 * [1, 1, 1, 0, 0, 0], op, 2.0, disturbances=Disturbances(dropout=0.999)
+        flt, x0 * [1, 1, 1, 0, 0, 0], op, 2.0, sim=SimConfig(pose_dropout=0.999, floor_z_m=None)
     )
     late = [r for t, r in zip(run.t, run.reasons, strict=False) if t > 0.6]
     assert late and all(r.startswith("hover: stale position") for r in late)

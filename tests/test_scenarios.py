@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from avoidance import ArDroneModel, ArDroneParams, FilterConfig, LabLayout, SafetyFilter, lab
-from avoidance.closedloop import ClosedLoopRun, run_closed_loop
 from avoidance.filter import FilterStatus
+from groundstation.closedloop import ClosedLoopRun, run_closed_loop
 
 LAY = LabLayout()
 X_WALL = LAY.room_hi[0]  # the far wall, x = 3

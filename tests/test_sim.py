@@ -124,10 +124,13 @@ def test_sim_uri_builds_a_wrong_noisy_plant_and_names_bad_parts() -> None:
     from drivers.errors import UriError
     from groundstation.vehicles import sim_driver
 
-    d = sim_driver("sim://lab?model=velocity&mismatch=0.3&noise_m=0.01&seed=4&x=-1&y=0.5")
+    d = sim_driver(
+        "sim://lab?model=velocity&mismatch=0.3&noise_m=0.01&seed=4&x=-1&y=0.5&command_period_s=0.03"
+    )
     assert d.kind == "velocity" and d.input_names[0] == "vx_cmd_m_s"
     assert d.vehicle.plant.params.time_constant_s == pytest.approx(0.52)  # type: ignore[attr-defined]
     assert d.vehicle.config.pose_noise_m == 0.01
+    assert d.vehicle.config.command_period_s == 0.03
     assert d.vehicle.state[:3] == pytest.approx([-1.0, 0.5, 0.0])
     for uri, message in (
         ("sim://lab?colour=red", "unknown parameter 'colour'"),
@@ -135,6 +138,7 @@ def test_sim_uri_builds_a_wrong_noisy_plant_and_names_bad_parts() -> None:
         ("sim://no-such-world", "no-such-world"),
         ("sim://lab?x=1", "both x and y"),
         ("sim://lab?dropout=2", "pose_dropout"),
+        ("sim://lab?command_period_s=-1", "command_period_s"),
     ):
         with pytest.raises(UriError, match=message):
             sim_driver(uri)

@@ -16,7 +16,7 @@ SCRIPT = r"""
 import json, sys
 import numpy as np
 from avoidance import ArDroneModel, FilterConfig, SafetyFilter, VelocityModel, lab
-from avoidance.closedloop import run_closed_loop
+from groundstation.closedloop import run_closed_loop
 from groundstation.warmup import loaded_overloads, warm_up
 from groundstation.bench import _random_states
 from groundstation.campaign import fly_one

@@ -38,6 +38,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from scipy.spatial.transform import Rotation
 
+from drivers.errors import DriverError
 from drivers.mavlink.codec import (
     Message,
     attitude_ned_frd,
@@ -131,6 +132,13 @@ class SitlVehicleCore:
         self.vehicle = vehicle
         self.kind = plant_kind
         self.config = config or SitlConfig()
+        if vehicle.config.frame_s > self.config.control_step_s + 1e-12:
+            # the autopilot's loop gives the vehicle a new input every control step: a vehicle
+            # with longer frames would take only every other one
+            raise DriverError(
+                f"sitl: the vehicle's frame_s ({vehicle.config.frame_s} s) must be at most "
+                f"the autopilot's control_step_s ({self.config.control_step_s} s)"
+            )
         self.params = dict(DEFAULT_PARAMS)
         self.params["SYSID_THISMAV"] = float(self.config.system_id)
         self.stats = SitlStats()

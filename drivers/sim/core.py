@@ -1,12 +1,28 @@
 """The simulated vehicle's pure core: the true dynamics, integrated apart from any filter.
 
-A `SimVehicle` owns a plant (any object with the `Plant` protocol: the avoidance models have
-it, and groundstation passes one in, so that drivers never import the avoidance core) and
-flies it in the world frame. Everything that separates a real flight from a model is here,
-seeded from one `numpy.random.Generator`: command latency, a command rate lower than the
-caller's, actuator saturation at the plant's bounds, gusts, pose noise, pose delay and dropped
-poses, and a floor the vehicle rests on. Time is an argument: `advance_to(now)` integrates to
-`now` in fixed steps, as fast as the caller calls it.
+This is the project's one simulator: the closed loop of the campaign and the scenarios
+(`groundstation.closedloop`), the `sim://` driver, the AR.Drone emulator and the MAVLink SITL
+vehicle all fly a `SimVehicle`. It owns a plant (any object with the `Plant` protocol: the
+avoidance models have it, and groundstation passes one in, so that drivers never import the
+avoidance core) and flies it in the world frame. Everything that separates a real flight from a
+model is here, seeded from one `numpy.random.Generator` (two independent streams drawn from it:
+the gusts, and the pose sensor's noise and dropouts):
+
+- frames: the vehicle runs its own loop every `frame_s` (the AR.Drone's and an autopilot's
+  fixed-rate control loop); a command takes effect at the first frame after it arrives, and the
+  state, the gusts and the recorded poses advance frame by frame (in RK4 steps of `step_s`);
+- command latency, and a command rate lower than the caller's (`command_period_s`);
+- actuator saturation at the plant's bounds;
+- gusts: a wind acceleration with a 0.5 s correlation time (an Ornstein-Uhlenbeck process,
+  drawn exactly per frame), `gust_m_s2` its standard deviation;
+- the pose sensor: noise, delay (the pose of `pose_delay_s` ago, interpolated between frames,
+  stamped with that time) and dropped poses;
+- a floor the vehicle rests on.
+
+Time is an argument: `advance_to(now)` integrates the frames that end by `now`, as fast as
+the caller calls it. What a flight does depends only on when each command arrived and what it
+was, never on how often the caller advanced or looked: a driver polled at any rate and the
+campaign's loop fly the same flight from the same seed.
 """
 
 from __future__ import annotations
@@ -15,7 +31,7 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -49,14 +65,17 @@ class Plant(Protocol):
 class SimConfig:
     """How far the simulated flight is from the ideal; all off by default.
 
-    step_s: integration step. command_latency_s: time from `command()` to the actuators.
-    command_period_s: the vehicle takes a new command at most this often (0: every step).
-    pose_noise_m: standard deviation of each observed position coordinate (velocity noise is
-    this over 0.1 s). pose_delay_s: age of an observation. pose_dropout: probability that an
-    observation is missing. gust_m_s2: standard deviation of a wind acceleration that varies
-    with a 0.5 s correlation time. floor_z_m: the ground (None: no ground).
+    frame_s: the vehicle's own loop period (commands take effect, and the state is known, at
+    its frames). step_s: the RK4 step within a frame. command_latency_s: time from `command()`
+    to the actuators. command_period_s: the vehicle takes a new command at most this often
+    (0: every frame). pose_noise_m: standard deviation of each observed position coordinate
+    (velocity noise is this over 0.1 s). pose_delay_s: age of an observation. pose_dropout:
+    probability that an observation is missing. gust_m_s2: standard deviation of a wind
+    acceleration that varies with a 0.5 s correlation time. floor_z_m: the ground (None: no
+    ground).
     """
 
+    frame_s: float = 0.02
     step_s: float = 0.005
     command_latency_s: float = 0.0
     command_period_s: float = 0.0
@@ -79,19 +98,37 @@ class SimConfig:
                 raise DriverError(f"sim config: {name} must be a finite number >= 0, got {value}")
         if not (0 < self.step_s <= 0.1):
             raise DriverError(f"sim config: step_s must be in (0, 0.1], got {self.step_s}")
+        if not (math.isfinite(self.frame_s) and self.step_s <= self.frame_s <= 0.1):
+            raise DriverError(
+                f"sim config: frame_s must be in [step_s, 0.1] = [{self.step_s}, 0.1], "
+                f"got {self.frame_s}"
+            )
         if not (0 <= self.pose_dropout < 1):
             raise DriverError(
                 f"sim config: pose_dropout must be in [0, 1), got {self.pose_dropout}"
             )
+        if self.floor_z_m is not None and not math.isfinite(self.floor_z_m):
+            raise DriverError(f"sim config: floor_z_m must be finite or None, got {self.floor_z_m}")
 
 
 GUST_CORRELATION_S = 0.5
 
 
+class Sample(NamedTuple):
+    """One pose as the sensor saw it: t_s, the time it shows (the capture time); x (n_x,):
+    position and velocity in the world frame (with noise), the rest as the plant has it;
+    yaw_rad."""
+
+    t_s: float
+    x: FloatArray
+    yaw_rad: float
+
+
 class SimVehicle:
     """A vehicle flown in simulated time. The true state is `truth()`; what a sensor sees is
     `observe(now)`. `clearance(p)` (optional) is the distance from position p (3,) to the
-    nearest obstacle minus the vehicle's radius; its minimum over the flight is kept."""
+    nearest obstacle minus the vehicle's radius; its minimum over the flight's frames is kept.
+    """
 
     def __init__(
         self,
@@ -108,97 +145,129 @@ class SimVehicle:
         self.plant = plant
         self.config = config or SimConfig()
         self.rng = rng if rng is not None else np.random.default_rng(0)
+        # one stream for the wind, one for the pose sensor: how often a caller looks does not
+        # change the gusts the vehicle meets
+        self._gust_rng, self._pose_rng = self.rng.spawn(2)
         x = np.array(x0, dtype=float)
         if x.shape != (plant.n_x,) or not np.all(np.isfinite(x)):
             raise DriverError(f"sim: start state must be {plant.n_x} finite numbers, got {x0!r}")
         self._x = x  # position and velocity in the world frame, the rest as the plant has it
         self._yaw = float(yaw_rad)
-        self._yaw_rate = 0.0
-        self.t_s = float(t0_s)
+        self.t_s = float(t0_s)  # the time of the last frame: the state's time
+        self._t0 = self.t_s
+        self._frames = 0
+        self._substeps = max(1, round(self.config.frame_s / self.config.step_s))
         self.motors_on = motors_on
         self._clearance = clearance
         self.min_clearance_m = math.inf if clearance is None else float(clearance(x[:3]))
         self._pending: deque[tuple[float, FloatArray, float]] = deque()
-        self._applied = plant.hover_input()
+        self._applied = np.clip(plant.hover_input(), plant.u_min, plant.u_max)
         self._applied_yaw_rate = 0.0
         self._next_accept_s = self.t_s
         self._gust = np.zeros(3)
+        self._gust_dt = math.nan  # the frame length the two coefficients below are for
+        self._gust_decay = self._gust_gain = 0.0
         self._history: deque[tuple[float, FloatArray, float]] = deque()
+        self._keep_s = self.config.pose_delay_s + 2 * self.config.frame_s + 0.5
         self._record()
 
     # -- inputs ----------------------------------------------------------------------------
     def command(self, u: FloatArray, now: float, yaw_rate_rad_s: float = 0.0) -> None:
         """The input u (the plant's, heading frame) and a yaw rate, sent at `now`: it reaches
-        the actuators after the latency, clipped to the plant's bounds."""
-        arr = np.asarray(u, dtype=float)
-        if arr.shape != self.plant.u_min.shape or not np.all(np.isfinite(arr)):
+        the actuators at the first frame after the latency, clipped to the plant's bounds."""
+        arr = np.array(u, dtype=float)
+        if arr.shape != self.plant.u_min.shape or not math.isfinite(float(arr.sum())):
             raise DriverError(f"sim: command must be {arr.size} finite numbers, got {u!r}")
         if not math.isfinite(yaw_rate_rad_s):
             raise DriverError(f"sim: yaw rate is not finite: {yaw_rate_rad_s}")
-        self._pending.append((now + self.config.command_latency_s, arr.copy(), yaw_rate_rad_s))
+        self._queue(arr, now, yaw_rate_rad_s)
+
+    def _queue(self, u: FloatArray, now: float, yaw_rate_rad_s: float) -> None:
+        """command() for an input already checked (finite, the plant's shape), not to be
+        changed by the caller afterwards (SimFlight's)."""
+        self._pending.append((now + self.config.command_latency_s, u, yaw_rate_rad_s))
 
     # -- time ------------------------------------------------------------------------------
     def advance_to(self, now: float) -> None:
-        """Integrate from the current time to `now` (no-op when `now` is not later)."""
-        h = self.config.step_s
-        while self.t_s + 1e-12 < now:
-            dt = min(h, now - self.t_s)
+        """Integrate every frame that ends by `now` (to 1 ns); the state stays at the last
+        frame's end until the next one is complete."""
+        f = self.config.frame_s
+        while True:
+            t_next = self._t0 + (self._frames + 1) * f
+            if t_next > now + 1e-9:
+                return
             self._take_command()
-            self._step(dt)
-            self.t_s += dt
+            self._step(t_next - self.t_s)
+            self._frames += 1
+            self.t_s = t_next
             self._record()
 
     def _take_command(self) -> None:
-        while self._pending and self._pending[0][0] <= self.t_s + 1e-12:
-            if self.t_s + 1e-12 < self._next_accept_s:
-                break
-            _, u, yaw_rate = self._pending.popleft()
-            if self._pending and self._pending[0][0] <= self.t_s + 1e-12:
-                continue  # a newer command is already due: the vehicle sees only the newest
-            self._applied = np.clip(u, self.plant.u_min, self.plant.u_max)
-            self._applied_yaw_rate = yaw_rate
-            if self.config.command_period_s > 0:
-                self._next_accept_s = self.t_s + self.config.command_period_s
+        t = self.t_s + 1e-9
+        if t < self._next_accept_s:
+            return
+        newest = None
+        while self._pending and self._pending[0][0] <= t:
+            newest = self._pending.popleft()  # the vehicle sees only the newest one due
+        if newest is None:
+            return
+        _, u, yaw_rate = newest
+        self._applied = np.minimum(np.maximum(u, self.plant.u_min), self.plant.u_max)
+        self._applied_yaw_rate = yaw_rate
+        if self.config.command_period_s > 0:
+            self._next_accept_s = self.t_s + self.config.command_period_s
 
     def _step(self, dt: float) -> None:
         x = self._x
         cfg = self.config
+        gust = None
         if cfg.gust_m_s2 > 0:
-            a = dt / GUST_CORRELATION_S
-            self._gust += -a * self._gust + cfg.gust_m_s2 * math.sqrt(2 * a) * self.rng.normal(
-                size=3
-            )
+            # the Ornstein-Uhlenbeck wind drawn exactly over the frame; its mean over the
+            # frame pushes the vehicle
+            if dt != self._gust_dt:
+                decay = math.exp(-dt / GUST_CORRELATION_S)
+                self._gust_dt, self._gust_decay = dt, decay
+                self._gust_gain = cfg.gust_m_s2 * math.sqrt(1.0 - decay * decay)
+            old = self._gust
+            self._gust = old * self._gust_decay + self._gust_rng.normal(0.0, self._gust_gain, 3)
+            gust = 0.5 * (old + self._gust)
         if self.motors_on:
-            xh = x.copy()
-            xh[0:3] = rotate_z(x[0:3], -self._yaw)
-            xh[3:6] = rotate_z(x[3:6], -self._yaw)
-            xh = self.plant.advance(xh, self._applied, dt, 1)
-            x = xh.copy()
-            x[0:3] = rotate_z(xh[0:3], self._yaw)
-            x[3:6] = rotate_z(xh[3:6], self._yaw)
-            x[3:6] += self._gust * dt
-            self._yaw = math.remainder(self._yaw + self._applied_yaw_rate * dt, math.tau)
+            yaw = self._yaw
+            if yaw == 0.0:
+                x = self.plant.advance(x, self._applied, dt, self._substeps)
+            else:
+                xh = x.copy()
+                xh[0:3] = rotate_z(x[0:3], -yaw)
+                xh[3:6] = rotate_z(x[3:6], -yaw)
+                xh = self.plant.advance(xh, self._applied, dt, self._substeps)
+                x = xh.copy()
+                x[0:3] = rotate_z(xh[0:3], yaw)
+                x[3:6] = rotate_z(xh[3:6], yaw)
+            if self._applied_yaw_rate != 0.0:
+                self._yaw = math.remainder(yaw + self._applied_yaw_rate * dt, math.tau)
         else:  # falling or resting: no thrust, no attitude control
             x = x.copy()
             x[2] += x[5] * dt - 0.5 * GRAVITY_M_S2 * dt * dt
             x[0:2] += x[3:5] * dt
             x[5] -= GRAVITY_M_S2 * dt
+        if gust is not None:
+            x[0:3] += (0.5 * dt * dt) * gust
+            x[3:6] += dt * gust
         floor = cfg.floor_z_m
         if floor is not None and x[2] <= floor:
             x[2] = floor
             x[5] = max(x[5], 0.0)
             if not self.motors_on:
                 x[3:5] = 0.0  # resting on the ground
-        if not np.all(np.isfinite(x)):
+        if not math.isfinite(float(x.sum())):
             raise DriverError(f"sim: the plant diverged at t={self.t_s:.3f} s")
         self._x = x
         if self._clearance is not None:
             self.min_clearance_m = min(self.min_clearance_m, float(self._clearance(x[:3])))
 
     def _record(self) -> None:
-        keep = self.config.pose_delay_s + 0.5
-        self._history.append((self.t_s, self._x.copy(), self._yaw))
-        while len(self._history) > 2 and self._history[1][0] < self.t_s - keep:
+        self._history.append((self.t_s, self._x, self._yaw))
+        while len(self._history) > 2 and self._history[1][0] < self.t_s - self._keep_s:
             self._history.popleft()
 
     # -- outputs ---------------------------------------------------------------------------
@@ -233,28 +302,47 @@ class SimVehicle:
         return x
 
     def truth(self) -> Telemetry:
-        return self._telemetry(self.t_s, self._x, self._yaw)
+        return self._telemetry(self.t_s, self.t_s, self._x, self._yaw)
+
+    def sample(self, now: float, *, dropout: bool = True) -> Sample | None:
+        """What a pose sensor reports at `now` (advance to `now` first): the state of
+        pose_delay_s before (interpolated between frames; never later than the last frame),
+        with noise; None when this observation is dropped (never with dropout=False)."""
+        cfg = self.config
+        rng = self._pose_rng
+        if dropout and cfg.pose_dropout > 0 and rng.random() < cfg.pose_dropout:
+            return None
+        target = min(now - cfg.pose_delay_s, self.t_s)
+        hist = self._history
+        t1, x1, yaw1 = hist[-1]
+        if target < t1 - 1e-12:
+            i = len(hist) - 1
+            while i > 0 and hist[i - 1][0] > target:
+                i -= 1
+            if i == 0:
+                t1, x1, yaw1 = hist[0]
+                target = t1
+            else:
+                t0, x0, yaw0 = hist[i - 1]
+                t1, x1, yaw1 = hist[i]
+                w = (target - t0) / (t1 - t0)
+                x1 = x0 + w * (x1 - x0)
+                yaw1 = yaw0 + w * math.remainder(yaw1 - yaw0, math.tau)
+        else:
+            target = t1
+        x = x1.copy()
+        if cfg.pose_noise_m > 0:
+            x[0:3] += rng.normal(0.0, cfg.pose_noise_m, 3)
+            x[3:6] += rng.normal(0.0, cfg.pose_noise_m / 0.1, 3)
+        return Sample(target, x, yaw1)
 
     def observe(self, now: float) -> Telemetry | None:
-        """What a pose sensor reports at `now` (integrate to `now` first): the state
-        pose_delay_s old, with noise; None when this observation is dropped."""
-        cfg = self.config
-        if cfg.pose_dropout > 0 and self.rng.random() < cfg.pose_dropout:
-            return None
-        target = now - cfg.pose_delay_s
-        _, x, yaw = self._history[0]
-        for entry in self._history:
-            if entry[0] <= target + 1e-12:
-                _t, x, yaw = entry
-            else:
-                break
-        x = x.copy()
-        if cfg.pose_noise_m > 0:
-            x[0:3] += self.rng.normal(0.0, cfg.pose_noise_m, 3)
-            x[3:6] += self.rng.normal(0.0, cfg.pose_noise_m / 0.1, 3)
-        return self._telemetry(now, x, yaw)
+        """`sample(now)` as telemetry: received at `now`, the position and the velocity
+        stamped with the time they show."""
+        s = self.sample(now)
+        return None if s is None else self._telemetry(now, s.t_s, s.x, s.yaw_rad)
 
-    def _telemetry(self, t: float, x: FloatArray, yaw: float) -> Telemetry:
+    def _telemetry(self, t: float, t_pose: float, x: FloatArray, yaw: float) -> Telemetry:
         if len(x) >= 9:
             rot = Rotation.from_euler("z", yaw) * Rotation.from_rotvec(x[6:9])
         else:
@@ -272,6 +360,6 @@ class SimVehicle:
             attitude_xyzw=rot.as_quat(),
             yaw_rad=yaw,
             altitude_m=float(x[2] - (floor or 0.0)),
-            position_t_s=t,
-            velocity_t_s=t,
+            position_t_s=t_pose,
+            velocity_t_s=t_pose,
         )
