@@ -34,6 +34,7 @@ from avoidance.config import (
 )
 from avoidance.decision import Constraint, Decision, FilterStatus
 from avoidance.errors import InvalidInputError
+from avoidance.finite import all_finite
 from avoidance.iteration import IterationResult
 from avoidance.models import LinearModel, RK4Model, VehicleModel
 from avoidance.prediction import WorldPrediction
@@ -202,7 +203,8 @@ class SafetyFilter:
             raise InvalidInputError(f"heading is not finite: {heading_rad}")
         u_lo, u_hi = model.u_min, model.u_max
         u0 = np.minimum(np.maximum(u_op, u_lo), u_hi)
-        clipped = bool((u0 != u_op).any())
+        u_op_list = u_op.tolist()  # (a few numbers: list comparisons beat array reductions)
+        clipped = u0.tolist() != u_op_list
         rho = cfg.clearance_m
 
         xh, p0, rot = self._heading_state(xa, heading_rad)
@@ -211,7 +213,7 @@ class SafetyFilter:
         warm = self._warm if cfg.warm_start else None
         if warm is not None:
             warm = np.minimum(np.maximum(warm, u_lo), u_hi)
-            if not (warm != u0).any():
+            if warm.tolist() == u0.tolist():
                 warm = None
         iterate = self._iterate_compiled if self._loop is not None else self._iterate
         r = iterate(xh, p0, rot, level, u0, initial, warm)
@@ -252,13 +254,13 @@ class SafetyFilter:
                 du, safe = refined[0], refined[1].positions
         # the solve keeps the bounds to 1e-9; the clip only removes rounding past them
         u_safe = np.minimum(np.maximum(u0 + du, u_lo), u_hi)
-        if not (np.isfinite(u_safe).all() and np.isfinite(safe).all()):
+        if not (all_finite(u_safe) and all_finite(safe)):
             return self._not_finite(u_op, clipped, constraints, nominal, safe, iterations)
         self._warm = u_safe if status == FilterStatus.CONSTRAINED else None
         return Decision(
             u_operator=u_op,
             u_safe=u_safe,
-            changed=bool((u_safe != u_op).any()),
+            changed=u_safe.tolist() != u_op_list,
             clipped=clipped,
             status=status,
             constraints=tuple(constraints),

@@ -18,6 +18,7 @@ from scipy.linalg import expm
 
 from avoidance import dynamics, fastloop
 from avoidance.errors import InvalidInputError
+from avoidance.finite import all_finite
 
 FloatArray = np.ndarray
 
@@ -119,7 +120,7 @@ class VehicleModel(ABC):
             raise InvalidInputError(
                 f"{self.name}: state must have shape ({self.n_x},), got {arr.shape}"
             )
-        if not np.isfinite(arr).all():
+        if not all_finite(arr):
             raise InvalidInputError(f"{self.name}: state is not finite: {arr.tolist()}")
         return arr
 
@@ -129,7 +130,7 @@ class VehicleModel(ABC):
             raise InvalidInputError(
                 f"{self.name}: input must have shape ({self.n_u},), got {arr.shape}"
             )
-        if not np.isfinite(arr).all():
+        if not all_finite(arr):
             raise InvalidInputError(f"{self.name}: input is not finite: {arr.tolist()}")
         return arr
 

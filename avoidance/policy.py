@@ -30,6 +30,7 @@ import numpy as np
 
 from avoidance.decision import Decision, FilterStatus
 from avoidance.errors import AvoidanceError, InvalidInputError
+from avoidance.finite import all_finite
 
 FloatArray = np.ndarray
 UNCLEARED_CHOICES = ("brake", "hover", "last")
@@ -235,8 +236,6 @@ class CommandPolicy:
 
     def _bounded(self, u: FloatArray) -> FloatArray | None:
         arr = np.asarray(u, dtype=float)
-        # a NaN or an inf anywhere makes the sum non-finite (so would sums past 1e308: also
-        # refused); a quarter of np.isfinite(...).all()'s time, and np.clip's
-        if arr.shape != self.u_hover.shape or not math.isfinite(float(arr.sum())):
+        if arr.shape != self.u_hover.shape or not all_finite(arr):
             return None
-        return np.minimum(np.maximum(arr, self.u_min), self.u_max)
+        return np.minimum(np.maximum(arr, self.u_min), self.u_max)  # (np.clip is slower)

@@ -96,3 +96,13 @@ def rotate_z(v: FloatArray, angle_rad: float) -> FloatArray:
     """v (3,) turned counter-clockwise about z by angle_rad."""
     c, s = math.cos(angle_rad), math.sin(angle_rad)
     return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]])
+
+
+def all_finite(a: FloatArray) -> bool:
+    """Whether every element of the float array a is finite: for a few numbers one Python sum
+    proves it (a NaN or an inf makes the sum one), else, or when the sum is not finite (an
+    overflow included), element by element. (The avoidance core has its own: drivers and the
+    core import nothing of each other.)"""
+    if a.size <= 32 and math.isfinite(sum(a.ravel().tolist())):
+        return True
+    return bool(np.isfinite(a).all())

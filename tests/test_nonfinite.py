@@ -138,3 +138,17 @@ def test_the_fallback_search_skips_candidates_whose_path_is_not_finite() -> None
     assert flt._clear(x, np.array([0.5, 0.0, 0.0]), 0.0, rho)
     # past the model's limit the path is NaN from the first step: not clear
     assert not flt._clear(x, np.array([2.5, 0.0, 0.0]), 0.0, rho)
+
+
+def test_all_finite_is_exact_past_an_overflowing_sum() -> None:
+    """The tick's fast finiteness check (one sum) is exact: a NaN or an inf anywhere is
+    caught, and finite numbers whose sum overflows are still finite (as the drivers' copy)."""
+    from avoidance.finite import all_finite
+    from drivers.types import all_finite as drivers_all_finite
+
+    for check in (all_finite, drivers_all_finite):
+        assert check(np.array([1.0, -2.0, 3.0]))
+        assert check(np.array([1e308, 1e308, 1e308]))  # the sum is inf, every number finite
+        assert not check(np.array([1.0, np.nan, 3.0]))
+        assert not check(np.array([np.inf, -np.inf]))  # the sum is NaN
+        assert not check(np.array([1e308, np.inf]))

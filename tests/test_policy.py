@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from avoidance import FilterConfig, FilterStatus, SafetyFilter, VelocityModel, lab
 from avoidance.decision import Decision
 from avoidance.errors import InvalidInputError
-from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig
+from avoidance.policy import AGE_TOLERANCE_S, Action, CommandPolicy, Health, PolicyConfig
 from drivers.sim import SimConfig
 from groundstation.closedloop import run_closed_loop
 
@@ -126,7 +126,7 @@ def test_whatever_comes_in_a_send_is_finite_and_bounded(
     if cmd.action is Action.SEND:
         assert np.isfinite(cmd.u).all()
         assert (cmd.u >= U_MIN).all() and (cmd.u <= U_MAX).all()
-        assert age is not None and age <= 0.5
+        assert age is not None and age <= 0.5 + AGE_TOLERANCE_S  # (rounding of clocks)
         assert status is not FilterStatus.NONFINITE
         if choice == "hover":
             assert status.cleared

@@ -37,7 +37,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from drivers.errors import DriverError
-from drivers.types import FlightState, Telemetry, rotate_z
+from drivers.types import FlightState, Telemetry, all_finite, rotate_z
 
 FloatArray = np.ndarray
 GRAVITY_M_S2 = 9.81
@@ -176,7 +176,7 @@ class SimVehicle:
         """The input u (the plant's, heading frame) and a yaw rate, sent at `now`: it reaches
         the actuators at the first frame after the latency, clipped to the plant's bounds."""
         arr = np.array(u, dtype=float)
-        if arr.shape != self.plant.u_min.shape or not math.isfinite(float(arr.sum())):
+        if arr.shape != self.plant.u_min.shape or not all_finite(arr):
             raise DriverError(f"sim: command must be {arr.size} finite numbers, got {u!r}")
         if not math.isfinite(yaw_rate_rad_s):
             raise DriverError(f"sim: yaw rate is not finite: {yaw_rate_rad_s}")
@@ -196,7 +196,8 @@ class SimVehicle:
             t_next = self._t0 + (self._frames + 1) * f
             if t_next > now + 1e-9:
                 return
-            self._take_command()
+            if self._pending:
+                self._take_command()
             self._step(t_next - self.t_s)
             self._frames += 1
             self.t_s = t_next
@@ -259,16 +260,17 @@ class SimVehicle:
             x[5] = max(x[5], 0.0)
             if not self.motors_on:
                 x[3:5] = 0.0  # resting on the ground
-        if not math.isfinite(float(x.sum())):
+        if not all_finite(x):
             raise DriverError(f"sim: the plant diverged at t={self.t_s:.3f} s")
         self._x = x
         if self._clearance is not None:
             self.min_clearance_m = min(self.min_clearance_m, float(self._clearance(x[:3])))
 
     def _record(self) -> None:
-        self._history.append((self.t_s, self._x, self._yaw))
-        while len(self._history) > 2 and self._history[1][0] < self.t_s - self._keep_s:
-            self._history.popleft()
+        hist = self._history
+        hist.append((self.t_s, self._x, self._yaw))
+        if len(hist) > 2 and hist[1][0] < self.t_s - self._keep_s:
+            hist.popleft()  # (one frame in, one out: the window stays keep_s long)
 
     # -- outputs ---------------------------------------------------------------------------
     @property

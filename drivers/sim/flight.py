@@ -22,7 +22,7 @@ import numpy as np
 
 from drivers.errors import DriverError
 from drivers.sim.core import GRAVITY_M_S2, Sample, SimVehicle
-from drivers.types import FlightState, rotate_z
+from drivers.types import FlightState, all_finite, rotate_z
 
 FloatArray = np.ndarray
 Kind = Literal["ardrone", "velocity"]
@@ -73,6 +73,7 @@ class SimFlight:
         self._yaw_rate = 0.0
         self._t0 = vehicle.t_s
         self._ticks = 0
+        self._now = vehicle.t_s  # the latest time advanced to
         self._last_send_s = vehicle.t_s if airborne else -math.inf
         # a flight starts from a known pose
         self._sample: Sample | None = vehicle.sample(vehicle.t_s, dropout=False)
@@ -87,6 +88,9 @@ class SimFlight:
     # -- time ------------------------------------------------------------------------------
     def advance_to(self, now: float) -> None:
         """Run every onboard tick up to `now` (to 1 ns), then integrate to `now`."""
+        if now <= self._now:
+            return  # there already (a command right after a look, in the same tick)
+        self._now = now
         while True:
             t = self._t0 + (self._ticks + 1) * self.period_s
             if t > now + 1e-9:
@@ -154,7 +158,7 @@ class SimFlight:
         landing."""
         self.advance_to(now)
         arr = np.array(u, dtype=float)
-        if arr.shape != self.u_min.shape or not math.isfinite(float(arr.sum())):
+        if arr.shape != self.u_min.shape or not all_finite(arr):
             raise DriverError(f"sim: command must be {self.u_min.size} finite numbers, got {u!r}")
         self._u = arr
         self._yaw_rate = float(yaw_rate_rad_s)
