@@ -40,6 +40,7 @@ Operator = Callable[[float, FloatArray], FloatArray]
 POLICIES = ("nearest", "corner", "switch", "dive", "wait-reverse")
 FILTERS = ("best", "thesis", "stop-slide", "none")
 MISMATCH = 0.3  # the plant's gains each off by up to +-30 % from the filter's model
+ARDRONE_MAX_TILT_RAD = 0.52  # the AR.Drone 2.0's own limit (its euler_angle_max)
 VEHICLES = ("ardrone", "velocity")
 CONTROL_DT_S = 0.02
 # the best filter's horizon per model: the thesis's 1.25 s for the AR.Drone (section 4.7); 1.0 s
@@ -73,10 +74,9 @@ def make_vehicle(
     speed_m_s: float | None = None,
 ) -> tuple[VehicleModel, VehicleModel]:
     """(the filter's model, the plant): the plant's gains each off by up to +-spread, drawn
-    from rng (the same as the model without one); speed_m_s: the velocity vehicle's top
-    horizontal speed (full stick), None its default."""
-    if speed_m_s is not None and vehicle != "velocity":
-        raise ValueError("speed sets the velocity vehicle's top speed: use --vehicle velocity")
+    from rng (the same as the model without one); speed_m_s: the top horizontal speed at full
+    stick, None the vehicle's default (the velocity vehicle's setpoint limit; the AR.Drone's
+    tilt limit, set to the tilt whose steady speed g tan(tilt) / k_drag it is)."""
     if speed_m_s is not None and not (math.isfinite(speed_m_s) and speed_m_s > 0):
         raise ValueError(f"speed must be a positive number of m/s, got {speed_m_s}")
     if not (math.isfinite(spread) and 0 <= spread < 1):
@@ -87,9 +87,19 @@ def make_vehicle(
 
     if vehicle == "ardrone":
         p = ArDroneParams()
+        if speed_m_s is not None:
+            tilt = math.atan(speed_m_s * p.k_drag / p.g)
+            if tilt > ARDRONE_MAX_TILT_RAD:
+                top = p.g * math.tan(ARDRONE_MAX_TILT_RAD) / p.k_drag
+                raise ValueError(
+                    f"speed {speed_m_s} m/s needs {tilt:.2f} rad of tilt; the AR.Drone allows "
+                    f"{ARDRONE_MAX_TILT_RAD} rad ({top:.1f} m/s)"
+                )
+            p = dataclasses.replace(p, max_tilt_rad=tilt)
         g = k(5)
         plant = ArDroneModel(
-            ArDroneParams(
+            dataclasses.replace(
+                p,
                 k_drag=p.k_drag * g[0],
                 k_p1=p.k_p1 * g[1],
                 k_p2=p.k_p2 * g[2],
@@ -97,7 +107,7 @@ def make_vehicle(
                 k_p3=p.k_p3 * g[4],
             )
         )
-        return ArDroneModel(), plant
+        return ArDroneModel(p), plant
     if vehicle == "velocity":
         q = VelocityParams()
         if speed_m_s is not None:
@@ -432,7 +442,7 @@ def report(
         "filter": case.filter_kind,
         "vehicle": vehicle,
         "tau_s": case.tau_s if case.tau_s is not None else default_tau(case.filter_kind, model),
-        "speed_m_s": float(model.u_max[0]) if vehicle == "velocity" else None,
+        "speed_m_s": top_speed(vehicle, model),
         "mismatch": case.mismatch,
         "runs": len(results),
         "seed": seed,
@@ -452,6 +462,15 @@ def report(
             p: sum(r.collided for r in results if r.policy == p) for p in POLICIES
         },
     }
+
+
+def top_speed(vehicle: str, model: VehicleModel) -> float:
+    """The horizontal speed at full stick, m/s: the velocity vehicle's setpoint limit, or the
+    AR.Drone's steady speed at its tilt limit."""
+    if vehicle == "velocity":
+        return float(model.u_max[0])
+    p = model.params  # type: ignore[attr-defined]
+    return float(p.g * math.tan(p.max_tilt_rad) / p.k_drag)
 
 
 SWEEP_KEYS = ("tau", "speed", "mismatch")

@@ -422,8 +422,8 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="KEY=V1,V2",
-        help="fly every combination on the same seeds: tau=S,... speed=M_S,... (velocity "
-        "vehicle) mismatch=F,... (the plant's gains off by up to +-F); repeatable",
+        help="fly every combination on the same seeds: tau=S,... speed=M_S,... (the top speed "
+        "at full stick) mismatch=F,... (the plant's gains off by up to +-F); repeatable",
     )
     camp.add_argument("--json", action="store_true", help="print one JSON object")
     camp.add_argument("--quiet", action="store_true", help="no progress bar")

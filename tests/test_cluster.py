@@ -103,6 +103,12 @@ def test_a_sweep_flies_every_case_on_the_same_seeds(capsys: pytest.CaptureFixtur
     assert len(rows) == 1 + 4 and rows[0].split()[:2] == ["tau", "s"]
 
 
+def test_the_ardrones_speed_is_its_tilt_limit() -> None:
+    """speed on the AR.Drone sets the tilt limit whose steady speed it is (filter and plant)."""
+    r = run_sweep(WORLD, 2, 1, {"speed": [2.0, 6.0]}, jobs=1, duration_s=1.0)
+    assert [c["speed_m_s"] for c in r["cases"]] == pytest.approx([2.0, 6.0])  # type: ignore[index]
+
+
 def test_bad_sweeps_are_named() -> None:
     for spec, message in (
         (["colour=1"], "KEY one of tau, speed, mismatch"),
@@ -113,7 +119,7 @@ def test_bad_sweeps_are_named() -> None:
     ):
         with pytest.raises(ValueError, match=message):
             parse_sweep(spec)
-    with pytest.raises(ValueError, match="velocity vehicle"):
-        run_sweep(WORLD, 2, 1, {"speed": [2.0]}, jobs=1)
+    with pytest.raises(ValueError, match=r"the AR\.Drone allows 0\.52 rad"):
+        run_sweep(WORLD, 2, 1, {"speed": [20.0]}, jobs=1)
     with pytest.raises(ValueError, match="mismatch must be"):
         run_sweep(WORLD, 2, 1, {"mismatch": [1.5]}, jobs=1)
