@@ -40,6 +40,7 @@ Operator = Callable[[float, FloatArray], FloatArray]
 POLICIES = ("nearest", "corner", "switch", "dive", "wait-reverse")
 FILTERS = ("best", "thesis", "stop-slide", "none")
 MISMATCH = 0.3  # the plant's gains each off by up to +-30 % from the filter's model
+GUST_MAX_M_S2 = 0.25  # the campaign's gusts: standard deviations drawn up to this
 ARDRONE_MAX_TILT_RAD = 0.52  # the AR.Drone 2.0's own limit (its euler_angle_max)
 VEHICLES = ("ardrone", "velocity")
 CONTROL_DT_S = 0.02
@@ -122,21 +123,23 @@ def make_vehicle(
     raise ValueError(f"unknown vehicle {vehicle!r}; known: {', '.join(VEHICLES)}")
 
 
-def draw_disturbances(rng: np.random.Generator) -> SimConfig:
+def draw_disturbances(
+    rng: np.random.Generator, gust_max_m_s2: float = GUST_MAX_M_S2
+) -> SimConfig:
     """The campaign's imperfections, as the simulator's configuration (drivers.sim.SimConfig):
     1 cm pose noise, 0-60 ms pose delay, 5 % dropped poses, 0-40 ms command latency, a vehicle
     that takes a new command every frame or every 20 or 30 ms (the AR.Drone's AT rate), and
-    gusts with a 0.5 s correlation time of standard deviation up to 0.25 m/s^2 (a draft of up
-    to about 0.5 m/s through the AR.Drone's drag; at 0.5 m/s^2 the filter, which has no
-    disturbance model, touches in about 2 % of adversarial runs). No floor: the
-    world's own surfaces are what the vehicle can hit."""
+    gusts with a 0.5 s correlation time of standard deviation drawn up to gust_max_m_s2
+    (default 0.25 m/s^2, a draft of up to about 0.5 m/s through the AR.Drone's drag; the
+    filter has no disturbance model: see the README's Measured). No floor: the world's own
+    surfaces are what the vehicle can hit."""
     return SimConfig(
         pose_noise_m=0.01,
         pose_delay_s=0.02 * int(rng.integers(0, 4)),
         pose_dropout=0.05,
         command_latency_s=0.02 * int(rng.integers(0, 3)),
         command_period_s=(0.0, 0.02, 0.03)[int(rng.integers(0, 3))],
-        gust_m_s2=float(rng.uniform(0.0, 0.25)),
+        gust_m_s2=float(rng.uniform(0.0, gust_max_m_s2)),
         floor_z_m=None,
     )
 
@@ -255,11 +258,13 @@ def fly_one(
     on_uncleared: str = "brake",
     speed_m_s: float | None = None,
     mismatch: float = MISMATCH,
+    gust_max_m_s2: float = GUST_MAX_M_S2,
 ) -> RunResult:
     """One randomized adversarial flight, fully determined by its seed (the same start,
     policy, plant and disturbances for every filter); tau_s None: the filter's default;
     on_uncleared: the command policy's choice for decisions it cannot send as cleared
-    (avoidance.policy); speed_m_s, mismatch: see make_vehicle."""
+    (avoidance.policy); speed_m_s, mismatch: see make_vehicle; gust_max_m_s2: see
+    draw_disturbances."""
     from groundstation.worlds import load_world
 
     world = _world_cache(world_spec, load_world)
@@ -271,7 +276,7 @@ def fly_one(
     operator = make_operator(policy, world, model.u_max, rng, vehicle)
     x0 = np.zeros(model.n_x)
     x0[:3] = _free_start(world, rng, config.clearance_m + 0.2)
-    dist = draw_disturbances(rng)
+    dist = draw_disturbances(rng, gust_max_m_s2)
     run = run_closed_loop(
         flt,
         x0,
@@ -310,7 +315,7 @@ def _world_cache(spec: str, load: Callable[[str], World]) -> World:
     return _WORLDS[spec]
 
 
-Work = tuple[str, str, int, float, str, float | None, str, float | None, float]
+Work = tuple[str, str, int, float, str, float | None, str, float | None, float, float]
 
 
 def _fly_args(args: Work) -> RunResult:
@@ -331,12 +336,14 @@ def run_campaign(
     cluster: str | None = None,
     speed_m_s: float | None = None,
     mismatch: float = MISMATCH,
+    gust_max_m_s2: float = GUST_MAX_M_S2,
 ) -> dict[str, object]:
     """runs flights with seeds derived from seed; the report of the README (tau_s None: each
     filter's default horizon, default_tau; on_uncleared: see fly_one; speed_m_s, mismatch:
-    see make_vehicle). cluster: None flies on `jobs` local processes; "auto" or
-    "ray://HOST:PORT" on Ray (groundstation.cluster): the same flights, the same report."""
-    case = Case(filter_kind, tau_s, speed_m_s, mismatch)
+    see make_vehicle; gust_max_m_s2: see draw_disturbances). cluster: None flies on `jobs`
+    local processes; "auto" or "ray://HOST:PORT" on Ray (groundstation.cluster): the same
+    flights, the same report."""
+    case = Case(filter_kind, tau_s, speed_m_s, mismatch, gust_max_m_s2)
     work = campaign_work(world_spec, runs, seed, case, vehicle, duration_s, on_uncleared)
     t0 = time.perf_counter()
     results = execute(work, jobs, progress, cluster)
@@ -347,13 +354,14 @@ def run_campaign(
 
 @dataclass(frozen=True)
 class Case:
-    """What a campaign varies: the filter, its horizon (None: its default), the velocity
-    vehicle's top speed (None: its default) and the plant's mismatch."""
+    """What a campaign varies: the filter, its horizon (None: its default), the top speed at
+    full stick (None: the vehicle's default), the plant's mismatch and the gusts' bound."""
 
     filter_kind: str = "best"
     tau_s: float | None = None
     speed_m_s: float | None = None
     mismatch: float = MISMATCH
+    gust_max_m_s2: float = GUST_MAX_M_S2
 
 
 def campaign_work(
@@ -377,6 +385,8 @@ def campaign_work(
     if tau_s is not None and not (math.isfinite(tau_s) and tau_s > 0):
         raise ValueError(f"the horizon must be a positive number of seconds, got {tau_s}")
     PolicyConfig(on_uncleared=on_uncleared)
+    if not (math.isfinite(case.gust_max_m_s2) and case.gust_max_m_s2 >= 0):
+        raise ValueError(f"gust must be a finite number of m/s^2 >= 0, got {case.gust_max_m_s2}")
     seeds = [int(s) for s in np.random.SeedSequence(seed).generate_state(runs, dtype=np.uint32)]
     return [
         (
@@ -389,6 +399,7 @@ def campaign_work(
             on_uncleared,
             case.speed_m_s,
             case.mismatch,
+            case.gust_max_m_s2,
         )
         for s in seeds
     ]
@@ -444,6 +455,7 @@ def report(
         "tau_s": case.tau_s if case.tau_s is not None else default_tau(case.filter_kind, model),
         "speed_m_s": top_speed(vehicle, model),
         "mismatch": case.mismatch,
+        "gust_max_m_s2": case.gust_max_m_s2,
         "runs": len(results),
         "seed": seed,
         "collisions": int(sum(r.collided for r in results)),
@@ -473,7 +485,7 @@ def top_speed(vehicle: str, model: VehicleModel) -> float:
     return float(p.g * math.tan(p.max_tilt_rad) / p.k_drag)
 
 
-SWEEP_KEYS = ("tau", "speed", "mismatch")
+SWEEP_KEYS = ("tau", "speed", "mismatch", "gust")
 
 
 def parse_sweep(specs: list[str]) -> dict[str, list[float]]:
@@ -513,9 +525,9 @@ def run_sweep(
     on_uncleared: str = "brake",
     cluster: str | None = None,
 ) -> dict[str, object]:
-    """Every combination of the axes (tau, speed, mismatch; one not swept keeps the campaign's
-    value) flown on the same `runs` seeds, all in one pool (or one Ray session): the report
-    of each case, in the order of the combinations."""
+    """Every combination of the axes (tau, speed, mismatch, gust; one not swept keeps the
+    campaign's value) flown on the same `runs` seeds, all in one pool (or one Ray session):
+    the report of each case, in the order of the combinations."""
     keys = [k for k in SWEEP_KEYS if k in axes]
     cases = []
     for combo in itertools.product(*(axes[k] for k in keys)):
@@ -526,6 +538,7 @@ def run_sweep(
                 v.get("tau", tau_s),
                 v.get("speed"),
                 v.get("mismatch", MISMATCH),
+                v.get("gust", GUST_MAX_M_S2),
             )
         )
     works = [

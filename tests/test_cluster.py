@@ -103,6 +103,16 @@ def test_a_sweep_flies_every_case_on_the_same_seeds(capsys: pytest.CaptureFixtur
     assert len(rows) == 1 + 4 and rows[0].split()[:2] == ["tau", "s"]
 
 
+def test_the_gusts_bound_reaches_the_simulator() -> None:
+    """gust=0 flies the campaign's seeds without wind: every other draw the same, so only the
+    gusts differ (and a stronger bound pushes the vehicle nearer the walls)."""
+    r = run_sweep(WORLD, 4, 2, {"gust": [0.0, 0.5]}, jobs=1, duration_s=3.0)
+    calm, windy = r["cases"]  # type: ignore[misc]
+    assert calm["gust_max_m_s2"] == 0.0 and windy["gust_max_m_s2"] == 0.5
+    assert calm["worst_min_clearance_m"] != windy["worst_min_clearance_m"]
+    assert calm["collisions_by_policy"].keys() == windy["collisions_by_policy"].keys()
+
+
 def test_the_ardrones_speed_is_its_tilt_limit() -> None:
     """speed on the AR.Drone sets the tilt limit whose steady speed it is (filter and plant)."""
     r = run_sweep(WORLD, 2, 1, {"speed": [2.0, 6.0]}, jobs=1, duration_s=1.0)
@@ -111,7 +121,7 @@ def test_the_ardrones_speed_is_its_tilt_limit() -> None:
 
 def test_bad_sweeps_are_named() -> None:
     for spec, message in (
-        (["colour=1"], "KEY one of tau, speed, mismatch"),
+        (["colour=1"], "KEY one of tau, speed, mismatch, gust"),
         (["tau"], "KEY=V1"),
         (["tau=a,b"], "must be numbers"),
         (["tau=1", "tau=2"], "given twice"),
@@ -123,3 +133,5 @@ def test_bad_sweeps_are_named() -> None:
         run_sweep(WORLD, 2, 1, {"speed": [20.0]}, jobs=1)
     with pytest.raises(ValueError, match="mismatch must be"):
         run_sweep(WORLD, 2, 1, {"mismatch": [1.5]}, jobs=1)
+    with pytest.raises(ValueError, match="gust must be"):
+        run_sweep(WORLD, 2, 1, {"gust": [-0.1]}, jobs=1)
