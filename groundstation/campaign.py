@@ -123,9 +123,7 @@ def make_vehicle(
     raise ValueError(f"unknown vehicle {vehicle!r}; known: {', '.join(VEHICLES)}")
 
 
-def draw_disturbances(
-    rng: np.random.Generator, gust_max_m_s2: float = GUST_MAX_M_S2
-) -> SimConfig:
+def draw_disturbances(rng: np.random.Generator, gust_max_m_s2: float = GUST_MAX_M_S2) -> SimConfig:
     """The campaign's imperfections, as the simulator's configuration (drivers.sim.SimConfig):
     1 cm pose noise, 0-60 ms pose delay, 5 % dropped poses, 0-40 ms command latency, a vehicle
     that takes a new command every frame or every 20 or 30 ms (the AR.Drone's AT rate), and
@@ -221,6 +219,11 @@ class RunResult:
     hover_ticks: int = 0  # ticks the policy hovered
     longest_hover_s: float = 0.0
     ticks: int = 0
+    # how the sent input moved tick to tick (groundstation.closedloop.Smoothness)
+    max_step: float = 0.0
+    mean_step: float = 0.0
+    jumps_over_half: int = 0
+    jumps_over_quarter: int = 0
 
 
 def _free_start(world: World, rng: np.random.Generator, keep_m: float) -> FloatArray:
@@ -303,6 +306,7 @@ def fly_one(
         run.hover_ticks,
         run.longest_hover_s,
         len(run.status),
+        *dataclasses.astuple(run.smoothness(model.u_min, model.u_max)),
     )
 
 
@@ -472,6 +476,15 @@ def report(
         "longest_hover_s": max((r.longest_hover_s for r in results), default=0.0),
         "collisions_by_policy": {
             p: sum(r.collided for r in results if r.policy == p) for p in POLICIES
+        },
+        # how the sent input moved tick to tick, as fractions of each input's range (issue 17)
+        "smoothness": {
+            "max_step_p50": float(np.percentile([r.max_step for r in results], 50)),
+            "max_step_p99": float(np.percentile([r.max_step for r in results], 99)),
+            "mean_step": float(np.mean([r.mean_step for r in results])),
+            "jumps_over_half": int(sum(r.jumps_over_half for r in results)),
+            "jumps_over_quarter": int(sum(r.jumps_over_quarter for r in results)),
+            "runs_with_a_jump_over_half": int(sum(r.jumps_over_half > 0 for r in results)),
         },
     }
 

@@ -74,7 +74,9 @@ def _campaign_line(r: dict[str, object]) -> str:
         f"{r['p1_min_clearance_m']:.3f} m; mean override {r['mean_override']:.3f}; "
         f"uncleared {100 * float(r['uncleared_tick_fraction']):.2f} % of ticks, "  # type: ignore[arg-type]
         f"hover {100 * float(r['hover_tick_fraction']):.2f} % (longest "  # type: ignore[arg-type]
-        f"{r['longest_hover_s']:.2f} s); {r['wall_s']:.1f} s"
+        f"{r['longest_hover_s']:.2f} s); sent input: largest step "
+        f"{100 * r['smoothness']['max_step_p99']:.0f} % of its range (p99), "  # type: ignore[index]
+        f"{r['smoothness']['jumps_over_half']} jumps over half; {r['wall_s']:.1f} s"  # type: ignore[index]
     )
 
 

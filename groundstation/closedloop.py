@@ -76,6 +76,11 @@ class ClosedLoopRun:
             best = max(best, run)
         return best * float(self.t[1] - self.t[0])
 
+    def smoothness(self, u_min: FloatArray, u_max: FloatArray) -> Smoothness:
+        """How much the sent input moved from tick to tick (issue 17), each input as a
+        fraction of its range [u_min, u_max]."""
+        return smoothness(self.u_safe, self.u_operator, u_min, u_max)
+
     @property
     def min_clearance_m(self) -> float:
         return float(np.min(self.clearance))
@@ -83,6 +88,48 @@ class ClosedLoopRun:
     @property
     def collided(self) -> bool:
         return self.min_clearance_m < 0.0
+
+
+@dataclass(frozen=True)
+class Smoothness:
+    """How much a flight's sent input moved from one tick to the next, each input as a
+    fraction of its range: max_step, the largest move of any input; mean_step, the mean move
+    over ticks and inputs; jumps_over_half and jumps_over_quarter, the ticks on which some
+    input moved more than 50 % (25 %) of its range while the operator's own input moved less
+    than 25 % of it (a jump the operator did not ask for)."""
+
+    max_step: float
+    mean_step: float
+    jumps_over_half: int
+    jumps_over_quarter: int
+
+
+OPERATOR_JUMP = 0.25  # an operator input that moved this much of its range asked for a jump
+
+
+def smoothness(
+    u_sent: FloatArray, u_operator: FloatArray, u_min: FloatArray, u_max: FloatArray
+) -> Smoothness:
+    """Smoothness of the sent inputs u_sent (T, m) against the operator's u_operator (T, m)
+    (clipped to the bounds first), inputs within [u_min, u_max]; rows of NaN (ticks that sent
+    nothing) are left out of both sides of a step."""
+    span = np.asarray(u_max, dtype=float) - np.asarray(u_min, dtype=float)
+    if len(u_sent) < 2:
+        return Smoothness(0.0, 0.0, 0, 0)
+    step = np.abs(np.diff(u_sent, axis=0)) / span
+    op = np.clip(u_operator, u_min, u_max)
+    asked = (np.abs(np.diff(op, axis=0)) / span >= OPERATOR_JUMP).any(axis=1)
+    ok = np.isfinite(step).all(axis=1)
+    step, asked = step[ok], asked[ok]
+    if len(step) == 0:
+        return Smoothness(0.0, 0.0, 0, 0)
+    worst = step.max(axis=1)
+    return Smoothness(
+        float(worst.max()),
+        float(step.mean()),
+        int(np.sum((worst > 0.5) & ~asked)),
+        int(np.sum((worst > 0.25) & ~asked)),
+    )
 
 
 def sim_kind(model: VehicleModel) -> str:

@@ -30,12 +30,13 @@ def _pyplot() -> Any:
 def plot_scenario(sr: ScenarioRun, path: str | Path) -> Path:
     """One panel per input (the operator's, the filtered one, the saturation limits), then the
     position over time, then the distance to the nearest obstacle against the real wall (the
-    vehicle's radius: touching) and the offset wall (radius plus margin)."""
+    vehicle's radius: touching) and the offset wall (radius plus margin), then how far each
+    sent input moved from tick to tick (as a fraction of its range: issue 17's smoothness)."""
     plt = _pyplot()
     run, model, r = sr.run, sr.model, sr.report
     t = run.t[:-1]
     n_u = model.n_u
-    fig, axes = plt.subplots(n_u + 2, 1, figsize=(8, 2.0 * (n_u + 2)), sharex=True)
+    fig, axes = plt.subplots(n_u + 3, 1, figsize=(8, 2.0 * (n_u + 3)), sharex=True)
     for i in range(n_u):
         ax = axes[i]
         ax.plot(t, run.u_operator[:, i], label="operator", color="tab:gray")
@@ -58,6 +59,15 @@ def plot_scenario(sr: ScenarioRun, path: str | Path) -> Path:
     ax.axhline(sr.clearance_m, color="tab:orange", linestyle="--", label="offset wall")
     ax.set_ylim(0.0, max(1.5, float(np.percentile(centre, 20)) + 0.2))
     ax.set_ylabel("distance (m)")
+    ax.legend(loc="upper right", fontsize="small")
+    ax = axes[n_u + 2]
+    span = model.u_max - model.u_min
+    step = np.abs(np.diff(run.u_safe, axis=0)) / span
+    for i in range(n_u):
+        ax.plot(t[1:], step[:, i], label=model.input_names[i], linewidth=1)
+    ax.axhline(0.25, color="tab:red", linestyle=":", linewidth=1, label="25 % of the range")
+    ax.set_ylim(0.0, 1.0)
+    ax.set_ylabel("input step")
     ax.set_xlabel("time (s)")
     ax.legend(loc="upper right", fontsize="small")
     fig.suptitle(

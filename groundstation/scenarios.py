@@ -10,6 +10,7 @@ writes the input a run used in that format.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -298,6 +299,8 @@ def fly_scenario(
             np.mean([s in UNCLEARED for s in run.status]) if run.status else 0.0
         ),
         "hover_fraction": run.hover_ticks / max(1, len(run.reasons)),
+        # how the sent input moved tick to tick, as fractions of each input's range (issue 17)
+        "smoothness": dataclasses.asdict(run.smoothness(model.u_min, model.u_max)),
         "longest_hover_s": run.longest_hover_s,
         # loading every kernel the flight can reach, before it (groundstation.warmup)
         "warmup_s": warm.seconds if warm is not None else None,
@@ -318,5 +321,7 @@ def format_report(r: dict[str, object]) -> str:
         f"input changed on {100 * float(r['override_fraction']):.0f} % of ticks "  # type: ignore[arg-type]
         f"(mean override {r['mean_override']:.3f}), "
         f"approach {'never' if approach is None else f'{approach:.2f} s'}, "
+        f"largest input step {100 * r['smoothness']['max_step']:.0f} % of its range "  # type: ignore[index]
+        f"({r['smoothness']['jumps_over_half']} jumps over half), "  # type: ignore[index]
         f"{r['duration_s']} s flown at {r['realtime_factor']:.0f}x real time"
     )

@@ -29,6 +29,10 @@ def test_with_the_filter_no_run_collides(capsys: pytest.CaptureFixture[str]) -> 
     assert r["collisions"] == 0, r["collided_seeds"]
     assert r["worst_min_clearance_m"] >= 0.0  # type: ignore[operator]
     assert 0.0 < r["mean_override"]  # type: ignore[operator]
+    smooth = r["smoothness"]
+    assert 0.0 < smooth["mean_step"] <= smooth["max_step_p99"] <= 1.0  # type: ignore[index]
+    assert smooth["max_step_p50"] <= smooth["max_step_p99"]  # type: ignore[index]
+    assert smooth["jumps_over_quarter"] >= smooth["jumps_over_half"] >= 0  # type: ignore[index]
     # the nearest call replays exactly
     worst = fly_one("lab", "best", r["worst_seed"])  # type: ignore[arg-type]
     assert worst.min_clearance_m == r["worst_min_clearance_m"]
