@@ -343,3 +343,44 @@ def test_the_vehicle_takes_every_control_step_of_the_autopilot() -> None:
         SimVehicle(plant, np.zeros(6), config=SimConfig(frame_s=0.01)), "velocity", SitlConfig()
     )
     assert ok.vehicle.config.frame_s <= ok.config.control_step_s
+
+
+def _airborne_pair() -> Pair:
+    p = Pair(ready_s=0.0)
+    p.step(0.1)
+    p.session.command(mav.MAV_CMD_DO_SET_MODE, (1, 4), p.now)  # GUIDED
+    p.session.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, (1,), p.now)
+    p.step(0.1)
+    p.session.command(mav.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, 1.5), p.now)
+    p.step(3.0)
+    return p
+
+
+def test_a_velocity_target_without_yaw_turns_the_nose_and_a_held_yaw_keeps_it() -> None:
+    """ArduCopter's default WP_YAW_BEHAVIOR turns the nose toward the velocity when a target
+    leaves yaw out (type_mask 3527): the heading frame then turns under the operator. A yaw
+    to hold (type_mask 2503) keeps the heading."""
+    p = _airborne_pair()
+    yaw0 = p.core.vehicle.yaw_rad
+    north_east = np.array([1.0, 1.0, 0.0])  # NED: north and east
+    p.session.set_velocity_ned(north_east, 0.0, p.now)
+    p.step(3.0)
+    # ENU yaw of the north-east direction is pi/4
+    assert p.core.vehicle.yaw_rad == pytest.approx(math.pi / 4, abs=0.05)
+    assert abs(math.remainder(p.core.vehicle.yaw_rad - yaw0, math.tau)) > 0.5
+
+    p = _airborne_pair()
+    yaw0 = p.core.vehicle.yaw_rad
+    held_ned = codec.yaw_ned_from_enu(yaw0)
+    p.session.set_velocity_ned(north_east, 0.0, p.now, held_ned)
+    sent = [
+        m
+        for d in p.session.datagrams_to_send(p.now)
+        for m in p.to_vehicle.decode(d)
+        if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    ]
+    assert sent and sent[-1].type_mask == 2503 and sent[-1].yaw == pytest.approx(held_ned)
+    p.step(3.0)
+    assert abs(math.remainder(p.core.vehicle.yaw_rad - yaw0, math.tau)) < 0.01
+    v = p.core.vehicle.state[3:6]
+    assert v[0] == pytest.approx(1.0, abs=0.1) and v[1] == pytest.approx(1.0, abs=0.1)  # ENU

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import math
 import socket
 from collections.abc import AsyncIterator, Awaitable, Callable
 from pathlib import Path
@@ -21,7 +22,7 @@ from drivers.mavlink.session import VehicleLost
 from drivers.mavlink.sitl import SitlServer
 from drivers.mavlink.vehicle import SitlConfig, SitlVehicleCore
 from drivers.sim import SimConfig, SimVehicle
-from drivers.types import FlightState, Telemetry
+from drivers.types import FlightState, Telemetry, rotate_z
 
 Factory = Callable[..., Awaitable[SitlServer]]
 
@@ -99,6 +100,27 @@ async def test_connect_stream_take_off_fly_land(sitl: Factory, link: str) -> Non
         assert drone.telemetry is not None and drone.telemetry.armed is False
     assert server.dropped == {}
     assert server.core.vehicle.on_ground and server.core.vehicle.state[0] > 0.5
+
+
+@pytest.mark.asyncio
+async def test_a_diagonal_stick_keeps_the_heading(sitl: Factory) -> None:
+    """The driver holds the heading when the yaw stick is centred: left to ArduCopter's
+    WP_YAW_BEHAVIOR the nose (and with it the heading frame) would turn toward the velocity,
+    and a held diagonal stick would fly a circle."""
+    server = await sitl("tcp")
+    async with MavlinkDriver(parse_uri(_uri(server))) as drone:
+        await drone.takeoff(1.5)
+        yaw0 = server.core.vehicle.yaw_rad
+        diagonal = np.array([1.0, 1.0, 0.0])  # forward and left, held
+        t = await _fly(drone, diagonal, lambda t: float(np.hypot(*t.velocity_m_s[:2])) > 1.3)
+        for _ in range(40):  # two more seconds of the same stick
+            drone.send(diagonal)
+            t = await drone.next_telemetry(1.0)
+        assert abs(math.remainder(server.core.vehicle.yaw_rad - yaw0, math.tau)) < 0.02
+        assert t.velocity_m_s is not None
+        v = rotate_z(t.velocity_m_s, -yaw0)  # in the starting heading frame: still diagonal
+        assert v[0] == pytest.approx(1.0, abs=0.15) and v[1] == pytest.approx(1.0, abs=0.15)
+        assert server.core.stats.velocity_targets > 20
 
 
 @pytest.mark.asyncio

@@ -176,3 +176,8 @@ def rotation_enu_to_quaternion_wxyz(r_enu_flu: Rotation) -> list[float]:
 def yaw_enu_from_ned(yaw_ned: float) -> float:
     """Heading clockwise from north -> yaw counter-clockwise from east."""
     return math.remainder(math.pi / 2 - yaw_ned, math.tau)
+
+
+def yaw_ned_from_enu(yaw_enu: float) -> float:
+    """Yaw counter-clockwise from east -> heading clockwise from north (the same map)."""
+    return math.remainder(math.pi / 2 - yaw_enu, math.tau)

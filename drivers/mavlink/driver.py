@@ -8,7 +8,8 @@ names a signing key file (64 hex digits, or a passphrase hashed with SHA-256 as 
 every message we send is signed, and unsigned or wrongly signed messages are rejected and
 counted. ``control`` picks the filter's input: ``velocity`` (default) takes the velocity model's
 input, a velocity setpoint (forward, left, up; m/s) in the heading frame, sent as
-SET_POSITION_TARGET_LOCAL_NED with type_mask 3527; ``attitude`` takes the AR.Drone model's
+SET_POSITION_TARGET_LOCAL_NED with type_mask 2503 and the heading to hold (type_mask 1479 and
+the yaw rate while the yaw stick is off centre); ``attitude`` takes the AR.Drone model's
 input (vertical speed m/s, roll rad, pitch rad) and sends SET_ATTITUDE_TARGET (type_mask 7,
 a unit quaternion holding the current heading, thrust 0.5 + vz / (2 PILOT_SPEED_UP)).
 NED/FRD is converted to ENU/FLU in this package only.
@@ -32,7 +33,13 @@ from scipy.spatial.transform import Rotation
 from drivers.aio import stop_task, wait_for_telemetry
 from drivers.base import VehicleDriver
 from drivers.errors import CommandRejected, DriverError, LinkLost, UriError
-from drivers.mavlink.codec import MavCodec, enu_to_ned, load_key, rotation_enu_to_quaternion_wxyz
+from drivers.mavlink.codec import (
+    MavCodec,
+    enu_to_ned,
+    load_key,
+    rotation_enu_to_quaternion_wxyz,
+    yaw_ned_from_enu,
+)
 from drivers.mavlink.session import (
     FORCE_DISARM,
     CommandResult,
@@ -318,6 +325,7 @@ class MavlinkDriver(VehicleDriver):
         """GUIDED, arm, NAV_TAKEOFF to altitude_m (default the URI's takeoff_m), and wait
         until it is within 10 cm of it."""
         alt = self.address.takeoff_m if altitude_m is None else altitude_m
+        self._hold_yaw = None  # the heading to hold is the one the first command finds
         await self.set_mode("GUIDED")
         await self.arm()
         await self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, alt)
@@ -355,12 +363,17 @@ class MavlinkDriver(VehicleDriver):
         cmd = self.checked(u, yaw_rate_rad_s, self._now())
         s = self.session
         yaw = self._yaw()
+        if cmd.yaw_rate_rad_s != 0.0 or self._hold_yaw is None:
+            self._hold_yaw = yaw  # the heading to hold once the yaw stick is centred
         if self.address.control == "velocity":
             v_enu = rotate_z(cmd.u, yaw)  # heading frame -> world ENU
-            s.set_velocity_ned(enu_to_ned(v_enu), -cmd.yaw_rate_rad_s, cmd.t_s)
+            # with no yaw rate, the heading is held explicitly: left alone, ArduCopter turns
+            # the nose toward the velocity (WP_YAW_BEHAVIOR), the heading frame turns with
+            # it, and a diagonal stick flies circles
+            s.set_velocity_ned(
+                enu_to_ned(v_enu), -cmd.yaw_rate_rad_s, cmd.t_s, yaw_ned_from_enu(self._hold_yaw)
+            )
         else:
-            if cmd.yaw_rate_rad_s != 0.0 or self._hold_yaw is None:
-                self._hold_yaw = yaw
             vz, roll, pitch = (float(v) for v in cmd.u)
             r = Rotation.from_euler("ZYX", [self._hold_yaw, pitch, roll])
             thrust = 0.5 + vz / (2.0 * self.climb_rate_full_thrust_m_s)
@@ -372,9 +385,10 @@ class MavlinkDriver(VehicleDriver):
         """Stream zero velocity (or a level attitude holding the climb rate at zero)."""
         s = self.session
         now = self._now()
+        hold = self._yaw() if self._hold_yaw is None else self._hold_yaw
         if self.address.control == "velocity":
-            s.set_velocity_ned(np.zeros(3), 0.0, now)
+            s.set_velocity_ned(np.zeros(3), 0.0, now, yaw_ned_from_enu(hold))
         else:
-            r = Rotation.from_euler("ZYX", [self._yaw(), 0.0, 0.0])
+            r = Rotation.from_euler("ZYX", [hold, 0.0, 0.0])
             s.set_attitude(rotation_enu_to_quaternion_wxyz(r), 0.5, now)
         self._streaming = False

@@ -37,6 +37,7 @@ from drivers.types import FlightState, Telemetry
 FloatArray = np.ndarray
 VELOCITY_ONLY = 0x0DC7  # 3527: ignore position, acceleration, yaw and yaw rate
 VELOCITY_AND_YAW_RATE = 0x05C7  # the same, but use the yaw rate
+VELOCITY_AND_YAW = 0x09C7  # 2503: velocity and a yaw to hold (the yaw rate ignored)
 ATTITUDE_ONLY = 0x07  # ignore the body rates: quaternion and thrust
 FORCE_DISARM = 21196.0
 STREAMS: dict[int, float] = {
@@ -247,15 +248,26 @@ class MavlinkSession:
         )
         return self.codec.encode(msg)
 
-    def set_velocity_ned(self, v_ned: FloatArray, yaw_rate_rad_s: float, now: float) -> None:
-        """Stream a velocity setpoint (m/s, LOCAL_NED) and a yaw rate (rad/s, clockwise)."""
+    def set_velocity_ned(
+        self, v_ned: FloatArray, yaw_rate_rad_s: float, now: float, yaw_ned: float | None = None
+    ) -> None:
+        """Stream a velocity setpoint (m/s, LOCAL_NED) and a yaw rate (rad/s, clockwise); with
+        a yaw rate of 0 and yaw_ned (rad, clockwise from north) the heading to hold, so that
+        ArduCopter does not turn the nose by WP_YAW_BEHAVIOR (its default: toward the
+        velocity)."""
         sys_id, comp_id = self._target()
+        if yaw_rate_rad_s != 0.0:
+            mask = VELOCITY_AND_YAW_RATE
+        elif yaw_ned is not None and math.isfinite(yaw_ned):
+            mask = VELOCITY_AND_YAW
+        else:
+            mask = VELOCITY_ONLY
         self._setpoint = self.codec.mav.set_position_target_local_ned_encode(
             time_boot_ms=self._boot_ms(now),
             target_system=sys_id,
             target_component=comp_id,
             coordinate_frame=mav.MAV_FRAME_LOCAL_NED,
-            type_mask=VELOCITY_ONLY if yaw_rate_rad_s == 0.0 else VELOCITY_AND_YAW_RATE,
+            type_mask=mask,
             x=0.0,
             y=0.0,
             z=0.0,
@@ -265,7 +277,7 @@ class MavlinkSession:
             afx=0.0,
             afy=0.0,
             afz=0.0,
-            yaw=0.0,
+            yaw=float(yaw_ned) if mask == VELOCITY_AND_YAW else 0.0,  # type: ignore[arg-type]
             yaw_rate=float(yaw_rate_rad_s),
         )
         self._next_setpoint_s = now  # out on the next call, then at the stream rate

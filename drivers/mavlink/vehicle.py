@@ -45,6 +45,7 @@ from drivers.mavlink.codec import (
     enu_to_ned,
     quaternion_wxyz_to_rotation_enu,
     rotation_enu_to_quaternion_wxyz,
+    yaw_enu_from_ned,
 )
 from drivers.sim.core import GRAVITY_M_S2, SimVehicle
 from drivers.types import rotate_z
@@ -76,7 +77,11 @@ DEFAULT_PARAMS: dict[str, float] = {
     "SYSID_THISMAV": 1.0,
     "WPNAV_SPEED": 500.0,  # cm/s
     "WPNAV_SPEED_UP": 250.0,  # cm/s
+    # a velocity target that leaves yaw and yaw rate out: 0 keeps the heading, anything else
+    # (ArduCopter's default 2) turns the nose toward the horizontal velocity
+    "WP_YAW_BEHAVIOR": 2.0,
 }
+LOOK_AHEAD_MIN_SPEED_M_S = 0.5  # below this, the look-ahead yaw keeps the heading
 EKF_READY = (
     mav.EKF_ATTITUDE
     | mav.EKF_VELOCITY_HORIZ
@@ -150,7 +155,7 @@ class SitlVehicleCore:
         self._takeoff_alt_m = 0.0
         self._hold_m = vehicle.state[:3].copy()
         self._armed_on_ground_s = now
-        self._velocity_target: tuple[FloatArray, float | None, float] | None = None
+        self._velocity_target: tuple[FloatArray, float | None, float | None, float] | None = None
         self._attitude_target: tuple[Rotation | None, float, float] | None = None
         self._accel_h = np.zeros(3)
         self._streams: dict[int, list[float]] = {}  # id -> [interval, next due]
@@ -368,8 +373,9 @@ class SitlVehicleCore:
             self.stats.ignored_targets += 1
             return
         yaw_rate = None if mask & 0x800 else -float(msg.yaw_rate)
+        yaw = None if mask & 0x400 or not math.isfinite(msg.yaw) else yaw_enu_from_ned(msg.yaw)
         self.stats.velocity_targets += 1
-        self._velocity_target = (v, yaw_rate, self._now)
+        self._velocity_target = (v, yaw_rate, yaw, self._now)
         self._attitude_target = None
 
     def _attitude_setpoint(self, msg: Message) -> None:
@@ -423,13 +429,20 @@ class SitlVehicleCore:
             left = self._takeoff_alt_m - (v.state[2] - self.floor_z_m)
             v_des[2] = min(self.params["WPNAV_SPEED_UP"] / 100.0, 1.5 * max(left, 0.1))
         elif self.mode == "GUIDED" and self._velocity_target is not None:
-            target, rate, t = self._velocity_target
+            target, rate, yaw_t, t = self._velocity_target
             if self._now - t > guid_timeout:
                 self._expire()
                 v_des = self._hold_velocity()
             else:
                 v_des = target.copy()
-                yaw_rate = 0.0 if rate is None else rate
+                if rate is not None:
+                    yaw_rate = rate
+                elif yaw_t is not None:
+                    yaw_rate = _toward(yaw_t, v.yaw_rad)
+                elif self.params["WP_YAW_BEHAVIOR"] != 0.0:
+                    speed = float(np.hypot(target[0], target[1]))
+                    if speed > LOOK_AHEAD_MIN_SPEED_M_S:  # nose toward the velocity
+                        yaw_rate = _toward(math.atan2(target[1], target[0]), v.yaw_rad)
         elif self.mode == "GUIDED" and self._attitude_target is not None:
             rot, thrust, t = self._attitude_target
             if self._now - t > guid_timeout:
@@ -439,7 +452,7 @@ class SitlVehicleCore:
                 v_des = self._hold_velocity()
             else:
                 yaw_t, pitch_t, roll_t = rot.as_euler("ZYX")
-                yaw_rate = max(-1.0, min(1.0, 2.0 * math.remainder(yaw_t - v.yaw_rad, math.tau)))
+                yaw_rate = _toward(float(yaw_t), v.yaw_rad)
                 climb = self.params["PILOT_SPEED_UP"] / 100.0
                 attitude = (float(roll_t), float(pitch_t), (thrust - 0.5) * 2.0 * climb)
                 v_des = np.zeros(3)
@@ -677,3 +690,9 @@ class SitlVehicleCore:
                 vtol_state=mav.MAV_VTOL_STATE_MC, landed_state=landed
             )
         raise ValueError(f"not a streamable message id: {msg_id}")
+
+
+def _toward(yaw_target: float, yaw: float) -> float:
+    """The yaw rate (rad/s, counter-clockwise) that turns yaw toward yaw_target: 2/s of the
+    error, at most 1 rad/s."""
+    return max(-1.0, min(1.0, 2.0 * math.remainder(yaw_target - yaw, math.tau)))
