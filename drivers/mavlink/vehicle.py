@@ -18,8 +18,10 @@ ArduCopter, with ArduCopter's numbers:
   an armable mode); disarming in flight only when forced (param2 21196); auto-disarm after
   DISARM_DELAY s on the ground. NAV_TAKEOFF in GUIDED, armed and on the ground, to param7 m at
   WPNAV_SPEED_UP. NAV_LAND switches to LAND.
-- SET_POSITION_TARGET_LOCAL_NED velocity targets (LOCAL_NED or BODY_NED frames, optional yaw
-  rate) and SET_ATTITUDE_TARGET (a unit quaternion and thrust, 0.5 = hold the climb rate at
+- SET_POSITION_TARGET_LOCAL_NED velocity targets (LOCAL_NED or BODY_NED frames, with a yaw
+  rate, a yaw to hold, or neither: then WP_YAW_BEHAVIOR, 2 by default, turns the nose toward
+  the horizontal velocity above 0.5 m/s, as ArduCopter's look-ahead yaw does; 0 keeps the
+  heading) and SET_ATTITUDE_TARGET (a unit quaternion and thrust, 0.5 = hold the climb rate at
   zero; a quaternion that is not unit holds position instead, as ArduCopter does), in GUIDED in
   the air; either times out after GUID_TIMEOUT s and the vehicle holds position.
 - PARAM_REQUEST_READ (by name or index), PARAM_REQUEST_LIST, PARAM_SET; COMMAND_ACK with
