@@ -38,8 +38,10 @@ def _deadband(v: float, band: float) -> float:
 
 @dataclass(frozen=True)
 class LoiterMapping:
-    """ArduCopter Loiter's shape: full roll/pitch stick is max_speed_xy_m_s along the body's
-    axes (LOIT_SPEED), throttle outside the dead band climbs at up to max_climb_m_s
+    """ArduCopter Loiter's shape: full roll/pitch stick is max_speed_xy_m_s (LOIT_SPEED) in the
+    direction the stick points, the roll-pitch pair limited as a vector as Loiter limits it (a
+    full diagonal is max_speed_xy_m_s along the diagonal, not sqrt(2) times it), throttle
+    outside the dead band climbs at up to max_climb_m_s
     (PILOT_SPEED_UP) or descends at up to max_descent_m_s (PILOT_SPEED_DN), full yaw is
     max_yaw_rate_rad_s clockwise."""
 
@@ -55,13 +57,9 @@ class LoiterMapping:
         db = self.deadband
         thr = _deadband(s.throttle, db)
         vz = thr * (self.max_climb_m_s if thr > 0 else self.max_descent_m_s)
-        u = np.array(
-            [
-                _deadband(s.pitch, db) * self.max_speed_xy_m_s,
-                -_deadband(s.roll, db) * self.max_speed_xy_m_s,
-                vz,
-            ]
-        )
+        fwd, left = _deadband(s.pitch, db), -_deadband(s.roll, db)
+        scale = self.max_speed_xy_m_s / max(1.0, math.hypot(fwd, left))
+        u = np.array([fwd * scale, left * scale, vz])
         return u, -_deadband(s.yaw, db) * self.max_yaw_rate_rad_s
 
 
