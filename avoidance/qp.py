@@ -67,6 +67,57 @@ def _solve1(a, b, n):
     return out, True
 
 
+@njit(cache=True)
+def _in_plane(a, b, i, nn, e, ap, bp):
+    """Plane i of a z >= b (|a_i|^2 = nn): fills e (d, d-1) with an orthonormal basis of the
+    plane, from the Householder reflection that maps its normal onto an axis, and ap, bp with
+    rows j < i in the plane's coordinates (z = z0 + e y); returns z0, the plane's point nearest
+    the origin. Shared by the QP's and the LP's levels."""
+    d = a.shape[1]
+    ai = a[i]
+    inv_norm = 1.0 / math.sqrt(nn)
+    jmax = 0
+    for c in range(d):
+        if abs(ai[c]) > abs(ai[jmax]):
+            jmax = c
+    sg = 1.0 if ai[jmax] >= 0.0 else -1.0
+    w = ai * inv_norm
+    w[jmax] += sg
+    ww = 0.0
+    for c in range(d):
+        ww += w[c] * w[c]
+    col = 0
+    for c in range(d):
+        if c == jmax:
+            continue
+        for r in range(d):
+            e[r, col] = (1.0 if r == c else 0.0) - 2.0 * w[r] * w[c] / ww
+        col += 1
+    z0 = ai * (b[i] / nn)
+    for j in range(i):
+        for c in range(d - 1):
+            acc = 0.0
+            for r in range(d):
+                acc += a[j, r] * e[r, c]
+            ap[j, c] = acc
+        acc = 0.0
+        for r in range(d):
+            acc += a[j, r] * z0[r]
+        bp[j] = b[j] - acc
+    return z0
+
+
+@njit(cache=True)
+def _lift(z0, e, y, z):
+    """z = z0 + e y: a lower level's answer back in the plane's space."""
+    d = z.shape[0]
+    for r in range(d):
+        acc = z0[r]
+        for c in range(d - 1):
+            acc += e[r, c] * y[c]
+        z[r] = acc
+
+
 def _make_level(lower: Any, dim: int) -> Any:
     """The solver of dimension dim, one above `lower` (its closure named for dim: see
     avoidance.jit)."""
@@ -89,51 +140,17 @@ def _make_level(lower: Any, dim: int) -> Any:
                 nn += ai[c] * ai[c]
             if nn < 1e-26:
                 return z, False
-            # the closest point of plane i to the origin, and an orthonormal basis of the plane
-            # from the Householder reflection that maps the plane's normal onto an axis
-            inv_norm = 1.0 / math.sqrt(nn)
-            jmax = 0
-            for c in range(d):
-                if abs(ai[c]) > abs(ai[jmax]):
-                    jmax = c
-            sg = 1.0 if ai[jmax] >= 0.0 else -1.0
-            w = ai * inv_norm
-            w[jmax] += sg
-            ww = 0.0
-            for c in range(d):
-                ww += w[c] * w[c]
-            col = 0
-            for c in range(d):
-                if c == jmax:
-                    continue
-                for r in range(d):
-                    e[r, col] = (1.0 if r == c else 0.0) - 2.0 * w[r] * w[c] / ww
-                col += 1
-            z0 = ai * (b[i] / nn)
-            for j in range(i):
-                for c in range(d - 1):
-                    acc = 0.0
-                    for r in range(d):
-                        acc += a[j, r] * e[r, c]
-                    ap[j, c] = acc
-                acc = 0.0
-                for r in range(d):
-                    acc += a[j, r] * z0[r]
-                bp[j] = b[j] - acc
+            z0 = _in_plane(a, b, i, nn, e, ap, bp)
             y, ok = lower(ap, bp, i)
             if not ok:
                 return z, False
-            for r in range(d):
-                acc = z0[r]
-                for c in range(d - 1):
-                    acc += e[r, c] * y[c]
-                z[r] = acc
+            _lift(z0, e, y, z)
         return z, True
 
     return compile_tagged(solve, f"dim{dim}", "qp")
 
 
-stable_uuids("qp", _solve1)
+stable_uuids("qp", _solve1, _in_plane, _lift)
 _solve2 = _make_level(_solve1, 2)
 _solve3 = _make_level(_solve2, 3)
 _solve4 = _make_level(_solve3, 4)
@@ -354,47 +371,16 @@ def _make_lp_level(lower: Any, dim: int) -> Any:
             r2 = radius * radius - b[i] * b[i] / nn
             if r2 < 0.0:  # the plane misses the ball
                 return z, False
-            jmax = 0
-            for r in range(d):
-                if abs(ai[r]) > abs(ai[jmax]):
-                    jmax = r
-            sg = 1.0 if ai[jmax] >= 0.0 else -1.0
-            w = ai * (1.0 / math.sqrt(nn))
-            w[jmax] += sg
-            ww = 0.0
-            for r in range(d):
-                ww += w[r] * w[r]
-            col = 0
-            for q in range(d):
-                if q == jmax:
-                    continue
-                for r in range(d):
-                    e[r, col] = (1.0 if r == q else 0.0) - 2.0 * w[r] * w[q] / ww
-                col += 1
-            z0 = ai * (b[i] / nn)
+            z0 = _in_plane(a, b, i, nn, e, ap, bp)
             for q in range(d - 1):
                 acc = 0.0
                 for r in range(d):
                     acc += c[r] * e[r, q]
                 cp[q] = acc
-            for j in range(i):
-                for q in range(d - 1):
-                    acc = 0.0
-                    for r in range(d):
-                        acc += a[j, r] * e[r, q]
-                    ap[j, q] = acc
-                acc = 0.0
-                for r in range(d):
-                    acc += a[j, r] * z0[r]
-                bp[j] = b[j] - acc
             y, ok = lower(ap, bp, i, cp, math.sqrt(r2))
             if not ok:
                 return z, False
-            for r in range(d):
-                acc = z0[r]
-                for q in range(d - 1):
-                    acc += e[r, q] * y[q]
-                z[r] = acc
+            _lift(z0, e, y, z)
         return z, True
 
     return compile_tagged(lp, f"lp{dim}", "qp")

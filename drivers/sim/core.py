@@ -342,7 +342,12 @@ class SimVehicle:
         """`sample(now)` as telemetry: received at `now`, the position and the velocity
         stamped with the time they show."""
         s = self.sample(now)
-        return None if s is None else self._telemetry(now, s.t_s, s.x, s.yaw_rad)
+        return None if s is None else self.sample_telemetry(s, now, s.t_s)
+
+    def sample_telemetry(self, s: Sample, received_s: float, shows_s: float) -> Telemetry:
+        """A pose sample as telemetry, received at received_s, its position and velocity
+        stamped shows_s (both on the caller's clock)."""
+        return self._telemetry(received_s, shows_s, s.x, s.yaw_rad)
 
     def _telemetry(self, t: float, t_pose: float, x: FloatArray, yaw: float) -> Telemetry:
         if len(x) >= 9:

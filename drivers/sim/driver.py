@@ -13,11 +13,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 from collections.abc import Callable
 from typing import Literal
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from drivers.aio import stop_task
 from drivers.base import VehicleDriver
@@ -107,24 +107,11 @@ class SimDriver(VehicleDriver):
             self._changed.set()
 
     def _as_telemetry(self, s: Sample) -> Telemetry:
-        v = self.vehicle
-        if len(s.x) >= 9:
-            rot = Rotation.from_euler("z", s.yaw_rad) * Rotation.from_rotvec(s.x[6:9])
-        else:
-            rot = Rotation.from_euler("z", s.yaw_rad)
-        t_pose = self._loop_time(s.t_s)
-        return Telemetry(
-            t_s=self._loop_time(self.flight.t_s),
-            flight_state=self.state,
-            position_m=s.x[0:3].copy(),
-            velocity_m_s=s.x[3:6].copy(),
-            attitude_xyzw=rot.as_quat(),
-            yaw_rad=s.yaw_rad,
-            altitude_m=float(s.x[2] - self.flight.floor_z_m),
-            armed=v.motors_on,
-            position_t_s=t_pose,
-            velocity_t_s=t_pose,
+        """The sample on the event loop's clock, in the flight mode's state."""
+        tel = self.vehicle.sample_telemetry(
+            s, self._loop_time(self.flight.t_s), self._loop_time(s.t_s)
         )
+        return dataclasses.replace(tel, flight_state=self.state, armed=self.vehicle.motors_on)
 
     async def _run(self) -> None:
         while True:
