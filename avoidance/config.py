@@ -20,6 +20,11 @@ CONSTRAINT_SLACK_M = 1e-3
 # rounding of the least violation (the exact LP gives it continuously: two loops that differ
 # in the last bits then agree on every such choice), far below anything physical.
 PROGRESS_TOLERANCE_M = 1e-6
+# A solve whose answer moves no input by more than this from the iterate its halfspaces were
+# linearized at ends the iteration: the same iterate has the same path, contacts and halfspaces,
+# so solving again adds copies of rows already there (with the bounds clipped after the solve,
+# rather than in it, it otherwise ran to max_iterations). Far above the two loops' rounding.
+SAME_ITERATE_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -52,6 +57,17 @@ class FilterConfig:
     stands: this bounds a call's worst case (README, bench);
     exit_time_s: a vehicle already inside the clearance is to be back out by this time (the
     thesis: by tau);
+    exit_speed_m_s: from deeper inside than this speed undoes by exit_time_s, it is to be back
+    out by the time this speed takes (or, if the horizon is shorter, that much nearer by its
+    end): a gentle push out, never a full reverse for a depth no input can undo in time
+    (the thesis: any depth by tau, inf);
+    violation_tolerance_m: when no input meets every halfspace, the answer is the nearest input
+    whose violations are within this of the least possible, rather than the least exactly:
+    a halfspace that the inputs can hardly move (where the path touches in the next tenth of
+    a second, already decided by the state) drove the exact least violation to a corner of
+    the bounds (full climb, full roll) for the last fraction of a millimetre, and the sent
+    input jumped there and back (issue 17). It is spent inside the margin; 0: the exact
+    least violation (the thesis clipped an unconstrained answer instead);
     refine_steps: after a clear input is found for a nonlinear model, bisect this many times
     on the segment from the operator's input to it for the clear input nearest the operator's
     (the halfspaces are linearized at the operator's input: where the model saturates, as the
@@ -81,6 +97,8 @@ class FilterConfig:
     fallback_grid: int = 5
     fallback_budget_steps: int = 500
     exit_time_s: float = 0.5
+    exit_speed_m_s: float = 0.5
+    violation_tolerance_m: float = 0.005
     refine_steps: int = 0
     warm_start: bool = True
     weight: FloatArray | None = field(default=None, compare=False)
@@ -98,6 +116,15 @@ class FilterConfig:
             raise InvalidInputError("filter config: dt_s must not exceed tau_s")
         if self.path_segments is not None and self.path_segments < 1:
             raise InvalidInputError("filter config: path_segments must be at least 1")
+        if not (self.exit_speed_m_s > 0):  # (inf allowed: any depth by exit_time_s)
+            raise InvalidInputError(
+                f"filter config: exit_speed_m_s must be > 0, got {self.exit_speed_m_s!r}"
+            )
+        if not (math.isfinite(self.violation_tolerance_m) and self.violation_tolerance_m >= 0):
+            raise InvalidInputError(
+                "filter config: violation_tolerance_m must be >= 0, "
+                f"got {self.violation_tolerance_m!r}"
+            )
         if self.refine_steps < 0:
             raise InvalidInputError("filter config: refine_steps must be >= 0")
         if self.fallback_budget_steps < 1:
@@ -121,6 +148,8 @@ class FilterConfig:
             "collision": "offset",
             "fallback_grid": 0,
             "exit_time_s": 1e9,
+            "exit_speed_m_s": math.inf,
+            "violation_tolerance_m": 0.0,
             "refine_steps": 0,
             "warm_start": False,
         }

@@ -84,8 +84,33 @@ def _put(rows, r, a, b, kind, q, n, c, t_contact, t_eval):
     cte[r] = t_eval
 
 
+@njit(cache=True)
+def exit_target(c, depth0, exit_k, step, kk, exit_speed):
+    """Where a plane the vehicle already overlaps at t = 0 is to be left, and by how much
+    (section 4.4.2, eq. 4.15, made reachable): (k, c'), the path's position at step k must
+    satisfy n^T p >= c'. c: the plane's offset; depth0: how far the vehicle is behind it now.
+    The vehicle is out by exit_k or, deeper than exit_speed allows by then, by the time that
+    speed takes (a gentle push, not a full reverse); a depth the horizon cannot undo at that
+    speed is reduced by as much as it can by the horizon's end (kk)."""
+    need = 0.0 if exit_speed == np.inf else depth0 / exit_speed
+    k = max(exit_k, int(math.ceil(need / step - 1e-9)))  # noqa: RUF046 (numba: an int)
+    if k <= kk:
+        return k, c
+    return kk, c - (depth0 - exit_speed * kk * step)
+
+
+@njit(cache=True)
+def exit_gap(pos, k, c, normal):
+    """The worst shortfall max over steps k.. of c - n^T p: how far the path falls short of an
+    overlapped plane's exit requirement (exit_target) from its exit step on."""
+    worst = -np.inf
+    for j in range(k, pos.shape[0]):
+        worst = max(worst, c - _dot3(pos[j], normal))
+    return worst
+
+
 # the closures below pickle the kernels they call into their cache keys (jit.stable_uuids)
-stable_uuids("fastloop", _dot3, _to_world, _row, _put)
+stable_uuids("fastloop", _dot3, _to_world, _row, _put, exit_target, exit_gap)
 
 
 _LOOPS: dict[str, Any] = {}
@@ -139,14 +164,18 @@ def _make_filter_loop(integrators: Any) -> Any:
         tol,
         slack_c,
         progress_tol,
+        same_tol,
+        viol_tol,
         max_it,
         bounds_in_solve,
         deepest,
         vel_con,
         tv,
         exit_k,
+        exit_speed,
         warm,
         use_warm,
+        lin,
         init_q,
         init_n,
         tz,
@@ -178,9 +207,9 @@ def _make_filter_loop(integrators: Any) -> Any:
         nominal = pos_w.copy()
         g_upto = -1
         n_init = init_q.shape[0]
-        # at most n_init planes in the first pass, then one per solve with every plane seen
-        # before it (1 + max_it), position and velocity rows each, and the bounds
-        cap = 2 * m + 2 * (n_init + max_it * (max_it + 1))
+        # at most n_init planes in the first pass; then per solve the overlapped planes again,
+        # the new contact and every plane seen before it, position and velocity rows each
+        cap = 2 * m + 2 * (n_init + max_it * (n_init + max_it + 2))
         az = np.empty((cap, m))
         bz = np.empty(cap)
         soft = np.ones(cap)
@@ -204,17 +233,33 @@ def _make_filter_loop(integrators: Any) -> Any:
                 soft[r] = 0.0
         n_box = n_rows
         du = np.zeros(m)
-        n_pmax = max(n_init, max_it + 2)
+        n_pmax = n_init + max_it + 2
         pq = np.empty((n_pmax, 3))
         pn = np.empty((n_pmax, 3))
         pt = np.empty(n_pmax)
         pc = np.empty(n_pmax)
         pk = np.empty(n_pmax, dtype=np.int64)
+        # the planes overlapped at t = 0: each one's exit requirement (exit_target); those the
+        # operator's own path does not meet are constrained first, linearized at lin (the last
+        # answer, or hover: never where a saturating model's input has no effect left)
+        ek = np.empty(n_init, dtype=np.int64)
+        ec = np.empty(n_init)
+        force = False
+        n_pend = 0
         for i in range(n_init):
-            pq[i] = init_q[i]
-            pn[i] = init_n[i]
-            pt[i] = 0.0
-        n_pend = n_init
+            c0 = _dot3(init_n[i], init_q[i]) + rho + slack_c
+            ek[i], ec[i] = exit_target(c0, c0 - _dot3(init_n[i], p0), exit_k, step, kk, exit_speed)
+            if exit_gap(pos_w, ek[i], ec[i], init_n[i]) > progress_tol:
+                pq[n_pend] = init_q[i]
+                pn[n_pend] = init_n[i]
+                pt[n_pend] = 0.0
+                n_pend += 1
+        if n_pend > 0:
+            for j in range(m):
+                du[j] = lin[j] - u0[j]
+                u_cur[j] = lin[j]
+            predict(xh, u_cur, prm, step, n, p0, rot, level, pos_h, vel_h, pos_w, vel_w)
+            force = True
         sq = np.empty((max_it + 2, 3))
         sn = np.empty((max_it + 2, 3))
         st = np.empty(max_it + 2)
@@ -225,9 +270,8 @@ def _make_filter_loop(integrators: Any) -> Any:
         feasible = True
         violation = 0.0
         contact_left = False
+        unmet = False  # the last path still misses an overlapped plane's exit requirement
         nonfinite = False
-        initial_pass = n_init > 0
-        force = False
         q = np.zeros(3)
         normal = np.zeros(3)
         a_row = np.empty(m)
@@ -265,72 +309,87 @@ def _make_filter_loop(integrators: Any) -> Any:
                     nonfinite = True
                     break
                 contact_left = ks >= 0
-                if not contact_left or iterations >= max_it:
+                # the overlapped planes that the current path leaves too late, or re-enters
+                # (by more than the violation accepted): solved for again, linearized at
+                # this iterate
+                for i in range(n_init):
+                    if exit_gap(pos_w, ek[i], ec[i], init_n[i]) > slack_c + slack:
+                        pq[n_pend] = init_q[i]
+                        pn[n_pend] = init_n[i]
+                        pt[n_pend] = 0.0
+                        n_pend += 1
+                unmet = n_pend > 0
+                if (not contact_left and not unmet) or iterations >= max_it:
                     break
-                if not offset:
-                    # the unit normal from the touched point to the sphere's centre at contact
-                    nn = 0.0
-                    for i in range(3):
-                        normal[i] = (pts[ks, i] + s * (pts[ks + 1, i] - pts[ks, i])) - q[i]
-                        nn += normal[i] * normal[i]
-                    nn = math.sqrt(nn)
-                    if nn > 1e-12:
+                if contact_left:
+                    if not offset:
+                        # the unit normal from the touched point to the centre at contact
+                        nn = 0.0
                         for i in range(3):
-                            normal[i] = normal[i] / nn
-                    else:
-                        normal[0] = 0.0
-                        normal[1] = 0.0
-                        normal[2] = 1.0
-                k_a, k_b = ks, ks + 1
-                if n_sample > 0:
-                    k_a, k_b = sample[ks], sample[ks + 1]
-                t0 = k_a * step
-                t1 = k_b * step
-                t_c = t0 + s * (t1 - t0)
-                pq[0] = q
-                pn[0] = normal
-                pt[0] = t_c
-                n_pend = 1
-                if iterations == 0 and use_warm:
-                    for j in range(m):
-                        du[j] = warm[j] - u0[j]
-                        u_cur[j] = warm[j]
-                    predict(xh, u_cur, prm, step, n, p0, rot, level, pos_h, vel_h, pos_w, vel_w)
-                    g_upto = -1
-                    force = True
-                if deepest:
-                    for i in range(n_seen):
-                        if _dot3(sn[i], normal) > 0.9999:
-                            dq = (
-                                sn[i, 0] * (sq[i, 0] - q[0])
-                                + sn[i, 1] * (sq[i, 1] - q[1])
-                                + sn[i, 2] * (sq[i, 2] - q[2])
-                            )
-                            if abs(dq) < 1e-9:
-                                continue
-                        worst = -np.inf
-                        for k in range(sk[i], kk + 1):
-                            worst = max(worst, sc[i] - _dot3(pos_w[k], sn[i]))
-                        if worst > slack_c:
-                            pq[n_pend] = sq[i]
-                            pn[n_pend] = sn[i]
-                            pt[n_pend] = st[i]
-                            n_pend += 1
-                    sq[n_seen] = q
-                    sn[n_seen] = normal
-                    st[n_seen] = t_c
-                    sc[n_seen] = _dot3(normal, q) + rho + slack_c
-                    sk[n_seen] = max(1, int(t_c / step))
-                    n_seen += 1
-            # where each pending plane is constrained (the deepest point from its contact on)
+                            normal[i] = (pts[ks, i] + s * (pts[ks + 1, i] - pts[ks, i])) - q[i]
+                            nn += normal[i] * normal[i]
+                        nn = math.sqrt(nn)
+                        if nn > 1e-12:
+                            for i in range(3):
+                                normal[i] = normal[i] / nn
+                        else:
+                            normal[0] = 0.0
+                            normal[1] = 0.0
+                            normal[2] = 1.0
+                    k_a, k_b = ks, ks + 1
+                    if n_sample > 0:
+                        k_a, k_b = sample[ks], sample[ks + 1]
+                    t0 = k_a * step
+                    t1 = k_b * step
+                    t_c = t0 + s * (t1 - t0)
+                    pq[n_pend] = q
+                    pn[n_pend] = normal
+                    pt[n_pend] = t_c
+                    n_pend += 1
+                    if iterations == 0 and use_warm:
+                        for j in range(m):
+                            du[j] = warm[j] - u0[j]
+                            u_cur[j] = warm[j]
+                        predict(xh, u_cur, prm, step, n, p0, rot, level, pos_h, vel_h, pos_w, vel_w)
+                        g_upto = -1
+                        force = True
+                    if deepest:
+                        for i in range(n_seen):
+                            if _dot3(sn[i], normal) > 0.9999:
+                                dq = (
+                                    sn[i, 0] * (sq[i, 0] - q[0])
+                                    + sn[i, 1] * (sq[i, 1] - q[1])
+                                    + sn[i, 2] * (sq[i, 2] - q[2])
+                                )
+                                if abs(dq) < 1e-9:
+                                    continue
+                            worst = -np.inf
+                            for k in range(sk[i], kk + 1):
+                                worst = max(worst, sc[i] - _dot3(pos_w[k], sn[i]))
+                            if worst > slack_c:
+                                pq[n_pend] = sq[i]
+                                pn[n_pend] = sn[i]
+                                pt[n_pend] = st[i]
+                                n_pend += 1
+                        sq[n_seen] = q
+                        sn[n_seen] = normal
+                        st[n_seen] = t_c
+                        sc[n_seen] = _dot3(normal, q) + rho + slack_c
+                        sk[n_seen] = max(1, int(t_c / step))
+                        n_seen += 1
+            # where each pending plane is constrained: the deepest point from its contact on
+            # (an overlapped plane: from its exit step on, against its exit requirement)
             k_need = kk if vel_con else 0
             for i in range(n_pend):
                 c = _dot3(pn[i], pq[i]) + rho + slack_c
                 k = kk
+                k0 = -1
                 if pt[i] == 0.0:
-                    k = exit_k
-                if deepest and pt[i] > 0.0:
+                    k, c = exit_target(c, c - _dot3(pn[i], p0), exit_k, step, kk, exit_speed)
+                    k0 = k
+                elif deepest:
                     k0 = max(1, min(kk, int(pt[i] / step)))
+                if deepest and k0 >= 0:
                     kd = -1
                     best = -np.inf
                     for k1 in range(k0, kk + 1):
@@ -406,22 +465,21 @@ def _make_filter_loop(integrators: Any) -> Any:
                 progress = True
                 force = False
             if not progress:
-                if initial_pass:  # the overlaps already heal: now check the path itself
-                    initial_pass = False
-                    continue
                 break
-            initial_pass = False
+            du_before = du.copy()
             du, feasible, violation = solve_du(
-                az[:n_rows].copy(), bz[:n_rows].copy(), soft[:n_rows].copy(), tz
+                az[:n_rows].copy(), bz[:n_rows].copy(), soft[:n_rows].copy(), tz, viol_tol
             )
             if not bounds_in_solve:
                 for j in range(m):
                     du[j] = min(max(u0[j] + du[j], u_lo[j]), u_hi[j]) - u0[j]
             iterations += 1
+            same = True
             for j in range(m):
                 if not math.isfinite(du[j]):
                     nonfinite = True
-            if nonfinite:
+                same = same and abs(du[j] - du_before[j]) <= same_tol
+            if nonfinite or same:  # the same iterate: its path, contacts and rows again
                 break
             for j in range(m):
                 u_cur[j] = u0[j] + du[j]
@@ -433,7 +491,7 @@ def _make_filter_loop(integrators: Any) -> Any:
             iterations,
             feasible,
             violation,
-            contact_left,
+            contact_left or unmet,
             nonfinite,
             rows,
             record,

@@ -29,6 +29,7 @@ from avoidance import iteration, search
 from avoidance.config import (
     CONSTRAINT_SLACK_M,
     PROGRESS_TOLERANCE_M,
+    SAME_ITERATE_TOLERANCE,
     TOUCH_TOLERANCE_M,
     FilterConfig,
 )
@@ -91,6 +92,7 @@ class SafetyFilter:
         self._linear = isinstance(model, LinearModel)
         self._warm: FloatArray | None = None
         self._box_rows = box_constraints(model.u_min, model.u_max)[0]
+        self._hover = np.minimum(np.maximum(model.hover_input(), model.u_min), model.u_max)
         self._times, _, _ = model.predict_path(
             np.zeros(model.n_x), model.hover_input(), self.config.tau_s, self.config.dt_s
         )
@@ -216,7 +218,10 @@ class SafetyFilter:
             if warm.tolist() == u0.tolist():
                 warm = None
         iterate = self._iterate_compiled if self._loop is not None else self._iterate
-        r = iterate(xh, p0, rot, level, u0, initial, warm)
+        # the overlapped planes' first halfspaces are linearized at the last answer, or at
+        # hover: never at a saturated input, where a saturating model has no gradient left
+        lin = warm if warm is not None else self._hover
+        r = iterate(xh, p0, rot, level, u0, initial, warm, lin)
         du, iterations, violation = r.du, r.iterations, r.violation_m
         constraints, safe, nominal = r.constraints, r.safe_path, r.nominal_path
         feasible, contact_left, nonfinite = r.feasible, r.contact_left, r.nonfinite
@@ -307,6 +312,7 @@ class SafetyFilter:
         u0: FloatArray,
         initial: list[tuple[FloatArray, FloatArray, float]],
         warm: FloatArray | None,
+        lin: FloatArray,
     ) -> IterationResult:
         """_iterate in one compiled call (avoidance.fastloop): the same steps, no Python
         objects until the end."""
@@ -338,14 +344,18 @@ class SafetyFilter:
             TOUCH_TOLERANCE_M,
             CONSTRAINT_SLACK_M,
             PROGRESS_TOLERANCE_M,
+            SAME_ITERATE_TOLERANCE,
+            cfg.violation_tolerance_m,
             cfg.max_iterations,
             cfg.bounds_in_solve,
             cfg.deepest_point,
             cfg.velocity_constraints,
             cfg.velocity_horizon_s,
             self._exit_k,
+            cfg.exit_speed_m_s,
             self._no_warm if warm is None else warm,
             warm is not None,
+            lin,
             init_q,
             init_n,
             self.solver.transform,

@@ -12,9 +12,15 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from avoidance.config import CONSTRAINT_SLACK_M, PROGRESS_TOLERANCE_M, TOUCH_TOLERANCE_M
+from avoidance.config import (
+    CONSTRAINT_SLACK_M,
+    PROGRESS_TOLERANCE_M,
+    SAME_ITERATE_TOLERANCE,
+    TOUCH_TOLERANCE_M,
+)
 from avoidance.decision import Constraint
 from avoidance.errors import NonFinitePathError
+from avoidance.fastloop import exit_gap, exit_target
 from avoidance.qp import solve_du
 from avoidance.world import Contact
 
@@ -48,10 +54,13 @@ def iterate(
     u0: FloatArray,
     initial: list[tuple[FloatArray, FloatArray, float]],
     warm: FloatArray | None,
+    lin: FloatArray,
 ) -> IterationResult:
     """The iteration in Python (the reference for avoidance.fastloop, and the only one for
     the linear model): predict, find the first contact, add its halfspaces, solve,
-    repeat."""
+    repeat. initial: the planes the vehicle overlaps at t = 0; warm: the last answer (the
+    first contact's halfspaces are linearized there); lin: where the overlapped planes'
+    first halfspaces are linearized (the last answer, or hover)."""
     model, cfg = self.model, self.config
     u_lo, u_hi = model.u_min, model.u_max
     rho = cfg.clearance_m
@@ -74,16 +83,32 @@ def iterate(
     du = np.zeros(m)
     pred = nominal
     sample = self._sample
-    pending = list(initial)
+    pending: list[tuple[FloatArray, FloatArray, float]] = []
+    force = False
+    # the overlapped planes' exit requirements (fastloop.exit_target): those the operator's
+    # own path misses are constrained first, linearized at lin (never where a saturating
+    # model's input has no effect left); after each solve they are checked again
+    exits = []
+    for q, n, _ in initial:
+        c0 = float(n @ q) + rho + CONSTRAINT_SLACK_M
+        k_e, c_e = exit_target(
+            c0, c0 - float(n @ p0), self._exit_k, self._step, self._n_steps, cfg.exit_speed_m_s
+        )
+        exits.append((q, n, k_e, c_e))
+        if exit_gap(nominal.positions, k_e, c_e, n) > PROGRESS_TOLERANCE_M:
+            pending.append((q, n, 0.0))
+    if pending:
+        du = lin - u0
+        pred = self._predict_h(xh, p0, rot, lin.copy(), level)
+        force = True
     iterations = 0
     feasible = True
     violation = 0.0
     contact: Contact | None = None
+    unmet = False  # the last path still misses an overlapped plane's exit requirement
     nonfinite = False
     # planes met so far: point, normal, contact time, offset c, first step after contact
     seen: list[tuple[FloatArray, FloatArray, float, float, int]] = []
-    initial_pass = bool(pending)
-    force = False
     while True:
         if not pending:
             path = pred.positions if sample is None else pred.positions[sample]
@@ -101,33 +126,43 @@ def iterate(
             except NonFinitePathError:
                 nonfinite = True  # a path not finite is never clear
                 break
-            if contact is None or iterations >= cfg.max_iterations:
+            # the overlapped planes that the current path leaves too late, or re-enters
+            # (by more than the violation accepted): solved for again, linearized at this
+            # iterate
+            pending = [
+                (q, n, 0.0)
+                for q, n, k_e, c_e in exits
+                if exit_gap(pred.positions, k_e, c_e, n) > CONSTRAINT_SLACK_M + slack
+            ]
+            unmet = bool(pending)
+            if (contact is None and not unmet) or iterations >= cfg.max_iterations:
                 break
-            k = contact.segment
-            t0, t1 = (k, k + 1) if sample is None else (sample[k], sample[k + 1])
-            t_c = float(pred.times[t0] + contact.fraction * (pred.times[t1] - pred.times[t0]))
-            pending = [(contact.point, contact.normal, t_c)]
-            if iterations == 0 and warm is not None:
-                # linearize at the last tick's answer: near the boundary already, where
-                # the operator's own input may be far inside a saturated region
-                du = warm - u0
-                pred = self._predict_h(xh, p0, rot, warm, level)
-                force = True
-            if cfg.deepest_point:
-                # planes met before that the current path crosses again are constrained
-                # anew at this iterate: in corners the iteration then converges in a few
-                # steps instead of alternating between the walls
-                for q, n, tq, c, kq in seen:
-                    if (
-                        float(n @ contact.normal) > 0.9999
-                        and abs(float(n @ (q - contact.point))) < 1e-9
-                    ):
-                        continue
-                    if float((c - pred.positions[kq:] @ n).max()) > CONSTRAINT_SLACK_M:
-                        pending.append((q, n, tq))
-                q, n = contact.point, contact.normal
-                c = float(n @ q) + rho + CONSTRAINT_SLACK_M
-                seen.append((q, n, t_c, c, max(1, int(t_c / self._step))))
+            if contact is not None:
+                k = contact.segment
+                t0, t1 = (k, k + 1) if sample is None else (sample[k], sample[k + 1])
+                t_c = float(pred.times[t0] + contact.fraction * (pred.times[t1] - pred.times[t0]))
+                pending.append((contact.point, contact.normal, t_c))
+                if iterations == 0 and warm is not None:
+                    # linearize at the last tick's answer: near the boundary already, where
+                    # the operator's own input may be far inside a saturated region
+                    du = warm - u0
+                    pred = self._predict_h(xh, p0, rot, warm, level)
+                    force = True
+                if cfg.deepest_point:
+                    # planes met before that the current path crosses again are constrained
+                    # anew at this iterate: in corners the iteration then converges in a few
+                    # steps instead of alternating between the walls
+                    for q, n, tq, c, kq in seen:
+                        if (
+                            float(n @ contact.normal) > 0.9999
+                            and abs(float(n @ (q - contact.point))) < 1e-9
+                        ):
+                            continue
+                        if float((c - pred.positions[kq:] @ n).max()) > CONSTRAINT_SLACK_M:
+                            pending.append((q, n, tq))
+                    q, n = contact.point, contact.normal
+                    c = float(n @ q) + rho + CONSTRAINT_SLACK_M
+                    seen.append((q, n, t_c, c, max(1, int(t_c / self._step))))
         progress = False
         first_row = n_rows
         for point, normal, t_c in pending:
@@ -155,18 +190,19 @@ def iterate(
         if force:
             progress, force = True, False
         if not progress:
-            if initial_pass:  # the overlaps already heal: now check the path itself
-                initial_pass = False
-                continue
             break
-        initial_pass = False
-        du, feasible, violation = solve_du(az[:n_rows], bz[:n_rows], soft[:n_rows], tz)
+        du_before = du
+        du, feasible, violation = solve_du(
+            az[:n_rows], bz[:n_rows], soft[:n_rows], tz, cfg.violation_tolerance_m
+        )
         if not cfg.bounds_in_solve:
             du = np.minimum(np.maximum(u0 + du, u_lo), u_hi) - u0
         iterations += 1
         if not np.isfinite(du).all():
             nonfinite = True
             break
+        if float(np.abs(du - du_before).max()) <= SAME_ITERATE_TOLERANCE:
+            break  # the same iterate: its path, its contacts and so its rows again
         pred = self._predict_h(xh, p0, rot, u0 + du, level)
 
     return IterationResult(
@@ -174,7 +210,7 @@ def iterate(
         iterations,
         feasible,
         violation,
-        contact is not None,
+        contact is not None or unmet,
         nonfinite,
         constraints,
         pred.positions,
@@ -196,15 +232,20 @@ def constraints_for(
     cfg = self.config
     c = float(normal @ point) + rho + CONSTRAINT_SLACK_M
     k = len(pred.times) - 1
+    k0 = -1
     if t_contact == 0.0:
-        # an obstacle already inside the clearance at t = 0 is left by exit_time_s
-        # (eq. 4.15 with eq. 3.9): by tau alone, the push back is too gentle to beat a gust
-        k = self._exit_k
-    # one the path runs into is kept out of at the path's deepest point
-    if cfg.deepest_point and t_contact > 0.0:
-        # only from the contact on: the plane is tangent to the obstacle there, and the
-        # path before it, clear of the obstacle, may lie behind the plane far from it
+        # an obstacle already inside the clearance at t = 0 is left by exit_time_s, or
+        # more slowly from deeper in (eq. 4.15 with eq. 3.9, fastloop.exit_target): by tau
+        # alone, the push back is too gentle to beat a gust
+        depth0 = c - float(normal @ pred.positions[0])
+        k, c = exit_target(c, depth0, self._exit_k, self._step, k, cfg.exit_speed_m_s)
+        k0 = k
+    elif cfg.deepest_point:
+        # one the path runs into is kept out of at the path's deepest point, only from the
+        # contact on: the plane is tangent to the obstacle there, and the path before it,
+        # clear of the obstacle, may lie behind the plane far from it
         k0 = max(1, min(k, int(t_contact / pred.times[1])))
+    if cfg.deepest_point and k0 >= 0:
         depth = c - pred.positions[k0:] @ normal
         kd = int(depth.argmax())
         if depth[kd] > 0:

@@ -170,11 +170,15 @@ def _solve_any(a, b, n):
 
 
 @njit(cache=True)
-def solve_z(a, b, soft):
+def solve_z(a, b, soft, tolerance):
     """min |z|^2 s.t. a z >= b (rows normalized here). Returns (z, feasible, max_violation).
 
     soft[i] > 0 marks a constraint that may be relaxed by t soft[i] (violation t in the units of
-    b) when the problem is infeasible; soft[i] = 0 marks a hard one.
+    b) when the problem is infeasible; soft[i] = 0 marks a hard one. When it is, the answer is
+    the min-norm z whose violations are within `tolerance` of the least ones (0: the least
+    exactly): a row that no input can do much for (the path's next tenth of a second) then
+    no longer drives the answer to a corner of the bounds for the last fraction of a
+    millimetre.
     """
     k, d = a.shape
     an = np.empty((k, d))
@@ -243,9 +247,21 @@ def solve_z(a, b, soft):
             any_free = True
         else:
             crit[j] = True
+    t2 = t_hi
     if any_free:
-        z2, _ = _least(an, bn, wn, crit, t_hi, t_hi)
-        z = z2
+        z, t2 = _least(an, bn, wn, crit, t_hi, t_hi)
+    if tolerance > 0.0:
+        zt, okt = _relaxed(an, bn, wn, crit, t_hi + tolerance, t2 + tolerance)
+        if okt:  # (a superset of a feasible set: only rounding could say otherwise)
+            z = zt
+            worst = 0.0
+            for j in range(k):
+                if wn[j] > 0.0:
+                    s = 0.0
+                    for c in range(d):
+                        s += an[j, c] * z[c]
+                    worst = max(worst, (bn[j] - s) / wn[j])
+            return z, False, worst
     return z, False, t_hi
 
 
@@ -445,10 +461,10 @@ def least_relaxation(an, bn, wn, crit, t_crit, t_hi, radius):
 
 
 @njit(cache=True)
-def solve_du(a, b, soft, t):
+def solve_du(a, b, soft, t, tolerance):
     """solve_z in input space: rows a (k, m) of a du >= b, du = t z. Returns (du, feasible,
     max_violation)."""
-    z, feasible, violation = solve_z(np.ascontiguousarray(a @ t), b, soft)
+    z, feasible, violation = solve_z(np.ascontiguousarray(a @ t), b, soft, tolerance)
     return t @ z, feasible, violation
 
 
@@ -478,9 +494,16 @@ class MinNormSolver:
         self.transform = np.linalg.inv(chol).T.copy()
         self._zero_cache = np.zeros(64)
 
-    def solve(self, a: FloatArray, b: FloatArray, soft: FloatArray | None = None) -> QPResult:
+    def solve(
+        self,
+        a: FloatArray,
+        b: FloatArray,
+        soft: FloatArray | None = None,
+        tolerance: float = 0.0,
+    ) -> QPResult:
         """min du^T R du s.t. a du >= b; a (k, m), b (k,); soft (k,) marks the rows that may be
-        relaxed when infeasible (None: all hard). Raises InvalidInputError on bad shapes or
+        relaxed when infeasible (None: all hard); tolerance: how far past the least violation
+        the answer may go to be nearer (solve_z). Raises InvalidInputError on bad shapes or
         non-finite numbers; never returns NaN."""
         m = self.transform.shape[0]
         a_arr = np.asarray(a, dtype=float)
@@ -493,7 +516,7 @@ class MinNormSolver:
         if not math.isfinite(float(a_arr.sum()) + float(b_arr.sum())):
             raise InvalidInputError("constraints are not finite")
         s = self._zeros(len(b_arr)) if soft is None else np.asarray(soft, dtype=float)
-        du, feasible, violation = solve_du(a_arr, b_arr, s, self.transform)
+        du, feasible, violation = solve_du(a_arr, b_arr, s, self.transform, tolerance)
         return QPResult(du, feasible, violation)
 
     def _zeros(self, n: int) -> FloatArray:

@@ -211,7 +211,7 @@ def _peers(
         return float(np.median(ts)), out
 
     def ours_kernel(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return np.asarray(solve_du(a, b, np.zeros(len(b)), tz)[0])
+        return np.asarray(solve_du(a, b, np.zeros(len(b)), tz, 0.0)[0])
 
     ours_median, ours_out = timed(lambda a, b: ours.solve(a, b).du)
     kernel_median, _ = timed(ours_kernel)

@@ -69,16 +69,20 @@ def test_compiled_loop_takes_the_python_loops_steps(model_name: str, config_name
         # a FREE or CONSTRAINED answer is the same to rounding (measured: 3e-9 at most); an
         # INFEASIBLE one is a least violation (certified to 1e-10) scaled by the inverse of a
         # gradient that may all but vanish, and an UNRESOLVED one the tenth iterate of such
-        # problems: they differ by more, and the halfspaces found at their iterates too
+        # problems: they differ by more, and the halfspaces found at their iterates too; and
+        # where several planes overlap the vehicle at once, the least-violation set is thin
+        # and its min-norm point moves by up to 3e-3 between the loops (measured), though its
+        # violation agrees to 1e-12
         exact = a.status in (FilterStatus.FREE, FilterStatus.CONSTRAINED)
         tol = 1e-7 if exact else 1e-3
+        u_tol = 1e-2 if a.status is FilterStatus.INFEASIBLE else tol
         for ca, cb in zip(a.constraints, b.constraints, strict=True):
             assert ca.eval_time_s == cb.eval_time_s
             np.testing.assert_allclose(ca.normal, cb.normal, atol=10 * tol)
             np.testing.assert_allclose(ca.a, cb.a, atol=1e-6 if exact else 1e-4)
-        np.testing.assert_allclose(a.u_safe, b.u_safe, atol=tol)
+        np.testing.assert_allclose(a.u_safe, b.u_safe, atol=u_tol)
         np.testing.assert_allclose(a.nominal_path, b.nominal_path, atol=1e-12)
-        np.testing.assert_allclose(a.safe_path, b.safe_path, atol=10 * tol)
+        np.testing.assert_allclose(a.safe_path, b.safe_path, atol=10 * u_tol)
         assert a.max_violation_m == pytest.approx(b.max_violation_m, abs=tol)
         changed += a.changed and not a.clipped
     assert changed > 20  # the states do reach the walls: the comparison is not of free flight

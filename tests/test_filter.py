@@ -232,10 +232,19 @@ def test_unavoidable_collision_returns_the_least_violation() -> None:
     d = flt(x, np.array([2.0, 0.0, 0.0]))
     assert d.status is FilterStatus.INFEASIBLE
     assert d.max_violation_m > 0
-    # brake as hard as allowed (to 1e-4 m/s: one halfspace's gradient all but vanishes, and the
-    # least-violation bisection ends within 1e-8 of a violation scaled by its inverse)
-    assert d.u_safe[0] == pytest.approx(flt.model.u_min[0], abs=1e-4)
     assert np.all(np.isfinite(d.u_safe))
+    # with violation_tolerance_m = 0, the exact least violation: brake as hard as allowed (to
+    # 1e-4 m/s: one halfspace's gradient all but vanishes, and the least violation is certified
+    # to 1e-10 of a violation scaled by its inverse)
+    exact = SafetyFilter(VelocityModel(), world, FilterConfig(violation_tolerance_m=0.0))
+    e = exact(x, np.array([2.0, 0.0, 0.0]))
+    assert e.status is FilterStatus.INFEASIBLE
+    assert e.u_safe[0] == pytest.approx(flt.model.u_min[0], abs=1e-4)
+    # by default, the nearest input within 5 mm of that violation: still a hard brake (the
+    # acceleration saturates either way), not the last corner of the bounds
+    tol = flt.config.violation_tolerance_m
+    assert e.max_violation_m < d.max_violation_m <= e.max_violation_m + tol + 1e-9
+    assert d.u_safe[0] < -0.5
 
 
 def test_inside_one_margin_the_path_is_still_checked_against_the_rest() -> None:
@@ -244,10 +253,12 @@ def test_inside_one_margin_the_path_is_still_checked_against_the_rest() -> None:
     flt = SafetyFilter(ArDroneModel(), lab(bump=False, protrusion=False))
     x = _hover_at("ardrone", [-1.29, -1.61, 1.64], [-2.4, 0.05, 0.19])
     d = flt(x, np.array([-0.7, -0.22, -0.27]))
-    assert d.constraints[0].contact_time_s == 0.0  # the side wall, already overlapped
     assert d.status is FilterStatus.CONSTRAINED
     assert any(c.normal[0] > 0.99 for c in d.constraints)  # the back wall was seen
     assert d.safe_path[:, 0].min() >= -3.0 + flt.config.clearance_m - 1e-3
+    # and the side wall the vehicle overlaps is left by exit_time_s and not re-entered
+    k_exit = round(flt.config.exit_time_s / flt.config.dt_s)
+    assert d.safe_path[k_exit:, 1].min() >= -2.0 + flt.config.clearance_m - 1e-3
 
 
 def test_refinement_never_moves_toward_an_obstacle_it_is_already_inside() -> None:

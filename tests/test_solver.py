@@ -220,3 +220,52 @@ def test_least_relaxation_refuses_a_ball_too_small() -> None:
     crit = np.zeros(3, dtype=np.bool_)
     assert np.isnan(least_relaxation(an, bn, wn, crit, 0.0, 5.0, 2.0))
     assert least_relaxation(an, bn, wn, crit, 0.0, 5.0, 1e3) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_a_tolerance_takes_the_nearest_input_near_the_least_violation() -> None:
+    # a row the input can hardly move (1 mm per unit: where the path touches in the next tenth
+    # of a second) and the bounds |du| <= 1: no input meets it
+    a = np.vstack([[0.001, 0.0], box_constraints(-np.ones(2), np.ones(2))[0]])
+    b = np.concatenate([[0.01], box_constraints(-np.ones(2), np.ones(2))[1]])
+    soft = np.array([1.0, 0, 0, 0, 0])
+    solver = MinNormSolver(np.eye(2))
+    exact = solver.solve(a, b, soft)
+    # the exact least violation buys its last 1 mm with the whole bound
+    assert not exact.feasible
+    assert exact.max_violation == pytest.approx(0.009, abs=1e-9)
+    np.testing.assert_allclose(exact.du, [1.0, 0.0], atol=1e-9)
+    # within 5 mm of it, the nearest input: none at all
+    loose = solver.solve(a, b, soft, tolerance=0.005)
+    assert not loose.feasible
+    np.testing.assert_allclose(loose.du, [0.0, 0.0], atol=1e-12)
+    assert loose.max_violation == pytest.approx(0.01, abs=1e-12)
+    # a 0.5 mm tolerance: half the bound
+    half = solver.solve(a, b, soft, tolerance=0.0005)
+    np.testing.assert_allclose(half.du, [0.5, 0.0], atol=1e-6)  # (t certified to 1e-10)
+
+
+@given(st.integers(0, 2**32 - 1), st.floats(1e-4, 0.05))
+def test_a_tolerant_answer_is_nearer_and_within_its_tolerance(seed: int, tol: float) -> None:
+    rng = np.random.default_rng(seed)
+    m = int(rng.integers(1, 5))
+    k = int(rng.integers(2, 8))
+    r = _spd(rng, m)
+    a = rng.normal(size=(k, m)) * rng.choice([1e-3, 1.0], size=(k, 1))
+    b = rng.uniform(0.0, 1.0, k)
+    box_a, box_b = box_constraints(-0.5 * np.ones(m), 0.5 * np.ones(m))
+    a_all, b_all = np.vstack([a, box_a]), np.concatenate([b, box_b])
+    soft = np.concatenate([np.ones(k), np.zeros(2 * m)])
+    solver = MinNormSolver(r)
+    exact = solver.solve(a_all, b_all, soft)
+    loose = solver.solve(a_all, b_all, soft, tolerance=tol)
+    assert exact.feasible == loose.feasible
+    if exact.feasible:
+        np.testing.assert_allclose(loose.du, exact.du, atol=1e-9)
+        return
+    # its violation is within the tolerance of the least, it keeps the bounds, and it is no
+    # farther from the operator's input (in the R-metric) than the exact answer
+    worst = float(np.max(b - a @ loose.du))
+    assert worst <= exact.max_violation + tol + 1e-7
+    assert loose.max_violation == pytest.approx(worst, abs=1e-7)
+    assert np.all(np.abs(loose.du) <= 0.5 + 1e-9)
+    assert loose.du @ r @ loose.du <= exact.du @ r @ exact.du + 1e-9
