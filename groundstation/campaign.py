@@ -33,6 +33,7 @@ from avoidance.models import VehicleModel
 from avoidance.policy import PolicyConfig
 from avoidance.stopslide import StopSlideFilter
 from drivers.sim import SimConfig
+from estimation import EstimatorConfig
 from groundstation.closedloop import Filter, run_closed_loop
 
 FloatArray = np.ndarray
@@ -224,6 +225,9 @@ class RunResult:
     mean_step: float = 0.0
     jumps_over_half: int = 0
     jumps_over_quarter: int = 0
+    # the RMS error of the position and velocity the filter was given (ClosedLoopRun)
+    position_error_m: float = 0.0
+    velocity_error_m_s: float = 0.0
 
 
 def _free_start(world: World, rng: np.random.Generator, keep_m: float) -> FloatArray:
@@ -262,12 +266,14 @@ def fly_one(
     speed_m_s: float | None = None,
     mismatch: float = MISMATCH,
     gust_max_m_s2: float = GUST_MAX_M_S2,
+    estimate: bool = False,
 ) -> RunResult:
     """One randomized adversarial flight, fully determined by its seed (the same start,
     policy, plant and disturbances for every filter); tau_s None: the filter's default;
     on_uncleared: the command policy's choice for decisions it cannot send as cleared
     (avoidance.policy); speed_m_s, mismatch: see make_vehicle; gust_max_m_s2: see
-    draw_disturbances."""
+    draw_disturbances; estimate: the filter is fed the state estimator's estimate
+    (estimator_for) rather than the newest pose sample."""
     from groundstation.worlds import load_world
 
     world = _world_cache(world_spec, load_world)
@@ -291,11 +297,13 @@ def fly_one(
         sim=dist,
         rng=rng,
         policy=PolicyConfig(on_uncleared=on_uncleared),
+        estimator=estimator_for(dist) if estimate else None,
     )
     du = run.u_safe - np.clip(run.u_operator, model.u_min, model.u_max)
     w = model.default_weight()
     override = float(np.mean(np.sqrt(np.einsum("ij,jk,ik->i", du, w, du))))
     uncleared = sum(s in ("infeasible", "unresolved", "nonfinite", "error") for s in run.status)
+    pos_err, vel_err = run.state_error()
     return RunResult(
         seed,
         policy,
@@ -306,8 +314,17 @@ def fly_one(
         run.hover_ticks,
         run.longest_hover_s,
         len(run.status),
-        *dataclasses.astuple(run.smoothness(model.u_min, model.u_max)),
+        **dataclasses.asdict(run.smoothness(model.u_min, model.u_max)),
+        position_error_m=pos_err,
+        velocity_error_m_s=vel_err,
     )
+
+
+def estimator_for(sim: SimConfig) -> EstimatorConfig:
+    """The estimator a flight with these disturbances is flown with: told the pose sensor's
+    noise (as a user sets it for theirs), with a floor for a noiseless one."""
+    noise = max(sim.pose_noise_m, 1e-3)
+    return EstimatorConfig(position_noise_m=noise, velocity_noise_m_s=noise / 0.1)
 
 
 _WORLDS: dict[str, World] = {}
@@ -319,7 +336,7 @@ def _world_cache(spec: str, load: Callable[[str], World]) -> World:
     return _WORLDS[spec]
 
 
-Work = tuple[str, str, int, float, str, float | None, str, float | None, float, float]
+Work = tuple[str, str, int, float, str, float | None, str, float | None, float, float, bool]
 
 
 def _fly_args(args: Work) -> RunResult:
@@ -341,13 +358,14 @@ def run_campaign(
     speed_m_s: float | None = None,
     mismatch: float = MISMATCH,
     gust_max_m_s2: float = GUST_MAX_M_S2,
+    estimate: bool = False,
 ) -> dict[str, object]:
     """runs flights with seeds derived from seed; the report of the README (tau_s None: each
     filter's default horizon, default_tau; on_uncleared: see fly_one; speed_m_s, mismatch:
-    see make_vehicle; gust_max_m_s2: see draw_disturbances). cluster: None flies on `jobs`
-    local processes; "auto" or "ray://HOST:PORT" on Ray (groundstation.cluster): the same
-    flights, the same report."""
-    case = Case(filter_kind, tau_s, speed_m_s, mismatch, gust_max_m_s2)
+    see make_vehicle; gust_max_m_s2: see draw_disturbances; estimate: see fly_one). cluster:
+    None flies on `jobs` local processes; "auto" or "ray://HOST:PORT" on Ray
+    (groundstation.cluster): the same flights, the same report."""
+    case = Case(filter_kind, tau_s, speed_m_s, mismatch, gust_max_m_s2, estimate)
     work = campaign_work(world_spec, runs, seed, case, vehicle, duration_s, on_uncleared)
     t0 = time.perf_counter()
     results = execute(work, jobs, progress, cluster)
@@ -359,13 +377,15 @@ def run_campaign(
 @dataclass(frozen=True)
 class Case:
     """What a campaign varies: the filter, its horizon (None: its default), the top speed at
-    full stick (None: the vehicle's default), the plant's mismatch and the gusts' bound."""
+    full stick (None: the vehicle's default), the plant's mismatch, the gusts' bound, and
+    whether the filter is fed the state estimator's estimate or the newest pose sample."""
 
     filter_kind: str = "best"
     tau_s: float | None = None
     speed_m_s: float | None = None
     mismatch: float = MISMATCH
     gust_max_m_s2: float = GUST_MAX_M_S2
+    estimate: bool = False
 
 
 def campaign_work(
@@ -404,6 +424,7 @@ def campaign_work(
             case.speed_m_s,
             case.mismatch,
             case.gust_max_m_s2,
+            case.estimate,
         )
         for s in seeds
     ]
@@ -460,6 +481,7 @@ def report(
         "speed_m_s": top_speed(vehicle, model),
         "mismatch": case.mismatch,
         "gust_max_m_s2": case.gust_max_m_s2,
+        "estimate": case.estimate,
         "runs": len(results),
         "seed": seed,
         "collisions": int(sum(r.collided for r in results)),
@@ -486,7 +508,20 @@ def report(
             "jumps_over_quarter": int(sum(r.jumps_over_quarter for r in results)),
             "runs_with_a_jump_over_half": int(sum(r.jumps_over_half > 0 for r in results)),
         },
+        # the RMS error of the state the filter was given, against the truth at the tick
+        "state_error_rms": {
+            "position_m": _rms([r.position_error_m for r in results], results),
+            "velocity_m_s": _rms([r.velocity_error_m_s for r in results], results),
+        },
     }
+
+
+def _rms(per_run: list[float], results: list[RunResult]) -> float:
+    """The RMS over every tick of all runs, from each run's RMS and its number of ticks."""
+    ticks = sum(r.ticks for r in results)
+    if ticks == 0:
+        return 0.0
+    return math.sqrt(sum(e * e * r.ticks for e, r in zip(per_run, results, strict=True)) / ticks)
 
 
 def top_speed(vehicle: str, model: VehicleModel) -> float:
@@ -537,6 +572,7 @@ def run_sweep(
     tau_s: float | None = None,
     on_uncleared: str = "brake",
     cluster: str | None = None,
+    estimate: bool = False,
 ) -> dict[str, object]:
     """Every combination of the axes (tau, speed, mismatch, gust; one not swept keeps the
     campaign's value) flown on the same `runs` seeds, all in one pool (or one Ray session):
@@ -552,6 +588,7 @@ def run_sweep(
                 v.get("speed"),
                 v.get("mismatch", MISMATCH),
                 v.get("gust", GUST_MAX_M_S2),
+                estimate,
             )
         )
     works = [

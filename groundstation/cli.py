@@ -98,6 +98,7 @@ def _sweep(args: argparse.Namespace, progress: Callable[[int, int], None]) -> in
         tau_s=args.tau,
         on_uncleared=args.on_uncleared,
         cluster=args.cluster,
+        estimate=args.estimate,
     )
     if args.json:
         print(json.dumps({"sweep": r}))
@@ -134,6 +135,7 @@ def _campaigns(
             tau_s=args.tau,
             on_uncleared=args.on_uncleared,
             cluster=args.cluster,
+            estimate=args.estimate,
         )
         for kind in kinds
     ]
@@ -427,6 +429,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="fly every combination on the same seeds: tau=S,... speed=M_S,... (the top speed "
         "at full stick) mismatch=F,... (the plant's gains off by up to +-F) gust=M_S2,... (the "
         "gusts' standard deviation drawn up to that); repeatable",
+    )
+    camp.add_argument(
+        "--estimate",
+        action="store_true",
+        help="feed the filter the state estimator's estimate (estimation.KinematicEstimator: "
+        "the pose samples fused and predicted to the tick) instead of the newest noisy, late "
+        "pose sample",
     )
     camp.add_argument("--json", action="store_true", help="print one JSON object")
     camp.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -13,6 +13,7 @@ the bench fly this loop.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -24,6 +25,7 @@ from avoidance.models import VehicleModel
 from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig
 from avoidance.world import World
 from drivers.sim import SimConfig, SimFlight, SimVehicle
+from estimation import EstimatorConfig, KinematicEstimator
 
 FloatArray = np.ndarray
 Operator = Callable[[float, FloatArray], FloatArray]  # (t, state) -> operator input
@@ -50,7 +52,8 @@ class ClosedLoopRun:
     centre to the nearest triangle minus the vehicle's radius (negative when touching),
     measured out to max(1 m, twice the clearance): a vehicle farther than that from everything
     reports that distance; reasons (T,): the policy's reason for each tick's command
-    (policy.Command)."""
+    (policy.Command); x_seen (T - 1, n_x): the state the filter was given each tick (the
+    newest pose sample, or the estimate from it)."""
 
     t: FloatArray
     x: FloatArray
@@ -59,6 +62,17 @@ class ClosedLoopRun:
     status: tuple[str, ...]
     clearance: FloatArray
     reasons: tuple[str, ...] = ()
+    x_seen: FloatArray | None = None
+
+    def state_error(self) -> tuple[float, float]:
+        """The RMS error of the position (m) and the velocity (m/s) the filter was given,
+        against the truth at the same tick (so a pose's delay counts as error)."""
+        if self.x_seen is None or len(self.x_seen) == 0:
+            return 0.0, 0.0
+        d = self.x_seen[:, 0:6] - self.x[: len(self.x_seen), 0:6]
+        pos = float(np.sqrt(np.mean(np.sum(d[:, 0:3] ** 2, axis=1))))
+        vel = float(np.sqrt(np.mean(np.sum(d[:, 3:6] ** 2, axis=1))))
+        return pos, vel
 
     @property
     def hover_ticks(self) -> int:
@@ -150,12 +164,16 @@ def run_closed_loop(
     sim: SimConfig | None = None,
     rng: np.random.Generator | None = None,
     policy: PolicyConfig | None = None,
+    estimator: EstimatorConfig | None = None,
 ) -> ClosedLoopRun:
     """Fly for duration_s from x0 (in the air): each tick the operator's input, from the
     newest pose sample, goes through the filter (unless filter_on is False) and the policy's
     command goes to the simulated vehicle. sim: the simulator's imperfections (default none,
     and no floor: the world's own surfaces are what the vehicle can hit); rng (default seed
-    0) draws them. The pose's age (delay and dropouts) goes to the policy."""
+    0) draws them. The pose's age (delay and dropouts) goes to the policy. estimator: feed
+    the filter the state estimated from the pose samples (estimation.KinematicEstimator:
+    position and velocity fused, predicted to the tick) instead of the newest sample itself
+    (None: the sample, noise and delay and all)."""
     cfg = sim if sim is not None else SimConfig(floor_z_m=None)
     flt.reset()
     model = flt.model
@@ -185,6 +203,9 @@ def run_closed_loop(
     far = max(1.0, 2.0 * flt.config.clearance_m)
     distance = flt.world.distance
     landing = False
+    est = KinematicEstimator(estimator) if estimator is not None else None
+    fused_t = -math.inf
+    x_seen = np.empty((n, plant_model.n_x))
     for i in range(n):
         t = i * control_dt_s
         flight.advance_to(t)
@@ -195,7 +216,18 @@ def run_closed_loop(
         assert seen is not None  # a flight starts from a known pose
         age = t - seen.t_s
         u = np.asarray(operator(t, seen.x), dtype=float)
-        tick = decide.tick(flt if filter_on else None, seen.x, u, seen.yaw_rad, Health(age, age), t)
+        x_in = seen.x
+        if est is not None:
+            if seen.t_s != fused_t:
+                est.add(seen.t_s, seen.x[0:3], seen.x[3:6])
+                fused_t = seen.t_s
+            e = est.estimate(t)
+            if e is not None:
+                x_in = seen.x.copy()
+                x_in[0:3] = e.position
+                x_in[3:6] = e.velocity
+        x_seen[i] = x_in
+        tick = decide.tick(flt if filter_on else None, x_in, u, seen.yaw_rad, Health(age, age), t)
         cmd = tick.command
         if not filter_on:
             status.append("off")
@@ -221,5 +253,12 @@ def run_closed_loop(
     xs[n] = vehicle.state
     clear[n] = distance(xs[n, :3], far) - radius
     return ClosedLoopRun(
-        np.arange(n + 1) * control_dt_s, xs, uo, us, tuple(status), clear, tuple(reasons)
+        np.arange(n + 1) * control_dt_s,
+        xs,
+        uo,
+        us,
+        tuple(status),
+        clear,
+        tuple(reasons),
+        x_seen,
     )

@@ -39,9 +39,10 @@ def test_package_imports_only_what_the_architecture_allows(package: str) -> None
         assert not bad, f"{f.relative_to(REPO)} imports {sorted(bad)}"
 
 
-def test_the_core_does_no_io() -> None:
+@pytest.mark.parametrize("package", ["avoidance", "estimation"])
+def test_the_pure_packages_do_no_io(package: str) -> None:
     banned = {"socket", "asyncio", "time", "subprocess", "threading", "urllib", "http"}
-    for f in sorted((REPO / "avoidance").rglob("*.py")):
+    for f in sorted((REPO / package).rglob("*.py")):
         tree = ast.parse(f.read_text())
         names = {
             a.name.split(".")[0]

@@ -1,0 +1,194 @@
+"""The state estimator (estimation.KinematicEstimator): fused, predicted to now, robust to late,
+reordered, outlying and bad measurements; and the campaign flown on its estimate."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from estimation import EstimatorConfig, EstimatorError, KinematicEstimator
+from groundstation.campaign import fly_one
+
+
+def _truth(t: float) -> tuple[np.ndarray, np.ndarray]:
+    """A manoeuvring vehicle: 1.5 m/s^2 swings in x, a slow circle in y, level in z."""
+    w = 1.2
+    p = np.array([1.5 * math.sin(w * t) / w**2, math.cos(0.5 * t), 1.0])
+    v = np.array([1.5 * math.cos(w * t) / w, -0.5 * math.sin(0.5 * t), 0.0])
+    return p, v
+
+
+def _rms(errors: list[np.ndarray]) -> float:
+    return float(np.sqrt(np.mean(np.sum(np.square(errors), axis=1))))
+
+
+def test_noisy_late_samples_are_fused_and_predicted_to_now() -> None:
+    # 50 Hz samples 40 ms old, with the campaign's noise (1 cm, 0.1 m/s): the estimate at the
+    # tick must beat the newest sample itself, which is noisy and where the vehicle was
+    rng = np.random.default_rng(3)
+    est = KinematicEstimator()
+    raw_p, raw_v, est_p, est_v = [], [], [], []
+    for i in range(1500):
+        now = 0.02 * i
+        p_then, v_then = _truth(now - 0.04)
+        zp = p_then + rng.normal(0.0, 0.01, 3)
+        zv = v_then + rng.normal(0.0, 0.1, 3)
+        assert est.add(now - 0.04, zp, zv)
+        e = est.estimate(now)
+        assert e is not None
+        if i >= 100:  # after the start
+            p, v = _truth(now)
+            raw_p.append(zp - p)
+            raw_v.append(zv - v)
+            est_p.append(e.position - p)
+            est_v.append(e.velocity - v)
+    assert _rms(est_p) < 0.5 * _rms(raw_p)  # measured: 0.009 m against 0.042 m
+    # measured: 0.090 m/s against 0.178 m/s (most of what is left is the lag of a model
+    # without the vehicle's commands, in the 1.5 m/s^2 swings)
+    assert _rms(est_v) < 0.6 * _rms(raw_v)
+    assert est.counts["fused"] == 1500 and est.counts["gated"] == 0
+
+
+def test_the_estimate_reports_its_covariance_and_ages() -> None:
+    est = KinematicEstimator()
+    assert est.estimate(0.0) is None  # nothing yet
+    assert not est.add(0.0, velocity=[1.0, 0.0, 0.0])  # a velocity alone seeds the start
+    assert est.counts["before_position"] == 1
+    assert est.add(0.1, position=[0.0, 0.0, 1.0])
+    first = est.estimate(0.1)
+    assert first is not None
+    np.testing.assert_allclose(first.velocity, [1.0, 0.0, 0.0])
+    for i in range(2, 30):
+        est.add(0.05 * i, position=[0.05 * i - 0.1, 0.0, 1.0], velocity=[1.0, 0.0, 0.0])
+    later = est.estimate(1.5)
+    assert later is not None
+    assert later.covariance.shape == (6, 6)
+    np.testing.assert_allclose(later.covariance, later.covariance.T)
+    assert np.all(np.linalg.eigvalsh(later.covariance) > 0)
+    assert later.covariance[3, 3] < first.covariance[3, 3]  # more sure of the velocity
+    assert later.position_age_s == pytest.approx(1.5 - 0.05 * 29)
+    assert later.velocity_age_s == pytest.approx(1.5 - 0.05 * 29)
+    # predicting further out grows the uncertainty, and changes nothing inside
+    far = est.estimate(3.0)
+    assert far is not None and far.covariance[0, 0] > later.covariance[0, 0]
+    again = est.estimate(1.5)
+    assert again is not None
+    np.testing.assert_array_equal(again.position, later.position)
+
+
+def test_measurements_out_of_order_are_fused_in_capture_order() -> None:
+    # two sources with different latencies: poses 10 ms late, velocities 60 ms late, arriving
+    # interleaved; the estimate equals the one from the same measurements in capture order
+    rng = np.random.default_rng(5)
+    meas = []
+    for i in range(200):
+        t = 0.02 * i
+        p, v = _truth(t)
+        meas.append((t + 0.01, t, p + rng.normal(0, 0.01, 3), None))
+        meas.append((t + 0.06, t + 0.001, None, v + rng.normal(0, 0.1, 3)))
+    in_order = KinematicEstimator()
+    for _, t, p, v in sorted(meas, key=lambda m: m[1]):
+        in_order.add(t, p, v)
+    arrived = KinematicEstimator()
+    for _, t, p, v in sorted(meas, key=lambda m: m[0]):
+        arrived.add(t, p, v)
+    assert arrived.counts["reordered"] > 100
+    a, b = arrived.estimate(4.1), in_order.estimate(4.1)
+    assert a is not None and b is not None
+    np.testing.assert_allclose(a.position, b.position, atol=1e-12)
+    np.testing.assert_allclose(a.velocity, b.velocity, atol=1e-12)
+    np.testing.assert_allclose(a.covariance, b.covariance, atol=1e-15)
+
+
+def test_a_measurement_older_than_the_history_is_dropped() -> None:
+    est = KinematicEstimator(EstimatorConfig(history_s=0.2))
+    for i in range(20):
+        est.add(0.02 * i, position=[0.0, 0.0, 1.0])
+    before = est.estimate(0.4)
+    assert not est.add(0.1, position=[5.0, 5.0, 5.0])  # 0.28 s older than the newest
+    assert est.counts["late"] == 1
+    after = est.estimate(0.4)
+    assert before is not None and after is not None
+    np.testing.assert_array_equal(after.position, before.position)
+
+
+def test_an_outlier_is_gated_and_a_jump_that_persists_restarts_the_filter() -> None:
+    est = KinematicEstimator(EstimatorConfig(reset_after=5))
+    for i in range(50):
+        est.add(0.02 * i, position=[0.0, 0.0, 1.0], velocity=[0.0, 0.0, 0.0])
+    # one sample 1 m off (a mocap marker swap): dropped, the estimate stays
+    assert not est.add(1.0, position=[1.0, 0.0, 1.0], velocity=[0.0, 0.0, 0.0])
+    assert est.counts["gated"] == 1
+    e = est.estimate(1.0)
+    assert e is not None and np.linalg.norm(e.position - [0.0, 0.0, 1.0]) < 0.01
+    # the same jump five times in a row is real (the body re-acquired elsewhere): restart
+    for i in range(1, 5):
+        est.add(1.0 + 0.02 * i, position=[1.0, 0.0, 1.0], velocity=[0.0, 0.0, 0.0])
+    assert est.counts["resets"] == 1
+    e = est.estimate(1.1)
+    assert e is not None and np.linalg.norm(e.position - [1.0, 0.0, 1.0]) < 0.01
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"position": [np.nan, 0.0, 1.0]},
+        {"position": [0.0, 1.0]},
+        {"velocity": [0.0, np.inf, 0.0]},
+        {"position": "here"},
+        {},
+    ],
+)
+def test_a_bad_measurement_is_counted_and_dropped(bad: dict[str, object]) -> None:
+    est = KinematicEstimator()
+    est.add(0.0, position=[0.0, 0.0, 1.0])
+    before = est.estimate(0.1)
+    assert not est.add(0.05, **bad)  # type: ignore[arg-type]
+    assert est.counts["nonfinite"] == 1
+    after = est.estimate(0.1)
+    assert before is not None and after is not None
+    np.testing.assert_array_equal(after.position, before.position)
+    assert not est.add(math.nan, position=[0.0, 0.0, 1.0])
+    assert est.counts["nonfinite"] == 2
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("position_noise_m", 0.0),
+        ("velocity_noise_m_s", -1.0),
+        ("jerk_psd", math.inf),
+        ("gate_probability", 1.5),
+        ("reset_after", 0),
+        ("history_s", math.nan),
+    ],
+)
+def test_a_bad_configuration_names_its_field(field: str, value: float) -> None:
+    with pytest.raises(EstimatorError, match=field):
+        EstimatorConfig(**{field: value})  # type: ignore[arg-type]
+
+
+def test_the_campaign_flown_on_the_estimate() -> None:
+    # the campaign's own disturbances (noise, delay, dropouts, gusts, a plant off by 30 %): fed
+    # the estimate, the filter sees a state nearer the truth and sends a smoother command
+    raw = [fly_one("lab", "best", s) for s in (3, 4, 5, 6)]
+    est = [fly_one("lab", "best", s, estimate=True) for s in (3, 4, 5, 6)]
+    assert not any(r.collided for r in raw + est)
+    for r, e in zip(raw, est, strict=True):
+        assert e.position_error_m < 0.6 * r.position_error_m
+        assert e.velocity_error_m_s < r.velocity_error_m_s
+    assert sum(e.mean_step for e in est) < 0.8 * sum(r.mean_step for r in raw)
+
+
+def test_the_campaign_report_says_what_the_filter_was_fed() -> None:
+    from groundstation.campaign import run_campaign
+
+    raw = run_campaign("lab", 3, 7, jobs=1)
+    est = run_campaign("lab", 3, 7, jobs=1, estimate=True)
+    assert raw["estimate"] is False and est["estimate"] is True
+    e_raw, e_est = raw["state_error_rms"], est["state_error_rms"]
+    assert isinstance(e_raw, dict) and isinstance(e_est, dict)
+    assert 0 < e_est["position_m"] < e_raw["position_m"]
+    assert 0 < e_est["velocity_m_s"] < e_raw["velocity_m_s"]
