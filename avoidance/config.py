@@ -68,6 +68,11 @@ class FilterConfig:
     the bounds (full climb, full roll) for the last fraction of a millimetre, and the sent
     input jumped there and back (issue 17). It is spent inside the margin; 0: the exact
     least violation (the thesis clipped an unconstrained answer instead);
+    stop_margin_s: the horizon is at least the time the vehicle takes to stop from its current
+    speed (the model's stopping_time_s) plus this, up to max_horizon_s: with a tau shorter than
+    the stopping time, a wall beyond the horizon is seen only when it can no longer be avoided
+    (issue 12, point 2: 9 cm deep at tau 0.75). None: tau whatever the speed (the thesis);
+    max_horizon_s: the longest horizon that rule may set;
     refine_steps: after a clear input is found for a nonlinear model, bisect this many times
     on the segment from the operator's input to it for the clear input nearest the operator's
     (the halfspaces are linearized at the operator's input: where the model saturates, as the
@@ -99,6 +104,8 @@ class FilterConfig:
     exit_time_s: float = 0.5
     exit_speed_m_s: float = 0.5
     violation_tolerance_m: float = 0.005
+    stop_margin_s: float | None = 0.25
+    max_horizon_s: float = 6.0
     refine_steps: int = 0
     warm_start: bool = True
     weight: FloatArray | None = field(default=None, compare=False)
@@ -125,6 +132,17 @@ class FilterConfig:
                 "filter config: violation_tolerance_m must be >= 0, "
                 f"got {self.violation_tolerance_m!r}"
             )
+        if self.stop_margin_s is not None and not (
+            math.isfinite(self.stop_margin_s) and self.stop_margin_s >= 0
+        ):
+            raise InvalidInputError(
+                f"filter config: stop_margin_s must be >= 0 or None, got {self.stop_margin_s!r}"
+            )
+        if not (math.isfinite(self.max_horizon_s) and self.max_horizon_s >= self.tau_s):
+            raise InvalidInputError(
+                "filter config: max_horizon_s must be a finite number >= tau_s, "
+                f"got {self.max_horizon_s!r}"
+            )
         if self.refine_steps < 0:
             raise InvalidInputError("filter config: refine_steps must be >= 0")
         if self.fallback_budget_steps < 1:
@@ -150,6 +168,7 @@ class FilterConfig:
             "exit_time_s": 1e9,
             "exit_speed_m_s": math.inf,
             "violation_tolerance_m": 0.0,
+            "stop_margin_s": None,
             "refine_steps": 0,
             "warm_start": False,
         }

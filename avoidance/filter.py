@@ -34,7 +34,7 @@ from avoidance.config import (
     FilterConfig,
 )
 from avoidance.decision import Constraint, Decision, FilterStatus
-from avoidance.errors import InvalidInputError
+from avoidance.errors import InvalidInputError, NonFinitePathError
 from avoidance.finite import all_finite
 from avoidance.iteration import IterationResult
 from avoidance.models import LinearModel, RK4Model, VehicleModel
@@ -97,7 +97,10 @@ class SafetyFilter:
             np.zeros(model.n_x), model.hover_input(), self.config.tau_s, self.config.dt_s
         )
         self._n_steps = len(self._times) - 1
+        self._n_tau = self._n_steps  # the steps of tau: the horizon is never shorter
         self._step = float(self._times[1])
+        # the most steps the stopping rule may set (FilterConfig.stop_margin_s)
+        self._n_max = max(self._n_tau, int(self.config.max_horizon_s / self._step + 1e-9))
         # an obstacle inside the clearance at t = 0 is left by this step (_constraints_for)
         self._exit_k = max(1, min(self._n_steps, round(self.config.exit_time_s / self._step)))
         self._path_kernel: Callable[..., tuple[FloatArray, FloatArray]] | None = None
@@ -148,9 +151,12 @@ class SafetyFilter:
         """The path for constant input u from state x (p, v in world ENU), at yaw heading_rad.
 
         The model runs in the heading frame (eq. 4.6): p and v are turned by -psi about z, the
-        path is predicted, and turned back. The sensitivities follow when first asked for.
+        path is predicted, and turned back, over the horizon a filter call at x would use
+        (FilterConfig.stop_margin_s). The sensitivities follow when first asked for.
         """
-        xh, p0, rot = self._heading_state(np.asarray(x, dtype=float), heading_rad)
+        xa = np.asarray(x, dtype=float)
+        self._horizon_for(xa)
+        xh, p0, rot = self._heading_state(xa, heading_rad)
         return self._predict_h(xh, p0, rot, np.array(u, dtype=float), heading_rad == 0.0)
 
     def _heading_state(
@@ -170,7 +176,8 @@ class SafetyFilter:
     ) -> WorldPrediction:
         """predict() from _heading_state()'s parts; u a fresh float array (it is kept)."""
         model = self.model
-        tau, dt = self.config.tau_s, self.config.dt_s
+        dt = self.config.dt_s
+        tau = self._n_steps * self._step  # this call's horizon (_horizon_for)
         kernel = self._path_kernel
         if kernel is not None:  # the compiled path straight away (the model's own wrapper
             # converts and checks the arguments; here they are the filter's own arrays)
@@ -185,6 +192,41 @@ class SafetyFilter:
         if level:
             return WorldPrediction(times, pos + p0, vel, rot, load)
         return WorldPrediction(times, p0 + pos @ rot.T, vel @ rot.T, rot, load)
+
+    def _horizon_for(self, x: FloatArray) -> None:
+        """Set the horizon of this call: tau, or the time to stop from x's speed plus
+        stop_margin_s if that is longer (up to max_horizon_s), in whole steps."""
+        n = self._n_tau
+        margin = self.config.stop_margin_s
+        if margin is not None:
+            t_stop = self.model.stopping_time_s(x[3:6]) + margin
+            if not t_stop < self.config.max_horizon_s:  # (an inf or a NaN speed too)
+                n = self._n_max
+            else:
+                n = min(self._n_max, max(n, math.ceil(t_stop / self._step - 1e-9)))
+        if n == self._n_steps:
+            return
+        self._n_steps = n
+        self._times = np.arange(n + 1) * self._step
+        self._times.setflags(write=False)
+        self._exit_k = max(1, min(n, round(self.config.exit_time_s / self._step)))
+        segs = self.config.path_segments
+        self._sample = None
+        if segs is not None and segs < n:
+            self._sample = np.round(np.linspace(0, n, segs + 1)).astype(np.int64)
+        if self._loop is not None:
+            self._sample_steps = (
+                self._sample if self._sample is not None else np.zeros(0, dtype=np.int64)
+            )
+
+    def _path_clear(self, positions: FloatArray, rho: float) -> bool:
+        """Whether a predicted path (K+1, 3) is clear (the collision test of every answer)."""
+        path = positions if self._sample is None else positions[self._sample]
+        try:
+            contact = self.world.first_contact(path, rho - TOUCH_TOLERANCE_M, self.config.collision)
+        except NonFinitePathError:
+            return False
+        return contact is None
 
     def _rotation(self, heading_rad: float) -> FloatArray:
         """Rz(psi), remembered for the last heading (every iterate of a call shares it)."""
@@ -209,6 +251,7 @@ class SafetyFilter:
         clipped = u0.tolist() != u_op_list
         rho = cfg.clearance_m
 
+        self._horizon_for(xa)
         xh, p0, rot = self._heading_state(xa, heading_rad)
         level = heading_rad == 0.0
         initial = [] if cfg.collision == "offset" else self._initial_planes(xa[0:3], rho)
@@ -222,6 +265,14 @@ class SafetyFilter:
         # hover: never at a saturated input, where a saturating model has no gradient left
         lin = warm if warm is not None else self._hover
         r = iterate(xh, p0, rot, level, u0, initial, warm, lin)
+        if not r.feasible and not r.nonfinite and warm is None and r.iterations > 0:
+            # linearized at the operator's input the halfspaces allowed nothing: where a model
+            # saturates (the velocity vehicle's acceleration limit, at a setpoint far from the
+            # velocity) that input has no gradient along the acceleration it already asks. Once
+            # more from hover, where it has (the warm start's job, with no last answer)
+            again = iterate(xh, p0, rot, level, u0, initial, self._hover, lin)
+            if again.feasible and not again.nonfinite:
+                r = again._replace(iterations=r.iterations + again.iterations)
         du, iterations, violation = r.du, r.iterations, r.violation_m
         constraints, safe, nominal = r.constraints, r.safe_path, r.nominal_path
         feasible, contact_left, nonfinite = r.feasible, r.contact_left, r.nonfinite
@@ -246,6 +297,16 @@ class SafetyFilter:
             if found is not None:
                 du, safe = found[0] - u0, found[1].positions
                 status, violation, searched = FilterStatus.CONSTRAINED, 0.0, True
+        if status == FilterStatus.INFEASIBLE and not self._linear:
+            # the linearized least violation checked against a few inputs on their real paths
+            others = [u0, self._hover] + ([warm] if warm is not None else [])
+            better = self._least_real_violation(xh, p0, rot, level, u0 + du, others, constraints)
+            if better is not None:
+                du, safe, violation = better[0] - u0, better[1], better[2]
+                # one that meets every plane may be clear of everything: then it is cleared
+                # (checked like any answer; not from inside, where first_contact is blind)
+                if violation <= 0.0 and not inside and self._path_clear(safe, rho):
+                    status, violation, searched = FilterStatus.CONSTRAINED, 0.0, True
         # (not from inside the clearance: first_contact sees a path only when it enters the
         # clearance, so a path that starts inside and stays there would count as clear)
         if (
@@ -399,6 +460,7 @@ class SafetyFilter:
     _refine = search.refine
     _candidates = search.candidates
     _search = search.search
+    _least_real_violation = search.least_real_violation
 
     def _initial_planes(
         self, p0: FloatArray, rho: float

@@ -8,6 +8,7 @@ the predicted path instead of the world, which is the same thing and cheaper).
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -70,6 +71,12 @@ class VehicleModel(ABC):
     def hover_input(self) -> FloatArray:
         """The input that holds the vehicle still at hover."""
         return np.zeros(self.n_u)
+
+    def stopping_time_s(self, velocity: FloatArray) -> float:
+        """How long the vehicle takes to stop from this velocity (3,) m/s, braking as hard as
+        its inputs allow (the filter's horizon is at least this: FilterConfig.stop_margin_s).
+        0 for a model that does not say (its horizon is tau, whatever the speed)."""
+        return 0.0
 
     def default_weight(self) -> FloatArray:
         """R of eq. 3.4: each input weighted by the inverse square of its half range, so that a
@@ -329,6 +336,18 @@ class ArDroneModel(RK4Model):
         self.u_min = np.array([-p.max_vz_m_s, -p.max_tilt_rad, -p.max_tilt_rad])
         self.u_max = -self.u_min
 
+    def stopping_time_s(self, velocity: FloatArray) -> float:
+        """The attitude loop's settling (4 / (zeta omega_n) = 8 / k_d), then full tilt against the
+        horizontal velocity with the drag helping: v' = -(g tan(tilt_max) + k_drag v), which
+        stops in ln(1 + k_drag v / a) / k_drag; or the vertical loop's settling 4 / k_p1, in
+        proportion to the climb rate against its limit, if that is longer."""
+        p = self.params
+        a = p.g * math.tan(p.max_tilt_rad)
+        v_xy = math.hypot(float(velocity[0]), float(velocity[1]))
+        horizontal = math.log1p(p.k_drag * v_xy / a) / p.k_drag
+        vertical = 4.0 / p.k_p1 * min(1.0, abs(float(velocity[2])) / p.max_vz_m_s)
+        return 8.0 / p.k_d + max(horizontal, vertical)
+
     def linear_matrices(self) -> tuple[FloatArray, FloatArray]:
         """A (12,12), B (12,3) of the model linearized about hover (eq. 4.7)."""
         p = self.params
@@ -467,6 +486,12 @@ class VelocityModel(RK4Model):
         self._params = p.vector()
         self.u_max = np.array([p.max_speed_xy_m_s, p.max_speed_xy_m_s, p.max_speed_z_m_s])
         self.u_min = -self.u_max
+
+    def stopping_time_s(self, velocity: FloatArray) -> float:
+        """The time constant, then the acceleration limit all the way down: T + |v| / a_max."""
+        p = self.params
+        speed = math.hypot(float(velocity[0]), float(velocity[1]), float(velocity[2]))
+        return p.time_constant_s + speed / p.max_accel_m_s2
 
 
 def make_model(name: str) -> VehicleModel:

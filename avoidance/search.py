@@ -14,7 +14,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from avoidance.config import TOUCH_TOLERANCE_M
+from avoidance.decision import Constraint
 from avoidance.errors import NonFinitePathError
+from avoidance.fastloop import exit_gap, exit_target
 from avoidance.geometry import CHUNK
 
 if TYPE_CHECKING:
@@ -136,3 +138,71 @@ def _checked(
     if contact is None:
         return True, n
     return False, upto(contact.segment)
+
+
+def real_violation(self: SafetyFilterLike, positions: FloatArray, planes: list[Plane]) -> float:
+    """The worst violation of a path (K+1, 3) against the planes of a call's halfspaces, on
+    the path itself rather than linearized: a plane the path ran into, from its contact on; a
+    plane the vehicle overlaps at t = 0, against its exit requirement (fastloop.exit_target)."""
+    worst = 0.0
+    p0 = positions[0]
+    kk = len(positions) - 1
+    for normal, offset, t_contact in planes:
+        if t_contact == 0.0:
+            k, c = exit_target(
+                offset,
+                offset - float(normal @ p0),
+                self._exit_k,
+                self._step,
+                kk,
+                self.config.exit_speed_m_s,
+            )
+        else:
+            k, c = max(1, min(kk, int(t_contact / self._step))), offset
+        worst = max(worst, exit_gap(positions, k, c, normal))
+    return worst
+
+
+Plane = tuple[FloatArray, float, float]  # normal, offset c, contact time (0: overlapped)
+
+
+def least_real_violation(
+    self: SafetyFilterLike,
+    xh: FloatArray,
+    p0: FloatArray,
+    rot: FloatArray,
+    level: bool,
+    u_answer: FloatArray,
+    candidates: list[FloatArray],
+    constraints: list[Constraint],
+) -> tuple[FloatArray, FloatArray, float] | None:
+    """For an infeasible call: the input, of the least-violating answer and a few others (the
+    operator's, hover, the last answer), whose predicted path violates the call's planes
+    least, measured on the paths themselves. The linearized least violation can be far off
+    where a model saturates (the velocity vehicle's acceleration limit: an input along the
+    saturated acceleration has no gradient, and the answer then turned toward the wall); the
+    operator's own input is never beaten by a worse one this way. Returns (input, path,
+    violation) when another candidate beats the answer by more than a millimetre, else None."""
+    planes: list[Plane] = []
+    for con in constraints:
+        if con.kind != "position":
+            continue
+        key = (con.normal, con.offset_m, con.contact_time_s)
+        if not any(
+            float(n @ key[0]) > 1 - 1e-12 and abs(c - key[1]) < 1e-12 and t == key[2]
+            for n, c, t in planes
+        ):
+            planes.append(key)
+    if not planes:
+        return None
+    answer = self._predict_h(xh, p0, rot, u_answer.copy(), level).positions
+    best_v = real_violation(self, answer, planes)
+    best: tuple[FloatArray, FloatArray, float] | None = None
+    for u in candidates:
+        path = self._predict_h(xh, p0, rot, u.copy(), level).positions
+        if not np.isfinite(path).all():
+            continue
+        v = real_violation(self, path, planes)
+        if v < best_v - 1e-3:
+            best_v, best = v, (u, path, v)
+    return best

@@ -97,8 +97,10 @@ def test_velocity_vehicle_all_filters_on_the_same_seeds(
     assert table["none"]["collisions"] >= 30
     # ArduPilot's velocity limiting does not predict: it crashes where ours does not
     assert table["stop-slide"]["collisions"] > table["best"]["collisions"]
-    # and it changes the operator's input more, on the same seeds
-    assert table["best"]["mean_override"] < table["stop-slide"]["mean_override"]
+    # and ours changes the operator's input about as much, on the same seeds (measured: 0.757
+    # against 0.743; less before its horizon grew with the speed, FilterConfig.stop_margin_s,
+    # which took the velocity vehicle's collisions at short horizons and high speeds to none)
+    assert table["best"]["mean_override"] < 1.05 * table["stop-slide"]["mean_override"]
 
 
 def test_stop_slide_needs_the_velocity_vehicle(capsys: pytest.CaptureFixture[str]) -> None:
