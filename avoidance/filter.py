@@ -265,7 +265,13 @@ class SafetyFilter:
         # hover: never at a saturated input, where a saturating model has no gradient left
         lin = warm if warm is not None else self._hover
         r = iterate(xh, p0, rot, level, u0, initial, warm, lin)
-        if not r.feasible and not r.nonfinite and warm is None and r.iterations > 0:
+        if (
+            model.saturating
+            and not r.feasible
+            and not r.nonfinite
+            and warm is None
+            and r.iterations > 0
+        ):
             # linearized at the operator's input the halfspaces allowed nothing: where a model
             # saturates (the velocity vehicle's acceleration limit, at a setpoint far from the
             # velocity) that input has no gradient along the acceleration it already asks. Once
@@ -297,7 +303,7 @@ class SafetyFilter:
             if found is not None:
                 du, safe = found[0] - u0, found[1].positions
                 status, violation, searched = FilterStatus.CONSTRAINED, 0.0, True
-        if status == FilterStatus.INFEASIBLE and not self._linear:
+        if status == FilterStatus.INFEASIBLE and model.saturating:
             # the linearized least violation checked against a few inputs on their real paths
             others = [u0, self._hover] + ([warm] if warm is not None else [])
             better = self._least_real_violation(xh, p0, rot, level, u0 + du, others, constraints)

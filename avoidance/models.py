@@ -72,6 +72,12 @@ class VehicleModel(ABC):
         """The input that holds the vehicle still at hover."""
         return np.zeros(self.n_u)
 
+    # Whether the dynamics saturate inside the input bounds (an acceleration limit): there an
+    # input far from the state has no gradient along what it already asks, so the filter
+    # linearizes once more from hover when the halfspaces at the operator's input allow
+    # nothing, and checks an infeasible answer on its real path (SafetyFilter.__call__)
+    saturating: bool = False
+
     def stopping_time_s(self, velocity: FloatArray) -> float:
         """How long the vehicle takes to stop from this velocity (3,) m/s, braking as hard as
         its inputs allow (the filter's horizon is at least this: FilterConfig.stop_margin_s).
@@ -339,13 +345,14 @@ class ArDroneModel(RK4Model):
     def stopping_time_s(self, velocity: FloatArray) -> float:
         """The attitude loop's settling (4 / (zeta omega_n) = 8 / k_d), then full tilt against the
         horizontal velocity with the drag helping: v' = -(g tan(tilt_max) + k_drag v), which
-        stops in ln(1 + k_drag v / a) / k_drag; or the vertical loop's settling 4 / k_p1, in
-        proportion to the climb rate against its limit, if that is longer."""
+        stops in ln(1 + k_drag v / a) / k_drag; or the vertical loop's three time constants
+        (95 %: the first-order loop never quite stops), in proportion to the climb rate against
+        its limit, if that is longer."""
         p = self.params
         a = p.g * math.tan(p.max_tilt_rad)
         v_xy = math.hypot(float(velocity[0]), float(velocity[1]))
         horizontal = math.log1p(p.k_drag * v_xy / a) / p.k_drag
-        vertical = 4.0 / p.k_p1 * min(1.0, abs(float(velocity[2])) / p.max_vz_m_s)
+        vertical = 3.0 / p.k_p1 * min(1.0, abs(float(velocity[2])) / p.max_vz_m_s)
         return 8.0 / p.k_d + max(horizontal, vertical)
 
     def linear_matrices(self) -> tuple[FloatArray, FloatArray]:
@@ -474,6 +481,7 @@ class VelocityModel(RK4Model):
     """
 
     name = "velocity"
+    saturating = True  # the acceleration limit
     state_names = ("px", "py", "pz", "vx", "vy", "vz")
     input_names = ("vx_cmd_m_s", "vy_cmd_m_s", "vz_cmd_m_s")
     _kernel = staticmethod(dynamics.velocity_f)

@@ -31,9 +31,9 @@ def test_stopping_times_of_the_models() -> None:
     brake = p.g * math.tan(p.max_tilt_rad)
     expect = settle + math.log1p(p.k_drag * 4.0 / brake) / p.k_drag
     assert a.stopping_time_s(np.array([0.0, 4.0, 0.0])) == pytest.approx(expect)
-    # a climb at the limit settles in 4 / k_p1; a slow one in proportion
+    # a climb at the limit settles (95 %) in 3 / k_p1; a slow one in proportion
     assert a.stopping_time_s(np.array([0.0, 0.0, p.max_vz_m_s])) == pytest.approx(
-        settle + 4.0 / p.k_p1
+        settle + 3.0 / p.k_p1
     )
 
 
