@@ -81,13 +81,12 @@ class SafetyFilter:
         self.config = config or FilterConfig()
         weight = self.config.weight if self.config.weight is not None else model.default_weight()
         self.solver = MinNormSolver(weight)
-        n_steps = max(1, round(self.config.tau_s / self.config.dt_s))
-        segs = self.config.path_segments
-        # the path's points the collision test uses, or None for all of them
         self._rot_heading = 0.0
         self._rot = _rot_z(0.0)
         self._grid: FloatArray | None = None
+        # the path's points the collision test uses, or None for all of them (_use_steps)
         self._sample: np.ndarray | None = None
+        self._sample_steps = np.zeros(0, dtype=np.int64)
         # a linear model's halfspaces are exact: nothing to refine
         self._linear = isinstance(model, LinearModel)
         self._warm: FloatArray | None = None
@@ -101,14 +100,11 @@ class SafetyFilter:
         self._step = float(self._times[1])
         # the most steps the stopping rule may set (FilterConfig.stop_margin_s)
         self._n_max = max(self._n_tau, int(self.config.max_horizon_s / self._step + 1e-9))
-        # an obstacle inside the clearance at t = 0 is left by this step (_constraints_for)
-        self._exit_k = max(1, min(self._n_steps, round(self.config.exit_time_s / self._step)))
+        self._use_steps(self._n_steps)
         self._path_kernel: Callable[..., tuple[FloatArray, FloatArray]] | None = None
         self._params: FloatArray | None = None
         self._loop: Callable[..., tuple[Any, ...]] | None = None
         self._search_kernel: Callable[..., tuple[int, int]] | None = None
-        if segs is not None and segs < n_steps:
-            self._sample = np.round(np.linspace(0, n_steps, segs + 1)).astype(np.int64)
         if compiled and not isinstance(model, RK4Model):
             raise InvalidInputError("filter: the compiled iteration needs an RK4 model")
         if isinstance(model, RK4Model):
@@ -131,9 +127,6 @@ class SafetyFilter:
                 world._stamp,
             )
             self._no_planes = np.zeros((0, 3))
-            self._sample_steps = (
-                self._sample if self._sample is not None else np.zeros(0, dtype=np.int64)
-            )
             self._no_warm = np.zeros(model.n_u)
 
     @property
@@ -204,20 +197,23 @@ class SafetyFilter:
                 n = self._n_max
             else:
                 n = min(self._n_max, max(n, math.ceil(t_stop / self._step - 1e-9)))
-        if n == self._n_steps:
-            return
+        if n != self._n_steps:
+            self._times = np.arange(n + 1) * self._step
+            self._times.setflags(write=False)
+            self._use_steps(n)
+
+    def _use_steps(self, n: int) -> None:
+        """What follows from a horizon of n steps (self._times must have n + 1 already)."""
         self._n_steps = n
-        self._times = np.arange(n + 1) * self._step
-        self._times.setflags(write=False)
+        # an obstacle inside the clearance at t = 0 is left by this step (_constraints_for)
         self._exit_k = max(1, min(n, round(self.config.exit_time_s / self._step)))
         segs = self.config.path_segments
         self._sample = None
         if segs is not None and segs < n:
             self._sample = np.round(np.linspace(0, n, segs + 1)).astype(np.int64)
-        if self._loop is not None:
-            self._sample_steps = (
-                self._sample if self._sample is not None else np.zeros(0, dtype=np.int64)
-            )
+        self._sample_steps = (
+            self._sample if self._sample is not None else np.zeros(0, dtype=np.int64)
+        )
 
     def _path_clear(self, positions: FloatArray, rho: float) -> bool:
         """Whether a predicted path (K+1, 3) is clear (the collision test of every answer)."""

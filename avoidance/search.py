@@ -30,14 +30,7 @@ def clear(
     self: SafetyFilterLike, x: FloatArray, u: FloatArray, heading_rad: float, rho: float
 ) -> bool:
     """Whether the predicted path of input u is clear (its sensitivities are not computed)."""
-    path = self.predict(x, u, heading_rad).positions
-    if self._sample is not None:
-        path = path[self._sample]
-    try:
-        contact = self.world.first_contact(path, rho - TOUCH_TOLERANCE_M, self.config.collision)
-    except NonFinitePathError:
-        return False
-    return contact is None
+    return self._path_clear(self.predict(x, u, heading_rad).positions, rho)
 
 
 def refine(
@@ -140,6 +133,9 @@ def _checked(
     return False, upto(contact.segment)
 
 
+Plane = tuple[FloatArray, float, float]  # normal, offset c, contact time (0: overlapped)
+
+
 def real_violation(self: SafetyFilterLike, positions: FloatArray, planes: list[Plane]) -> float:
     """The worst violation of a path (K+1, 3) against the planes of a call's halfspaces, on
     the path itself rather than linearized: a plane the path ran into, from its contact on; a
@@ -161,9 +157,6 @@ def real_violation(self: SafetyFilterLike, positions: FloatArray, planes: list[P
             k, c = max(1, min(kk, int(t_contact / self._step))), offset
         worst = max(worst, exit_gap(positions, k, c, normal))
     return worst
-
-
-Plane = tuple[FloatArray, float, float]  # normal, offset c, contact time (0: overlapped)
 
 
 def least_real_violation(

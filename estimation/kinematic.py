@@ -161,10 +161,8 @@ class KinematicEstimator:
         (taken at the same instant). Returns whether it was fused (see `counts` for why not)."""
         pos = self._vector(position)
         vel = self._vector(velocity)
-        if (position is not None and pos is None) or (velocity is not None and vel is None):
-            self.counts["nonfinite"] += 1
-            return False
-        if (pos is None and vel is None) or not math.isfinite(t_s):
+        bad = (position is not None and pos is None) or (velocity is not None and vel is None)
+        if bad or (pos is None and vel is None) or not math.isfinite(t_s):
             self.counts["nonfinite"] += 1
             return False
         if self._state is None:
