@@ -25,7 +25,17 @@ from avoidance.models import (
     make_model,
 )
 from avoidance.qp import MinNormSolver, QPResult
-from avoidance.world import Contact, LabLayout, World, box, lab, plane, rectangle, room
+from avoidance.world import (
+    Contact,
+    LabLayout,
+    World,
+    box,
+    lab,
+    plane,
+    prism,
+    rectangle,
+    room,
+)
 
 __all__ = [
     "ArDroneModel",
@@ -55,6 +65,7 @@ __all__ = [
     "linear_ardrone_model",
     "make_model",
     "plane",
+    "prism",
     "rectangle",
     "room",
 ]

@@ -623,3 +623,34 @@ def count_crossings(p0, p1, tris):
         if 0.0 < s < 1.0:
             count += 1
     return count
+
+
+@njit(cache=True)
+def grid_entries(tris, normals, has_face, tmin, tmax, origin, h, dims, cells):
+    """The grid's (triangle, cell) pairs: each triangle in the cells of its bounding box that
+    its plane passes through (a cell whose centre is within the cell's half-extent along the
+    normal; all of the box for a triangle with no face). cells: an int64 buffer, or an empty
+    one to count only; returns the count, and with a buffer of that size fills it with
+    t * n_cells + cell, triangle by triangle. A diagonal wall then fills a band of cells, not
+    its whole bounding box."""
+    n_cells = dims[0] * dims[1] * dims[2]
+    fill = cells.shape[0] > 0
+    count = 0
+    for t in range(tris.shape[0]):
+        nx, ny, nz = normals[t, 0], normals[t, 1], normals[t, 2]
+        reach = 0.5 * h * (abs(nx) + abs(ny) + abs(nz)) * (1.0 + 1e-9) + 1e-12
+        d0 = nx * tris[t, 0, 0] + ny * tris[t, 0, 1] + nz * tris[t, 0, 2]
+        flat = has_face[t]
+        for i in range(tmin[t, 0], tmax[t, 0] + 1):
+            cx = origin[0] + (i + 0.5) * h
+            for j in range(tmin[t, 1], tmax[t, 1] + 1):
+                cy = origin[1] + (j + 0.5) * h
+                for k in range(tmin[t, 2], tmax[t, 2] + 1):
+                    if flat:
+                        cz = origin[2] + (k + 0.5) * h
+                        if abs(nx * cx + ny * cy + nz * cz - d0) > reach:
+                            continue
+                    if fill:
+                        cells[count] = t * n_cells + (i * dims[1] + j) * dims[2] + k
+                    count += 1
+    return count

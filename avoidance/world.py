@@ -120,19 +120,13 @@ class World:
         dims = (np.floor(extent / h) + 1).astype(np.int64)
         tmin = np.clip(np.floor((tris.min(axis=1) - lo) / h).astype(np.int64), 0, dims - 1)
         tmax = np.clip(np.floor((tris.max(axis=1) - lo) / h).astype(np.int64), 0, dims - 1)
-        span = tmax - tmin + 1
-        counts = span.prod(axis=1)
-        owner = np.repeat(np.arange(len(tris)), counts)
-        # position of each (triangle, cell) pair inside its triangle's box of cells
-        local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-        sy = span[owner, 1]
-        sz = span[owner, 2]
-        ci = tmin[owner, 0] + local // (sy * sz)
-        cj = tmin[owner, 1] + (local // sz) % sy
-        ck = tmin[owner, 2] + local % sz
-        cell = (ci * dims[1] + cj) * dims[2] + ck
-        order = np.argsort(cell, kind="stable")
+        empty = np.zeros(0, dtype=np.int64)
+        args = (self.normals, self.has_face, tmin, tmax, lo, h, dims)
+        entries = np.zeros(geometry.grid_entries(tris, *args, empty), dtype=np.int64)
+        geometry.grid_entries(tris, *args, entries)
         n_cells = int(dims.prod())
+        owner, cell = np.divmod(entries, n_cells)
+        order = np.argsort(cell, kind="stable")
         self.origin = lo
         self.cell_size = h
         self.dims = dims
@@ -334,6 +328,117 @@ def convex_hull(points: object) -> FloatArray:
     inward = ((tris[:, 0] - centre) * n).sum(axis=1) < 0
     tris[inward] = tris[inward][:, ::-1]
     return tris
+
+
+def _segments_cross(a: FloatArray, b: FloatArray, c: FloatArray, d: FloatArray) -> bool:
+    """Whether the closed segments ab and cd (2-D) share a point."""
+
+    def orient(p: FloatArray, q: FloatArray, r: FloatArray) -> float:
+        return float((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
+
+    def on(p: FloatArray, q: FloatArray, r: FloatArray) -> bool:  # r on segment pq, collinear
+        return bool(np.all(np.minimum(p, q) <= r) and np.all(r <= np.maximum(p, q)))
+
+    o1, o2, o3, o4 = orient(a, b, c), orient(a, b, d), orient(c, d, a), orient(c, d, b)
+    if o1 * o2 < 0 and o3 * o4 < 0:
+        return True
+    return (
+        (o1 == 0 and on(a, b, c))
+        or (o2 == 0 and on(a, b, d))
+        or (o3 == 0 and on(c, d, a))
+        or (o4 == 0 and on(c, d, b))
+    )
+
+
+def polygon_outline(vertices: object, what: str = "polygon") -> FloatArray:
+    """The vertices (V, 2) of a simple polygon, counter-clockwise seen from above; WorldError
+    for fewer than 3 vertices, a non-finite one, a zero area or edges that cross."""
+    v = np.asarray(vertices, dtype=float)
+    if v.ndim != 2 or v.shape[1] != 2 or len(v) < 3:
+        raise WorldError(f"{what}: needs at least 3 vertices (x, y), got shape {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise WorldError(
+            f"{what}: vertex {int(np.flatnonzero(~np.isfinite(v).all(1))[0])} is not finite"
+        )
+    n = len(v)
+    for i in range(n):
+        if np.array_equal(v[i], v[(i + 1) % n]):
+            raise WorldError(f"{what}: vertices {i} and {(i + 1) % n} are the same point")
+    for i in range(n):
+        for j in range(i + 1, n):
+            if j == i + 1 or (i == 0 and j == n - 1):
+                continue  # neighbours share a vertex
+            if _segments_cross(v[i], v[(i + 1) % n], v[j], v[(j + 1) % n]):
+                raise WorldError(f"{what}: edges {i} and {j} cross (the polygon must be simple)")
+    x, y = v[:, 0], v[:, 1]
+    area = 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+    if not abs(area) > 1e-9:
+        raise WorldError(f"{what}: the polygon has no area")
+    return v if area > 0 else v[::-1].copy()
+
+
+def triangulate_polygon(outline: FloatArray) -> list[tuple[int, int, int]]:
+    """Ear clipping of a simple counter-clockwise polygon (V, 2): V - 2 triangles of vertex
+    indices, each counter-clockwise."""
+    idx = list(range(len(outline)))
+    out: list[tuple[int, int, int]] = []
+
+    def cross(o: FloatArray, a: FloatArray, b: FloatArray) -> float:
+        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+
+    while len(idx) > 3:
+        m = len(idx)
+        for k in range(m):
+            i0, i1, i2 = idx[k - 1], idx[k], idx[(k + 1) % m]
+            a, b, c = outline[i0], outline[i1], outline[i2]
+            if cross(a, b, c) <= 0:
+                continue  # a reflex (or flat) corner is not an ear
+            inside = False
+            for j in idx:
+                if j in (i0, i1, i2):
+                    continue
+                p = outline[j]
+                if cross(a, b, p) >= 0 and cross(b, c, p) >= 0 and cross(c, a, p) >= 0:
+                    inside = True
+                    break
+            if not inside:
+                out.append((i0, i1, i2))
+                del idx[k]
+                break
+        else:  # only flat corners left: drop one (it adds no area)
+            del idx[0]
+    out.append((idx[0], idx[1], idx[2]))
+    return out
+
+
+def prism(
+    vertices: object, floor: float, ceiling: float, *, inside: bool = True, caps: bool = True
+) -> FloatArray:
+    """A vertical prism over a simple polygon (V, 2) from floor to ceiling (m).
+
+    inside True: an inclusion fence, as ArduPilot users draw one: the free space is the inside
+    (walls, floor and ceiling facing inward, like room()). inside False: a solid obstacle of
+    that footprint (a pillar, a thin wall, a wedge), facing outward like box(). caps False
+    leaves the floor and the ceiling out (walls only). Either winding of the vertices is
+    accepted."""
+    if not (math.isfinite(floor) and math.isfinite(ceiling) and ceiling > floor):
+        raise WorldError(f"prism needs a finite floor below the ceiling, got {floor}, {ceiling}")
+    v = polygon_outline(vertices, "prism")
+    up = np.array([0.0, 0.0, ceiling - floor])
+    parts = []
+    for i in range(len(v)):
+        a = np.array([v[i, 0], v[i, 1], floor])
+        b = np.array([v[(i + 1) % len(v), 0], v[(i + 1) % len(v), 1], floor])
+        # counter-clockwise outline: the inside is on the left of a -> b
+        parts.append(rectangle(a, up, b - a) if inside else rectangle(a, b - a, up))
+    lids = []
+    for tri in triangulate_polygon(v) if caps else []:
+        pts = v[list(tri)]
+        low = np.column_stack([pts, np.full(3, floor)])
+        high = np.column_stack([pts, np.full(3, ceiling)])
+        # counter-clockwise from above: the normal points up
+        lids += [low, high[::-1]] if inside else [low[::-1], high]
+    return np.concatenate([*parts, np.array(lids).reshape(-1, 3, 3)])
 
 
 def ramp_prism(

@@ -3,7 +3,11 @@
 A world spec is one of
 - a shipped world's name: `lab` (the thesis arena), `lab-empty` (its room alone), `corridor`,
   `clutter` (pillars and boxes placed from a seed), `indoor` (the generated furnished room of
-  100,456 triangles);
+  100,456 triangles); the acute ones: `wedge-15`, `wedge-30`, `wedge-45` (a 10 m triangular
+  room whose far corner is that sharp), `thin-wall` (a 4 cm fin standing into the lab's room),
+  `slot` (a room split by a wall with a 1.2 m slot); and the two outdoor fences the real
+  autopilot was flown in: `apex-30` (a 30 degree wedge of 37 m walls, its apex 30 m north of
+  the origin) and `square-20` (a 20 x 20 m square around the origin), walls only, 35 m high;
 - a TOML file (`.toml`) of rooms, boxes, planes and meshes, for example::
 
       name = "my room"
@@ -18,6 +22,12 @@ A world spec is one of
       normal = [0.0, 0.0, 1.0]
       [[mesh]]              # a mesh file, relative to this file
       path = "chair.obj"
+      [[fence]]             # a polygon from floor to ceiling, as ArduPilot users draw fences
+      vertices = [[0.0, 0.0], [20.0, 0.0], [10.0, 15.0]]   # (x, y) m, either winding
+      floor = 0.0           # default 0
+      ceiling = 10.0
+      inside = true         # true: keep the vehicle inside (default); false: a solid obstacle
+      caps = true           # false: walls only, no floor and ceiling surfaces
 
 - a mesh file (`.obj`, `.stl`, `.ply`), read with trimesh; its triangles are obstacles and, as
   mesh winding is not to be trusted, two-sided.
@@ -34,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from avoidance import World, WorldError, box, lab, plane, rectangle, room
+from avoidance import World, WorldError, box, lab, plane, prism, rectangle, room
 from avoidance.scenes import cylinder, indoor_scene
 
 FloatArray = np.ndarray
@@ -88,12 +98,66 @@ def _indoor() -> World:
     return indoor_scene(0)
 
 
+def wedge(angle_deg: float, length_m: float = 10.0, height_m: float = 2.5) -> World:
+    """A triangular room (an inclusion fence with floor and ceiling): the back wall at x = 0,
+    the far corner of angle_deg at (length_m, 0)."""
+    w = length_m * math.tan(math.radians(angle_deg) / 2)
+    outline = [(0.0, -w), (length_m, 0.0), (0.0, w)]
+    return World.union(prism(outline, 0.0, height_m), name=f"wedge-{angle_deg:g}")
+
+
+def thin_wall() -> World:
+    """The lab's room with a 4 cm fin from the +y wall to y = -0.5 at x = 0 (into the wall and
+    below the floor, so that no hidden face lies on the room's planes)."""
+    fin = [(-0.02, -0.5), (0.02, -0.5), (0.02, 2.5), (-0.02, 2.5)]
+    return World.union(
+        room([-3.0, -2.0, 0.0], [3.0, 2.0, 2.5]),
+        prism(fin, -0.5, 3.0, inside=False),
+        name="thin-wall",
+    )
+
+
+def slot() -> World:
+    """An 8 x 4 m room split at x = 0 by a 10 cm wall with a 1.2 m wide slot at y = 0."""
+    return World.union(
+        room([-4.0, -2.0, 0.0], [4.0, 2.0, 2.5]),
+        box([-0.05, -2.5, -0.5], [0.05, -0.6, 3.0]),
+        box([-0.05, 0.6, -0.5], [0.05, 2.5, 3.0]),
+        name="slot",
+    )
+
+
+def apex_30() -> World:
+    """The real-autopilot trial's wedge: walls only, 37 m long, meeting at 30 degrees 30 m
+    north (ENU +y) of the origin, from 5 m below to 30 m above it."""
+    half, length, apex = math.radians(15.0), 37.0, (0.0, 30.0)
+    outline = [
+        apex,
+        (apex[0] - length * math.sin(half), apex[1] - length * math.cos(half)),
+        (apex[0] + length * math.sin(half), apex[1] - length * math.cos(half)),
+    ]
+    return World.union(prism(outline, -5.0, 30.0, caps=False), name="apex-30")
+
+
+def square_20() -> World:
+    """The real-autopilot trial's square fence: walls only at x, y = +-10 m."""
+    outline = [(-10.0, -10.0), (10.0, -10.0), (10.0, 10.0), (-10.0, 10.0)]
+    return World.union(prism(outline, -5.0, 30.0, caps=False), name="square-20")
+
+
 SHIPPED: dict[str, Callable[[], World]] = {
     "lab": lab,
     "lab-empty": _lab_empty,
     "corridor": corridor,
     "clutter": clutter,
     "indoor": _indoor,
+    "wedge-15": lambda: wedge(15.0),
+    "wedge-30": lambda: wedge(30.0),
+    "wedge-45": lambda: wedge(45.0),
+    "thin-wall": thin_wall,
+    "slot": slot,
+    "apex-30": apex_30,
+    "square-20": square_20,
 }
 
 
@@ -136,6 +200,7 @@ _KEYS = {
     "box": {"lo", "hi"},
     "plane": {"point", "normal", "half_size"},
     "mesh": {"path"},
+    "fence": {"vertices", "floor", "ceiling", "inside", "caps"},
 }
 
 
@@ -149,6 +214,41 @@ def _vector(path: Path, where: str, value: object) -> FloatArray:
             f"{path}: {where} must be a list of three finite numbers, got {value!r}"
         )
     return arr
+
+
+def _number(path: Path, where: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise WorldFileError(f"{path}: {where} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _fence(path: Path, where: str, entry: dict[str, object]) -> FloatArray:
+    if "vertices" not in entry:
+        raise WorldFileError(f"{path}: {where}: missing key 'vertices'")
+    if "ceiling" not in entry:
+        raise WorldFileError(f"{path}: {where}: missing key 'ceiling'")
+    vertices = entry["vertices"]
+    pairs = isinstance(vertices, list) and all(
+        isinstance(v, list)
+        and len(v) == 2
+        and all(isinstance(c, int | float) and not isinstance(c, bool) for c in v)
+        for v in vertices
+    )
+    if not pairs:
+        raise WorldFileError(
+            f"{path}: {where}.vertices must be a list of [x, y] pairs, got {vertices!r}"
+        )
+    flags = {}
+    for key in ("inside", "caps"):
+        flag = entry.get(key, True)
+        if not isinstance(flag, bool):
+            raise WorldFileError(f"{path}: {where}.{key} must be true or false, got {flag!r}")
+        flags[key] = flag
+    floor = _number(path, f"{where}.floor", entry.get("floor", 0.0))
+    ceiling = _number(path, f"{where}.ceiling", entry["ceiling"])
+    if not ceiling > floor:
+        raise WorldFileError(f"{path}: {where}: ceiling {ceiling} must be above floor {floor}")
+    return prism(vertices, floor, ceiling, inside=flags["inside"], caps=flags["caps"])
 
 
 def _load_toml(path: Path) -> World:
@@ -203,6 +303,8 @@ def _load_toml(path: Path) -> World:
                     parts.append(
                         plane(_vector(path, f"{where}.point", entry["point"]), normal, float(half))
                     )
+                elif kind == "fence":
+                    parts.append(_fence(path, where, entry))
                 else:
                     if "path" not in entry or not isinstance(entry["path"], str):
                         raise WorldFileError(f"{path}: {where}: missing key 'path'")
@@ -214,6 +316,8 @@ def _load_toml(path: Path) -> World:
             except WorldError as exc:
                 raise WorldFileError(f"{path}: {where}: {exc}") from exc
     if not parts:
-        raise WorldFileError(f"{path}: the world has no obstacles (no room, box, plane or mesh)")
+        raise WorldFileError(
+            f"{path}: the world has no obstacles (no room, box, plane, fence or mesh)"
+        )
     name = doc.get("name", path.stem)
     return World.union(*parts, name=str(name), two_sided=two_sided)
