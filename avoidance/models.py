@@ -8,6 +8,7 @@ the predicted path instead of the world, which is the same thing and cheaper).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -83,6 +84,16 @@ class VehicleModel(ABC):
         its inputs allow (the filter's horizon is at least this: FilterConfig.stop_margin_s).
         0 for a model that does not say (its horizon is tau, whatever the speed)."""
         return 0.0
+
+    def velocity_input(self, v: FloatArray) -> FloatArray | None:
+        """The input that asks for the velocity v (heading frame, m/s), where the model's
+        input is a velocity setpoint; None otherwise."""
+        return None
+
+    def input_velocity(self, u: FloatArray) -> FloatArray | None:
+        """The velocity (heading frame, m/s) the input u asks for, where the model's input is
+        a velocity setpoint; None otherwise."""
+        return None
 
     def default_weight(self) -> FloatArray:
         """R of eq. 3.4: each input weighted by the inverse square of its half range, so that a
@@ -457,20 +468,62 @@ def linear_ardrone_model(params: ArDroneParams | None = None) -> LinearModel:
 
 @dataclass(frozen=True)
 class VelocityParams:
-    """A vehicle flown by velocity setpoints, as a MAVLink GUIDED copter is.
+    """The profile of a vehicle flown by velocity setpoints, as a MAVLink GUIDED copter is:
+    the one place its speeds and response are set. The model (VelocityModel), the stick
+    mapping (groundstation.sticks.LoiterMapping.for_profile), the MAVLink driver and the
+    simulated vehicle all read it (``speed``, ``climb``, ``accel``, ``time_constant`` and
+    ``yaw_rate`` in a ``mavlink:`` or ``sim://`` URI), so they cannot disagree.
 
     time_constant_s: how fast the autopilot's velocity loop follows the setpoint;
     max_accel_m_s2: the autopilot's acceleration limit (ArduCopter's default is 2.5 m/s^2
-    horizontally); the setpoint limits are the bounds of the filter's input.
+    horizontally); max_speed_xy_m_s, max_speed_z_m_s: full stick, the bounds of the filter's
+    input; max_yaw_rate_rad_s: full yaw stick. The heading is held while the yaw stick is
+    centred (the MAVLink driver sends it explicitly).
     """
 
     time_constant_s: float = 0.4
     max_accel_m_s2: float = 2.5
     max_speed_xy_m_s: float = 2.0
     max_speed_z_m_s: float = 1.0
+    max_yaw_rate_rad_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise InvalidInputError(f"vehicle profile: {f.name} must be > 0, got {v!r}")
 
     def vector(self) -> FloatArray:
         return np.array([self.time_constant_s, self.max_accel_m_s2])
+
+
+# the URI keys of a profile, and the field each sets
+PROFILE_KEYS = {
+    "speed": "max_speed_xy_m_s",
+    "climb": "max_speed_z_m_s",
+    "accel": "max_accel_m_s2",
+    "time_constant": "time_constant_s",
+    "yaw_rate": "max_yaw_rate_rad_s",
+}
+
+
+def profile_from_query(
+    query: dict[str, list[str]], base: VelocityParams | None = None
+) -> VelocityParams:
+    """A profile from a URI's parsed query (urllib.parse.parse_qs): the PROFILE_KEYS given
+    override base (default VelocityParams()); InvalidInputError names a bad key's value."""
+    values: dict[str, float] = {}
+    for key, field in PROFILE_KEYS.items():
+        if key in query:
+            text = query[key][-1]
+            try:
+                value = float(text)
+            except ValueError:
+                value = math.nan
+            if not (math.isfinite(value) and value > 0):
+                raise InvalidInputError(f"{key} must be a number > 0, got {text!r}")
+            values[field] = value
+    return dataclasses.replace(base or VelocityParams(), **values)
 
 
 class VelocityModel(RK4Model):
@@ -489,11 +542,15 @@ class VelocityModel(RK4Model):
     def __init__(self, params: VelocityParams | None = None) -> None:
         self.params = params or VelocityParams()
         p = self.params
-        if p.time_constant_s <= 0 or p.max_accel_m_s2 <= 0:
-            raise InvalidInputError("velocity model: time constant and acceleration must be > 0")
         self._params = p.vector()
         self.u_max = np.array([p.max_speed_xy_m_s, p.max_speed_xy_m_s, p.max_speed_z_m_s])
         self.u_min = -self.u_max
+
+    def velocity_input(self, v: FloatArray) -> FloatArray | None:
+        return np.array(v, dtype=float)
+
+    def input_velocity(self, u: FloatArray) -> FloatArray | None:
+        return np.array(u, dtype=float)
 
     def stopping_time_s(self, velocity: FloatArray) -> float:
         """The time constant, then the acceleration limit all the way down: T + |v| / a_max."""

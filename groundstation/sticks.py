@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from avoidance.models import VelocityParams
+
 FloatArray = np.ndarray
 
 
@@ -50,6 +52,18 @@ class LoiterMapping:
     max_descent_m_s: float = 1.0
     max_yaw_rate_rad_s: float = 1.0
     deadband: float = 0.1
+
+    @classmethod
+    def for_profile(cls, profile: VelocityParams, deadband: float = 0.1) -> LoiterMapping:
+        """The mapping whose full stick is the vehicle profile's: the filter's model and the
+        driver read the same profile, so full stick is the edge of the filter's input box."""
+        return cls(
+            profile.max_speed_xy_m_s,
+            profile.max_speed_z_m_s,
+            profile.max_speed_z_m_s,
+            profile.max_yaw_rate_rad_s,
+            deadband,
+        )
 
     def __call__(self, s: Sticks) -> tuple[FloatArray, float]:
         """(velocity setpoint (forward, left, up) m/s in the heading frame, yaw rate rad/s

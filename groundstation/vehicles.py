@@ -8,17 +8,25 @@ vehicle starts on the floor at (x, y) (default the centre); mismatch scales the 
 (AR.Drone) or time constant (velocity) by 1 + mismatch, so the filter's model is wrong by that
 much; the rest are `drivers.sim.SimConfig`'s imperfections (the campaign's
 `draw_disturbances` draws the same ones: one simulator flies both).
+
+A velocity-flown vehicle (``mavlink:`` with control=velocity, ``sim://...?model=velocity``)
+takes its profile from the same URI: ``speed`` (full stick, m/s), ``climb`` (m/s), ``accel``
+(m/s^2), ``time_constant`` (s), ``yaw_rate`` (rad/s), avoidance.VelocityParams. The driver's
+input bounds, the filter's model (`filter_model`) and the stick mapping
+(`LoiterMapping.for_profile(vehicle_profile(uri))`) are all made from it, so they agree.
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
 from typing import Literal
-from urllib.parse import parse_qs, urlsplit
+from urllib.parse import parse_qs, urlencode, urlsplit
 
 import numpy as np
 
-from avoidance import ArDroneModel, ArDroneParams, VelocityModel, VelocityParams
+from avoidance import ArDroneModel, ArDroneParams, VehicleModel, VelocityModel, VelocityParams
+from avoidance.errors import InvalidInputError
+from avoidance.models import PROFILE_KEYS, profile_from_query
 from drivers.base import VehicleDriver
 from drivers.errors import DriverError, UriError
 from drivers.registry import register_vehicle, vehicle_driver
@@ -40,8 +48,40 @@ _FLOATS = {
 }
 
 
+def split_profile(uri: str) -> tuple[str, VelocityParams]:
+    """The URI without its profile keys, and the vehicle profile they name (the defaults for
+    those not given); UriError naming a bad value."""
+    head, _, query_text = uri.partition("?")
+    query = parse_qs(query_text, keep_blank_values=True)
+    try:
+        profile = profile_from_query(query)
+    except InvalidInputError as exc:
+        raise UriError(f"{uri}: {exc}") from None
+    rest = [(k, v) for k, vs in query.items() if k not in PROFILE_KEYS for v in vs]
+    return (f"{head}?{urlencode(rest)}" if rest else head), profile
+
+
+def vehicle_profile(uri: str) -> VelocityParams:
+    """The vehicle profile a URI names (see the module docstring)."""
+    return split_profile(uri)[1]
+
+
+def filter_model(uri: str) -> VehicleModel:
+    """The filter's model for a vehicle URI: the AR.Drone's for ``ardrone://`` and
+    ``sim://...`` (the default plant), the velocity model of the URI's profile otherwise."""
+    scheme = uri.partition(":")[0].lower()
+    query = parse_qs(uri.partition("?")[2])
+    ardrone = scheme == "ardrone" or (
+        scheme == "sim" and query.get("model", ["ardrone"])[-1] == "ardrone"
+    )
+    if scheme == "mavlink" and query.get("control", ["velocity"])[-1] == "attitude":
+        return ArDroneModel()
+    return ArDroneModel() if ardrone else VelocityModel(vehicle_profile(uri))
+
+
 def sim_driver(uri: str) -> SimDriver:
     """The driver for a ``sim://`` URI (see the module docstring)."""
+    uri, profile = split_profile(uri)
     parts = urlsplit(uri)
     spec = (parts.netloc + parts.path) or "lab"
     query = parse_qs(parts.query, keep_blank_values=True)
@@ -74,7 +114,7 @@ def sim_driver(uri: str) -> SimDriver:
             replace(p, k_drag=p.k_drag * k, k_p1=p.k_p1 * k, k_p2=p.k_p2 * k, k_d=p.k_d * k)
         )
     else:
-        plant = VelocityModel(VelocityParams(time_constant_s=VelocityParams().time_constant_s * k))
+        plant = VelocityModel(replace(profile, time_constant_s=profile.time_constant_s * k))
     lo, hi = world.bounds()
     x, y = (xy[0], xy[1]) if xy else ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2)
     x0 = np.zeros(plant.n_x)
@@ -103,7 +143,20 @@ def sim_driver(uri: str) -> SimDriver:
     return SimDriver(vehicle, kind, speedup=values["speedup"], takeoff_m=values["takeoff_m"])
 
 
+def _mavlink_driver(uri: str) -> VehicleDriver:
+    from drivers.mavlink.driver import MavlinkDriver, parse_uri
+
+    rest, profile = split_profile(uri)
+    return MavlinkDriver(
+        parse_uri(rest),
+        max_speed_xy_m_s=profile.max_speed_xy_m_s,
+        max_speed_z_m_s=profile.max_speed_z_m_s,
+    )
+
+
 def open_vehicle(uri: str) -> VehicleDriver:
-    """The driver for any vehicle URI the application knows (not yet open)."""
+    """The driver for any vehicle URI the application knows (not yet open); a velocity
+    vehicle's input bounds are its URI's profile."""
     register_vehicle("sim", sim_driver)
+    register_vehicle("mavlink", _mavlink_driver)
     return vehicle_driver(uri)
