@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -40,6 +41,9 @@ class AssistedFlight:
     status: tuple[str, ...]
     skipped_ticks: int = 0
     warmup: WarmUp | None = None  # the kernels' warm-up before the first tick (filtered only)
+    decide_ms: FloatArray | None = None  # (T,) the time each tick's decision took (filter in)
+    velocity_m_s: FloatArray | None = None  # (T, 3) as reported
+    yaw_rad: FloatArray | None = None  # (T,) the heading the tick's input was turned by
 
     @property
     def hovered(self) -> int:
@@ -69,6 +73,15 @@ async def fly_assisted(
             f"assisted flight needs a model with state (position, velocity); {flt.model.name} "
             f"has {flt.model.n_x} states"
         )
+    if flt is not None and not (
+        np.allclose(flt.model.u_max, driver.u_max) and np.allclose(flt.model.u_min, driver.u_min)
+    ):
+        raise ValueError(
+            f"the filter's model ({flt.model.name}, inputs {flt.model.u_min.tolist()} to "
+            f"{flt.model.u_max.tolist()}) and the vehicle ({driver.u_min.tolist()} to "
+            f"{driver.u_max.tolist()}) disagree on full stick: make both from one profile "
+            "(groundstation.vehicles.filter_model and open_vehicle of the same URI)"
+        )
     warm = None
     if flt is not None:
         # every kernel the flight can reach, loaded (or compiled) before the first tick
@@ -86,6 +99,9 @@ async def fly_assisted(
     uo: list[FloatArray] = []
     us: list[FloatArray] = []
     status: list[str] = []
+    dms: list[float] = []
+    vs: list[FloatArray] = []
+    yaws: list[float] = []
     skipped = 0
     tick = start
     while (now := loop.time()) - start < duration_s:
@@ -101,7 +117,9 @@ async def fly_assisted(
                 u_op = np.asarray(operator(now - start, t), dtype=float)
                 x = np.concatenate([t.position_m, t.velocity_m_s])
                 heading = t.yaw_rad or 0.0
+        t0 = time.perf_counter()
         cmd = decide.tick(flt, x, u_op, heading, health, now).command
+        dms.append(1e3 * (time.perf_counter() - t0))
         u_out = np.full(n_u, np.nan)
         if cmd.action is Action.SEND:
             driver.send(cmd.u)
@@ -112,6 +130,8 @@ async def fly_assisted(
             status.append(f"{cmd.action.value}: {cmd.reason}")
         ts.append(now - start)
         ps.append(np.full(3, np.nan) if t is None or t.position_m is None else t.position_m)
+        vs.append(np.full(3, np.nan) if t is None or t.velocity_m_s is None else t.velocity_m_s)
+        yaws.append(heading)
         uo.append(u_op)
         us.append(u_out)
         if cmd.action is Action.LAND:
@@ -125,5 +145,14 @@ async def fly_assisted(
             tick += missed * period
         await asyncio.sleep(max(0.0, tick - loop.time()))
     return AssistedFlight(
-        np.array(ts), np.array(ps), np.array(uo), np.array(us), tuple(status), skipped, warm
+        np.array(ts),
+        np.array(ps),
+        np.array(uo),
+        np.array(us),
+        tuple(status),
+        skipped,
+        warm,
+        np.array(dms),
+        np.array(vs).reshape(-1, 3),
+        np.array(yaws),
     )
