@@ -139,6 +139,8 @@ class MavlinkDriver(VehicleDriver):
         self._streaming = False
         self._hold_yaw: float | None = None
         self.events: list[Event] = []
+        self._texts: list[str] = []  # the vehicle's last 50 STATUSTEXTs
+        self._texts_seen = 0
 
     @classmethod
     def from_uri(cls, uri: str) -> MavlinkDriver:
@@ -173,6 +175,10 @@ class MavlinkDriver(VehicleDriver):
                     if not waiting.done():
                         waiting.set_result(e.value)
             elif isinstance(e, (StatusText, VehicleLost)):
+                if isinstance(e, StatusText):
+                    self._texts_seen += 1
+                    self._texts.append(e.text)
+                    del self._texts[:-50]
                 self.events.append(e)
                 del self.events[:-100]
         if events:
@@ -314,26 +320,61 @@ class MavlinkDriver(VehicleDriver):
         await self._wait(lambda t: t.mode == mode.upper(), 3.0, f"mode {mode.upper()}")
 
     async def arm(self) -> None:
-        await self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        """Arm, or CommandRejected with the reasons the vehicle gave (ArduPilot's "PreArm:"
+        and "Arm:" STATUSTEXTs), not only the ack's result."""
+        before = self._texts_seen
+        try:
+            await self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        except CommandRejected as exc:
+            await asyncio.sleep(0.2)  # the reasons follow the ack
+            new = self._texts[-(self._texts_seen - before) :] if self._texts_seen > before else []
+            why = [t for t in new if t.startswith(("PreArm", "Arm"))]
+            if not why:  # ArduPilot repeats its pre-arm failures every 30 s: the last ones
+                why = [t for t in self._texts if t.startswith("PreArm")][-3:]
+            raise CommandRejected(
+                exc.command, exc.result + (f" ({'; '.join(why)})" if why else "")
+            ) from None
         await self._wait(lambda t: bool(t.armed), 3.0, "armed heartbeat")
+
+    async def arm_when_ready(self, timeout_s: float = 120.0, retry_s: float = 2.0) -> None:
+        """Arm in GUIDED as soon as the vehicle allows it (after boot, ArduPilot refuses until
+        its EKF has a position: "PreArm: ... need position estimate"), retrying every
+        retry_s; after timeout_s, the last refusal with its reasons."""
+        loop = asyncio.get_running_loop()
+        end = loop.time() + timeout_s
+        while True:
+            try:
+                await self.set_mode("GUIDED")
+                await self.arm()
+                return
+            except CommandRejected:
+                if loop.time() + retry_s > end:
+                    raise
+            await asyncio.sleep(retry_s)
 
     async def disarm(self, *, force: bool = False) -> None:
         await self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, FORCE_DISARM if force else 0.0)
         await self._wait(lambda t: t.armed is False, 3.0, "disarmed heartbeat")
 
-    async def takeoff(self, altitude_m: float | None = None) -> None:
+    async def takeoff(self, altitude_m: float | None = None, ready_timeout_s: float = 0.0) -> None:
         """GUIDED, arm, NAV_TAKEOFF to altitude_m (default the URI's takeoff_m), and wait
-        until it is within 10 cm of it."""
+        until it is within 10 cm of it and has stopped climbing (under 0.2 m/s). With
+        ready_timeout_s > 0, arming is retried that long while the vehicle is not ready (a
+        vehicle just booted); a refusal names the vehicle's reasons."""
         alt = self.address.takeoff_m if altitude_m is None else altitude_m
         self._hold_yaw = None  # the heading to hold is the one the first command finds
-        await self.set_mode("GUIDED")
-        await self.arm()
+        if ready_timeout_s > 0:
+            await self.arm_when_ready(ready_timeout_s)
+        else:
+            await self.set_mode("GUIDED")
+            await self.arm()
         await self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, alt)
-        await self._wait(
-            lambda t: t.position_m is not None and t.position_m[2] >= alt - 0.1,
-            self.maneuver_timeout_s,
-            f"take-off to {alt} m",
-        )
+
+        def there(t: Telemetry) -> bool:
+            climb = 0.0 if t.velocity_m_s is None else abs(float(t.velocity_m_s[2]))
+            return t.position_m is not None and t.position_m[2] >= alt - 0.1 and climb < 0.2
+
+        await self._wait(there, self.maneuver_timeout_s, f"take-off to {alt} m")
 
     async def land(self) -> None:
         """LAND mode, and wait until the vehicle has disarmed on the ground."""
