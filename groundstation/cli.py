@@ -243,6 +243,114 @@ def _link(args: argparse.Namespace) -> int:
         return 130
 
 
+def _vehicle_or_sitl(args: argparse.Namespace, command: str) -> tuple[object, object] | None:
+    """(binary, defaults) for --arducopter, (None, None) for --vehicle; None after printing
+    what is missing."""
+    from pathlib import Path
+
+    from groundstation.arducopter import defaults_for, find_arducopter
+
+    if args.vehicle is not None:
+        return None, None
+    binary = Path(args.arducopter) if args.arducopter else find_arducopter()
+    if args.arducopter is None or binary is None:
+        print(
+            f"groundstation {command}: name a vehicle (--vehicle URI) or ArduCopter SITL "
+            "(--arducopter [BINARY], or set ARDUCOPTER)",
+            file=sys.stderr,
+        )
+        return None
+    return binary, (Path(args.defaults) if args.defaults else defaults_for(binary))
+
+
+def _trial(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from drivers.errors import DriverError
+    from groundstation.arducopter import Trial, format_report, run_trial
+    from groundstation.worlds import WorldFileError, load_world
+
+    sitl = _vehicle_or_sitl(args, "trial")
+    if sitl is None:
+        return 2
+    binary, defaults = sitl
+    try:
+        world = load_world(args.world)
+        trial = Trial(
+            args.world,
+            args.operator,
+            args.tau,
+            args.clearance,
+            args.duration,
+            args.altitude,
+            args.seed,
+            not args.unfiltered,
+        )
+        report = asyncio.run(
+            run_trial(
+                trial,
+                world,
+                uri=args.vehicle,
+                binary=binary,  # type: ignore[arg-type]
+                defaults=defaults,  # type: ignore[arg-type]
+                speed_m_s=args.speed,
+            )
+        )
+    except (WorldFileError, DriverError, ValueError, RuntimeError) as exc:
+        print(f"groundstation trial: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    print(json.dumps(report) if args.json else format_report(report))
+    return 1 if report["breached"] else 0
+
+
+def _identify(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from drivers.errors import DriverError
+    from estimation.identify import IdentificationError
+    from groundstation.arducopter import identify_vehicle, on_vehicle
+
+    sitl = _vehicle_or_sitl(args, "identify")
+    if sitl is None:
+        return 2
+    binary, defaults = sitl
+
+    async def job(uri: str) -> object:
+        return (await identify_vehicle(uri))[0]
+
+    try:
+        where, fit = asyncio.run(
+            on_vehicle(
+                job,
+                uri=args.vehicle,
+                binary=binary,  # type: ignore[arg-type]
+                defaults=defaults,  # type: ignore[arg-type]
+                speed_m_s=args.speed,
+            )
+        )
+    except (IdentificationError, DriverError, ValueError, RuntimeError) as exc:
+        print(f"groundstation identify: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    import dataclasses
+
+    report = {"vehicle": where, **dataclasses.asdict(fit)}  # type: ignore[call-overload]
+    report["uri_keys"] = f"time_constant={fit.time_constant_s:.3g}&accel={fit.max_accel_m_s2:.3g}"  # type: ignore[attr-defined]
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(
+            f"{where}: time constant {report['time_constant_s']:.3f} s, acceleration limit "
+            f"{report['max_accel_m_s2']:.2f} m/s², command delay {report['delay_s']:.3f} s; "
+            f"residual {report['rms_m_s']:.3f} m/s RMS ({100 * report['explained']:.2f} % "
+            f"explained, {report['samples']} samples). Profile: ?{report['uri_keys']}"
+        )
+    return 0
+
+
 def _xy(text: str) -> tuple[float, float]:
     try:
         x, y = (float(v) for v in text.split(","))
@@ -285,6 +393,13 @@ def _positive(text: str) -> float:
     value = _number(text)
     if not (math.isfinite(value) and value > 0):
         raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text}")
+    return value
+
+
+def _positive_speed(text: str) -> float:
+    value = _number(text)
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
     return value
 
 
@@ -484,6 +599,40 @@ def build_parser() -> argparse.ArgumentParser:
     sitl.add_argument("--seed", type=int, default=0, help="seed of the simulated vehicle")
     sitl.set_defaults(func=_sitl)
 
+    tri = sub.add_parser(
+        "trial",
+        help="fly a scripted operator through the filter on a vehicle or ArduCopter SITL",
+        description="Take off, fly a scripted operator through the filter in a (virtual) "
+        "world, land, and report how deep the vehicle went into the clearance, whether it "
+        "breached, its top speed and how often it hovered. Exit status 1 on a breach.",
+    )
+    _vehicle_arguments(tri)
+    tri.add_argument("--world", default="apex-30", help="a shipped world, a .toml or a mesh")
+    tri.add_argument(
+        "--operator", choices=("forward", "diagonal", "adversarial"), default="forward"
+    )
+    tri.add_argument("--tau", type=_positive, default=1.25, help="the filter's horizon, s")
+    tri.add_argument(
+        "--clearance", type=_positive_speed, default=1.0, help="radius + margin kept, m"
+    )
+    tri.add_argument("--duration", type=_positive, default=30.0, help="seconds of flight")
+    tri.add_argument("--altitude", type=_positive_speed, default=3.0, help="take-off height, m")
+    tri.add_argument("--seed", type=int, default=0, help="the adversarial operator's seed")
+    tri.add_argument("--unfiltered", action="store_true", help="fly without the filter")
+    tri.add_argument("--json", action="store_true", help="print one JSON object")
+    tri.set_defaults(func=_trial)
+
+    ident = sub.add_parser(
+        "identify",
+        help="fit the velocity model to a vehicle's step responses",
+        description="Take off, fly a sequence of velocity steps unfiltered (in open space: "
+        "the filter is off), land, and fit the velocity model's time constant, acceleration "
+        "limit and command delay to what the vehicle did; prints the profile's URI keys.",
+    )
+    _vehicle_arguments(ident)
+    ident.add_argument("--json", action="store_true", help="print one JSON object")
+    ident.set_defaults(func=_identify)
+
     link = sub.add_parser("link", help="connect to a vehicle, report it, optionally hover")
     link.add_argument(
         "uri", help="the vehicle, e.g. ardrone://192.168.1.1 or mavlink:tcp:127.0.0.1:5760"
@@ -493,6 +642,27 @@ def build_parser() -> argparse.ArgumentParser:
     link.add_argument("--json", action="store_true", help="one JSON object per line")
     link.set_defaults(func=_link)
     return parser
+
+
+def _vehicle_arguments(p: argparse.ArgumentParser) -> None:
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--vehicle", default=None, help="a vehicle URI (mavlink:..., sim://...?model=velocity)"
+    )
+    where.add_argument(
+        "--arducopter",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="BINARY",
+        help="start ArduCopter SITL (BINARY, or $ARDUCOPTER, or arducopter on PATH) and fly it",
+    )
+    p.add_argument(
+        "--defaults", default=None, help="ArduCopter parameter defaults (default: copter.parm)"
+    )
+    p.add_argument(
+        "--speed", type=_positive_speed, default=None, help="full-stick speed, m/s (profile)"
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

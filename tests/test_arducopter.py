@@ -1,0 +1,96 @@
+"""Assisted flight on real ArduCopter SITL (issue 12's table): the 30 degree apex at 2 and
+7 m/s, a 90 degree corner with a diagonal stick, and adversarial sticks. They run where an
+`arducopter` binary is on PATH or named by $ARDUCOPTER (README: "Flying ArduPilot's own
+SITL"), about 90 s each, and are skipped elsewhere; `groundstation trial` flies the same
+trials from the command line. The same trials on the project's own simulated vehicle run
+everywhere (test_trial_cli)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from avoidance import FilterConfig, SafetyFilter, VelocityModel, World, plane
+from groundstation.arducopter import Trial, arducopter, defaults_for, find_arducopter, run_trial
+from groundstation.assist import fly_assisted
+from groundstation.vehicles import open_vehicle
+from groundstation.worlds import load_world
+
+BINARY = find_arducopter()
+needs_arducopter = pytest.mark.skipif(
+    BINARY is None,
+    reason="ArduPilot SITL not installed: put `arducopter` on PATH or set ARDUCOPTER to run it",
+)
+
+
+async def _fly(trial: Trial, speed: float) -> dict[str, object]:
+    assert BINARY is not None
+    world = load_world(trial.world)
+    return await run_trial(
+        trial, world, binary=BINARY, defaults=defaults_for(BINARY), speed_m_s=speed
+    )
+
+
+def _reachable_apex_y(clearance: float) -> float:
+    # apex-30: the walls meet at (0, 30) at 30 degrees; the centre can come within
+    # clearance / sin(15 deg) of the apex along the bisector
+    return 30.0 - clearance / math.sin(math.radians(15.0))
+
+
+@needs_arducopter
+@pytest.mark.asyncio
+@pytest.mark.parametrize("speed", [2.0, 7.0])
+async def test_full_stick_into_the_30_degree_apex(speed: float) -> None:
+    r = await _fly(Trial("apex-30", "forward", 1.25, 1.0, 30.0), speed)
+    assert not r["breached"], r
+    assert float(r["max_into_clearance_m"]) <= 0.02, r  # type: ignore[arg-type]
+    assert float(r["hover_tick_fraction"]) == 0.0, r  # type: ignore[arg-type]
+    final = np.array(r["final_position_m"])
+    # the room is used: it ends within a metre of the reachable apex, on the bisector
+    assert final[1] > _reachable_apex_y(1.0) - 1.0 and abs(final[0]) < 0.5, r
+
+
+@needs_arducopter
+@pytest.mark.asyncio
+async def test_the_unfiltered_stick_flies_through_the_apex() -> None:
+    r = await _fly(Trial("apex-30", "forward", 1.25, 1.0, 20.0, filtered=False), 2.0)
+    assert r["breached"] and float(r["beyond_wall_m"]) > 1.0, r  # type: ignore[arg-type]
+
+
+@needs_arducopter
+@pytest.mark.asyncio
+async def test_a_diagonal_stick_at_7_m_s_holds_the_corner() -> None:
+    r = await _fly(Trial("square-20", "diagonal", 1.25, 2.0, 30.0), 7.0)
+    assert not r["breached"], r
+    assert float(r["max_into_clearance_m"]) <= 0.02, r  # type: ignore[arg-type]
+    final = np.array(r["final_position_m"])[:2]
+    assert np.linalg.norm(final - [8.0, 8.0]) < 1.0, r  # in the corner, not slid away
+
+
+@needs_arducopter
+@pytest.mark.asyncio
+@pytest.mark.parametrize("speed", [2.0, 7.0])
+async def test_adversarial_sticks_never_breach(speed: float) -> None:
+    r = await _fly(Trial("apex-30", "adversarial", 1.25, 2.0, 60.0, seed=1), speed)
+    assert not r["breached"], r
+    assert float(r["max_into_clearance_m"]) <= 0.05, r  # type: ignore[arg-type]
+    assert float(r["longest_hover_s"]) < 1.0, r  # type: ignore[arg-type]
+
+
+@needs_arducopter
+@pytest.mark.asyncio
+async def test_arducopter_sitl_stops_before_a_virtual_wall() -> None:
+    """Straight after boot (arming waits for ArduPilot's EKF), at the default 2 m/s."""
+    assert BINARY is not None
+    # a virtual wall 4 m north of home (ENU +y): only in our world, not ArduPilot's
+    world = World.union(plane([0.0, 4.0, 0.0], [0.0, -1.0, 0.0]), name="virtual wall")
+    flt = SafetyFilter(VelocityModel(), world, FilterConfig(tau_s=1.5, margin_m=0.2))
+    async with arducopter(BINARY, defaults_for(BINARY)) as uri:
+        async with open_vehicle(uri) as drone:
+            await drone.takeoff(1.2, ready_timeout_s=120.0)  # type: ignore[call-arg]
+            run = await fly_assisted(drone, flt, lambda t, tel: np.array([2.0, 0.0, 0.0]), 12.0)
+    north = run.position_m[~np.isnan(run.position_m[:, 1]), 1]  # as ArduPilot reported it
+    assert len(north) > 200 and north.max() > 1.0  # it flew north, every tick
+    assert north.max() < 4.0 - 0.3, f"ArduPilot reported {north.max():.2f} m, wall at 4 m"

@@ -1,0 +1,43 @@
+"""`groundstation trial` on the project's simulated vehicle (the same command flies real
+ArduCopter SITL: tests/test_arducopter.py): the filtered stick stops at the clearance, the
+unfiltered one goes through (so the first can fail), and bad arguments are named."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from groundstation.cli import main
+
+# the vehicle 3 m short of square-20's east wall, facing it (the sim's heading is east)
+SIM = "sim://square-20?model=velocity&speed=3&takeoff_m=3&x=7&y=0"
+
+
+@pytest.mark.parametrize("filtered", [True, False])
+def test_trial_on_the_simulated_vehicle(filtered: bool, capsys: pytest.CaptureFixture[str]) -> None:
+    args = ["trial", "--vehicle", SIM, "--world", "square-20", "--clearance", "1.0"]
+    args += ["--duration", "4", "--json"] + ([] if filtered else ["--unfiltered"])
+    code = main(args)
+    r = json.loads(capsys.readouterr().out)
+    assert r["vehicle"] == SIM and r["ticks"] >= 60
+    if filtered:
+        assert code == 0 and not r["breached"]
+        assert r["max_into_clearance_m"] <= 0.02  # held at x = 9 (the wall less 1 m)
+        assert r["final_position_m"][0] > 8.5  # and not far short of it
+        assert r["hover_tick_fraction"] == 0.0
+    else:
+        assert code == 1 and r["breached"] and r["max_into_clearance_m"] > 0.7
+
+
+def test_trial_names_what_is_missing(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.delenv("ARDUCOPTER", raising=False)
+    monkeypatch.setenv("PATH", "")
+    assert main(["trial", "--arducopter"]) == 2
+    assert "--arducopter [BINARY], or set ARDUCOPTER" in capsys.readouterr().err
+    assert main(["trial", "--vehicle", "sim://moon?model=velocity"]) == 2
+    assert "moon" in capsys.readouterr().err
+    assert main(["trial", "--vehicle", "sim://lab?model=velocity&speed=-1"]) == 2
+    assert "speed must be a number > 0" in capsys.readouterr().err
