@@ -79,6 +79,11 @@ class FilterConfig:
     velocity model's acceleration limit does, their answer can stop the vehicle far short of
     the wall). Off (0) by default: the warm start does the same at one prediction, not five;
     never from inside the clearance (a path that starts inside is not seen entering it);
+    scaled_start_steps: for a saturating model, when the answer is constrained or infeasible,
+    bisect this many times for the largest clear share of the operator's input (from hover)
+    and solve once more linearized there; the nearer clear answer is kept (issue 12 point 3:
+    an answer linearized at a saturated input can reverse where the nearest clear input goes
+    on more slowly). 0: off (the thesis);
     warm_start: when the operator's path is not clear, linearize the first halfspace at the
     last call's answer (if it was CONSTRAINED) rather than at the operator's input; that
     answer is on the boundary already, so one solve usually lands on it again (sliding along
@@ -107,6 +112,7 @@ class FilterConfig:
     stop_margin_s: float | None = 0.25
     max_horizon_s: float = 6.0
     refine_steps: int = 0
+    scaled_start_steps: int = 5
     warm_start: bool = True
     weight: FloatArray | None = field(default=None, compare=False)
 
@@ -145,6 +151,8 @@ class FilterConfig:
             )
         if self.refine_steps < 0:
             raise InvalidInputError("filter config: refine_steps must be >= 0")
+        if self.scaled_start_steps < 0:
+            raise InvalidInputError("filter config: scaled_start_steps must be >= 0")
         if self.fallback_budget_steps < 1:
             raise InvalidInputError("filter config: fallback_budget_steps must be at least 1")
         if self.fallback_grid < 0 or self.fallback_grid == 1:
@@ -170,6 +178,7 @@ class FilterConfig:
             "violation_tolerance_m": 0.0,
             "stop_margin_s": None,
             "refine_steps": 0,
+            "scaled_start_steps": 0,
             "warm_start": False,
         }
         base.update(overrides)

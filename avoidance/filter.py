@@ -57,6 +57,16 @@ __all__ = [
 _KINDS = ("position", "velocity")  # fastloop's constraint kinds by number
 
 
+# the scaled start only for an answer at least this much farther from the operator's input
+# than hover is: one worse than stopping
+SCALED_START_RATIO = 1.0
+# and only over horizons this long or longer (a long tau, or a high speed's stopping time):
+# where most of the path is flown at the acceleration limit. Over shorter ones the
+# halfspaces' answer stands (the lab's campaign at 2 m/s: tried there too, it switched between
+# the two answers from tick to tick, three times the jumps over half an input's range)
+SCALED_START_HORIZON_S = 2.5
+
+
 def _rot_z(psi: float) -> FloatArray:
     c, s = math.cos(psi), math.sin(psi)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -309,6 +319,35 @@ class SafetyFilter:
                 # (checked like any answer; not from inside, where first_contact is blind)
                 if violation <= 0.0 and not inside and self._path_clear(safe, rho):
                     status, violation, searched = FilterStatus.CONSTRAINED, 0.0, True
+        if (
+            model.saturating
+            and cfg.scaled_start_steps
+            and self._n_steps * self._step >= SCALED_START_HORIZON_S
+            and status in (FilterStatus.CONSTRAINED, FilterStatus.INFEASIBLE)
+        ):
+            better = self._scaled_start(
+                xh,
+                p0,
+                rot,
+                level,
+                xa,
+                u0,
+                du,
+                heading_rad,
+                rho,
+                initial,
+                inside,
+                constraints,
+                status == FilterStatus.CONSTRAINED,
+            )
+            if better is not None:
+                du, safe, extra = better
+                iterations += extra
+                status, violation, searched = (
+                    FilterStatus.CONSTRAINED,
+                    0.0,
+                    status != FilterStatus.CONSTRAINED,
+                )
         # (not from inside the clearance: first_contact sees a path only when it enters the
         # clearance, so a path that starts inside and stays there would count as clear)
         if (
@@ -339,6 +378,140 @@ class SafetyFilter:
             max_violation_m=violation,
             searched=searched,
         )
+
+    def _scaled_start(
+        self,
+        xh: FloatArray,
+        p0: FloatArray,
+        rot: FloatArray,
+        level: bool,
+        xa: FloatArray,
+        u0: FloatArray,
+        du: FloatArray,
+        heading_rad: float,
+        rho: float,
+        initial: list[tuple[FloatArray, FloatArray, float]],
+        inside: bool,
+        constraints: list[Constraint],
+        feasible: bool,
+    ) -> tuple[FloatArray, FloatArray, int] | None:
+        """A clear answer nearer the operator's input u0 than u0 + du, or None.
+
+        Where a model saturates, halfspaces linearized at a saturated input barely see what a
+        smaller input would do (the velocity vehicle's acceleration limit: the first seconds
+        of the path are the same for 3 and for 7 m/s), and their answer can be a reverse where
+        the nearest clear input goes on more slowly (issue 12 point 3: 8.5 m short of an
+        apex). A family of inputs from a safe base toward the operator's is bisected for the
+        last clear one, and the iteration is run once more linearized there; the nearer clear
+        of the two, if nearer u0 than u0 + du, is returned. The base is hover; from inside the
+        clearance it is a gentle exit (exit_speed_m_s along the overlapped planes' normal) and
+        the family slides along them, each checked out of the clearance by the exit step and
+        clear after it. Only for an answer farther from u0 than hover is: one worse than
+        stopping."""
+        w = self.solver.weight
+
+        def dist(v: FloatArray) -> float:
+            return float(v @ w @ v)
+
+        current = dist(du) if bool(np.all(np.isfinite(du))) else math.inf
+        if feasible and current <= SCALED_START_RATIO**2 * dist(u0 - self._hover):
+            # no farther from the operator's input than hover: an answer the halfspaces found
+            # well enough (a slide along a wall), left alone, so that the answer does not
+            # switch between two ways of solving from tick to tick
+            return None
+        u_lo, u_hi = self.model.u_min, self.model.u_max
+        ask = self.model.input_velocity(u0)
+        # the planes met: the operator's input slid along each is a family of its own
+        normals = [rot.T @ c.normal for c in constraints if c.kind == "position"][:3]
+        families: list[tuple[FloatArray, FloatArray, float]] = []  # (base, target, s_low)
+        if inside:
+            normal = np.sum([n for _, n, t_c in initial if t_c == 0.0], axis=0)
+            if ask is None or not np.linalg.norm(normal) > 1e-9:
+                return None
+            n_h = rot.T @ (normal / np.linalg.norm(normal))  # heading frame
+            speed = self.config.exit_speed_m_s if math.isfinite(self.config.exit_speed_m_s) else 0.5
+            slide = ask - min(0.0, float(ask @ n_h)) * n_h  # the operator's, less its push in
+            base, target = (
+                self.model.velocity_input(speed * n_h),
+                self.model.velocity_input(speed * n_h + slide),
+            )
+            assert base is not None and target is not None
+            families.append((base, target, 0.0))
+
+            def ok(v: FloatArray) -> bool:
+                return self._clear_after_exit(xa, v, heading_rad, rho)
+
+        else:
+            if not self._clear(xa, self._hover, heading_rad, rho):
+                # where even stopping is not clear the vehicle is at the edge of what it can
+                # avoid: the halfspaces' answer (or the brake) stands, tick after tick
+                return None
+            targets = [u0]
+            for n_h in normals if ask is not None else []:
+                push = float(ask @ n_h)
+                if push < 0.0:
+                    t = self.model.velocity_input(ask - push * n_h)
+                    assert t is not None
+                    targets.append(t)
+            for target in targets:
+                t = np.minimum(np.maximum(target, u_lo), u_hi)
+                full = dist(t - self._hover)
+                far = dist(t - u0)
+                # the s below which the family is no nearer u0 than the answer (|u0 - target|
+                # + |target - point| bounds the point's distance from u0)
+                gap = math.sqrt(current) - math.sqrt(far)
+                if not feasible:  # any clear input beats one that is not
+                    families.append((self._hover, t, 0.0))
+                elif full > 0.0 and gap > 0.0:
+                    families.append((self._hover, t, max(0.0, 1.0 - gap / math.sqrt(full))))
+
+            def ok(v: FloatArray) -> bool:
+                return self._clear(xa, v, heading_rad, rho)
+
+        best_u: FloatArray | None = None
+        best_d = current if feasible else math.inf
+        for base, target, lo_s in families:
+            base = np.minimum(np.maximum(base, u_lo), u_hi)
+            span = np.minimum(np.maximum(target, u_lo), u_hi) - base
+            if not ok(base + lo_s * span):
+                continue
+            hi_s = 1.0
+            for _ in range(self.config.scaled_start_steps):
+                mid = 0.5 * (lo_s + hi_s)
+                if ok(base + mid * span):
+                    lo_s = mid
+                else:
+                    hi_s = mid
+            found = base + lo_s * span
+            if dist(found - u0) < best_d:
+                best_u, best_d = found, dist(found - u0)
+        if best_u is None:
+            return None
+        iterate = self._iterate_compiled if self._loop is not None else self._iterate
+        r = iterate(xh, p0, rot, level, u0, initial, best_u, best_u)
+        if r.feasible and not r.nonfinite and not r.contact_left:
+            cand = np.minimum(np.maximum(u0 + r.du, u_lo), u_hi)
+            if dist(cand - u0) < best_d and ok(cand):
+                best_u, best_d = cand, dist(cand - u0)
+        return best_u - u0, self.predict(xa, best_u, heading_rad).positions, 1 + r.iterations
+
+    def _clear_after_exit(
+        self, x: FloatArray, u: FloatArray, heading_rad: float, rho: float
+    ) -> bool:
+        """From inside the clearance: whether u's path is out of it by the exit step and
+        clear from there on (first_contact cannot see a path that starts inside)."""
+        pos = self.predict(x, u, heading_rad).positions
+        k = self._exit_k
+        if (
+            not bool(np.all(np.isfinite(pos)))
+            or self.world.distance(pos[k], rho) < rho - TOUCH_TOLERANCE_M
+        ):
+            return False
+        try:
+            hit = self.world.first_contact(pos[k:], rho - TOUCH_TOLERANCE_M, self.config.collision)
+        except NonFinitePathError:
+            return False
+        return hit is None
 
     def _not_finite(
         self,
