@@ -243,15 +243,17 @@ def _link(args: argparse.Namespace) -> int:
         return 130
 
 
-def _vehicle_or_sitl(args: argparse.Namespace, command: str) -> tuple[object, object] | None:
-    """(binary, defaults) for --arducopter, (None, None) for --vehicle; None after printing
-    what is missing."""
+def _vehicle_or_sitl(args: argparse.Namespace, command: str) -> dict[str, object] | None:
+    """Where to fly (the keywords of groundstation.arducopter.on_vehicle): --vehicle's URI,
+    or --arducopter's binary and its parameter defaults; None after printing what is
+    missing."""
     from pathlib import Path
 
     from groundstation.arducopter import defaults_for, find_arducopter
 
+    where: dict[str, object] = {"speed_m_s": args.speed}
     if args.vehicle is not None:
-        return None, None
+        return {**where, "uri": args.vehicle}
     binary = Path(args.arducopter) if args.arducopter else find_arducopter()
     if args.arducopter is None or binary is None:
         print(
@@ -260,7 +262,8 @@ def _vehicle_or_sitl(args: argparse.Namespace, command: str) -> tuple[object, ob
             file=sys.stderr,
         )
         return None
-    return binary, (Path(args.defaults) if args.defaults else defaults_for(binary))
+    defaults = Path(args.defaults) if args.defaults else defaults_for(binary)
+    return {**where, "binary": binary, "defaults": defaults}
 
 
 def _trial(args: argparse.Namespace) -> int:
@@ -270,10 +273,9 @@ def _trial(args: argparse.Namespace) -> int:
     from groundstation.arducopter import Trial, format_report, run_trial
     from groundstation.worlds import WorldFileError, load_world
 
-    sitl = _vehicle_or_sitl(args, "trial")
-    if sitl is None:
+    where = _vehicle_or_sitl(args, "trial")
+    if where is None:
         return 2
-    binary, defaults = sitl
     try:
         world = load_world(args.world)
         trial = Trial(
@@ -286,16 +288,7 @@ def _trial(args: argparse.Namespace) -> int:
             args.seed,
             not args.unfiltered,
         )
-        report = asyncio.run(
-            run_trial(
-                trial,
-                world,
-                uri=args.vehicle,
-                binary=binary,  # type: ignore[arg-type]
-                defaults=defaults,  # type: ignore[arg-type]
-                speed_m_s=args.speed,
-            )
-        )
+        report = asyncio.run(run_trial(trial, world, **where))  # type: ignore[arg-type]
     except (WorldFileError, DriverError, ValueError, RuntimeError) as exc:
         print(f"groundstation trial: {exc}", file=sys.stderr)
         return 2
@@ -312,24 +305,15 @@ def _identify(args: argparse.Namespace) -> int:
     from estimation.identify import IdentificationError
     from groundstation.arducopter import identify_vehicle, on_vehicle
 
-    sitl = _vehicle_or_sitl(args, "identify")
-    if sitl is None:
+    where = _vehicle_or_sitl(args, "identify")
+    if where is None:
         return 2
-    binary, defaults = sitl
 
     async def job(uri: str) -> object:
         return (await identify_vehicle(uri))[0]
 
     try:
-        where, fit = asyncio.run(
-            on_vehicle(
-                job,
-                uri=args.vehicle,
-                binary=binary,  # type: ignore[arg-type]
-                defaults=defaults,  # type: ignore[arg-type]
-                speed_m_s=args.speed,
-            )
-        )
+        flown, fit = asyncio.run(on_vehicle(job, **where))  # type: ignore[arg-type]
     except (IdentificationError, DriverError, ValueError, RuntimeError) as exc:
         print(f"groundstation identify: {exc}", file=sys.stderr)
         return 2
@@ -337,13 +321,13 @@ def _identify(args: argparse.Namespace) -> int:
         return 130
     import dataclasses
 
-    report = {"vehicle": where, **dataclasses.asdict(fit)}  # type: ignore[call-overload]
+    report = {"vehicle": flown, **dataclasses.asdict(fit)}  # type: ignore[call-overload]
     report["uri_keys"] = f"time_constant={fit.time_constant_s:.3g}&accel={fit.max_accel_m_s2:.3g}"  # type: ignore[attr-defined]
     if args.json:
         print(json.dumps(report))
     else:
         print(
-            f"{where}: time constant {report['time_constant_s']:.3f} s, acceleration limit "
+            f"{flown}: time constant {report['time_constant_s']:.3f} s, acceleration limit "
             f"{report['max_accel_m_s2']:.2f} m/s², command delay {report['delay_s']:.3f} s; "
             f"residual {report['rms_m_s']:.3f} m/s RMS ({100 * report['explained']:.2f} % "
             f"explained, {report['samples']} samples). Profile: ?{report['uri_keys']}"
