@@ -312,6 +312,8 @@ class SafetyFilter:
         if status == FilterStatus.INFEASIBLE and model.saturating:
             # the linearized least violation checked against a few inputs on their real paths
             others = [u0, self._hover] + ([warm] if warm is not None else [])
+            if inside:  # and a gentle exit, alone and with the operator's slide
+                others += self._exits(u0, rot, initial)
             better = self._least_real_violation(xh, p0, rot, level, u0 + du, others, constraints)
             if better is not None:
                 du, safe, violation = better[0] - u0, better[1], better[2]
@@ -425,18 +427,10 @@ class SafetyFilter:
         normals = [rot.T @ c.normal for c in constraints if c.kind == "position"][:3]
         families: list[tuple[FloatArray, FloatArray, float]] = []  # (base, target, s_low)
         if inside:
-            normal = np.sum([n for _, n, t_c in initial if t_c == 0.0], axis=0)
-            if ask is None or not np.linalg.norm(normal) > 1e-9:
+            exits = self._exits(u0, rot, initial)
+            if len(exits) < 2:
                 return None
-            n_h = rot.T @ (normal / np.linalg.norm(normal))  # heading frame
-            speed = self.config.exit_speed_m_s if math.isfinite(self.config.exit_speed_m_s) else 0.5
-            slide = ask - min(0.0, float(ask @ n_h)) * n_h  # the operator's, less its push in
-            base, target = (
-                self.model.velocity_input(speed * n_h),
-                self.model.velocity_input(speed * n_h + slide),
-            )
-            assert base is not None and target is not None
-            families.append((base, target, 0.0))
+            families.append((exits[0], exits[1], 0.0))
 
             def ok(v: FloatArray) -> bool:
                 return self._clear_after_exit(xa, v, heading_rad, rho)
@@ -494,6 +488,27 @@ class SafetyFilter:
             if dist(cand - u0) < best_d and ok(cand):
                 best_u, best_d = cand, dist(cand - u0)
         return best_u - u0, self.predict(xa, best_u, heading_rad).positions, 1 + r.iterations
+
+    def _exits(
+        self, u0: FloatArray, rot: FloatArray, initial: list[tuple[FloatArray, FloatArray, float]]
+    ) -> list[FloatArray]:
+        """From inside the clearance, for a model whose input is a velocity: the input that
+        leaves at exit_speed_m_s along the overlapped planes' normal, and that plus the
+        operator's input less its push into them (none for other models). A gust the velocity
+        loop does not hold against pushed the velocity vehicle up into a ceiling at 0.1 m/s
+        while hover, the brake, stood: hover does not exit."""
+        normal = np.sum([n for _, n, t_c in initial if t_c == 0.0], axis=0)
+        ask = self.model.input_velocity(u0)
+        if ask is None or not np.linalg.norm(normal) > 1e-9:
+            return []
+        n_h = rot.T @ (normal / np.linalg.norm(normal))
+        speed = self.config.exit_speed_m_s if math.isfinite(self.config.exit_speed_m_s) else 0.5
+        out = []
+        for v in (speed * n_h, speed * n_h + ask - min(0.0, float(ask @ n_h)) * n_h):
+            u = self.model.velocity_input(v)
+            if u is not None:
+                out.append(np.minimum(np.maximum(u, self.model.u_min), self.model.u_max))
+        return out
 
     def _clear_after_exit(
         self, x: FloatArray, u: FloatArray, heading_rad: float, rho: float

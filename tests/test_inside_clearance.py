@@ -73,3 +73,15 @@ def test_leaning_into_a_wall_from_inside_slides_and_is_never_locked_out() -> Non
     assert run.x[-1, 0] <= 8.0 + 1e-3  # back out of the clearance
     assert run.x[-1, 1] >= 3.0  # and slid along the wall as asked (1 m/s for 4 s)
     assert run.clearance.min() >= 10.0 - 8.3 - flt.config.radius_m - 0.05  # no deeper
+
+
+@pytest.mark.parametrize("seed", [3632909664, 3911500109])
+def test_a_gust_into_a_ceiling_in_an_acute_corner_is_left(seed: int) -> None:
+    """Two of the campaign's flights in wedge-30 (the `corner` operator, gusts the velocity
+    loop does not hold against): a gust pushed the vehicle up into the ceiling's clearance at
+    the apex, every input there was infeasible, and the brake, hover, let it drift on into the
+    ceiling (5 cm deep). A gentle exit is among the brakes tried now."""
+    from groundstation.campaign import fly_one
+
+    r = fly_one("wedge-30", "best", seed, vehicle="velocity")
+    assert not r.collided and r.min_clearance_m > 0.0, r
