@@ -18,7 +18,7 @@ from scipy.optimize import OptimizeResult, least_squares
 
 FloatArray = np.ndarray
 STEP_S = 0.005  # the integration step of the model
-MAX_DELAY_S = 0.3  # the longest command delay searched
+MAX_DELAY_S = 0.8  # the longest command delay searched (ArduCopter's shaping looks like 0.3 s)
 
 
 class IdentificationError(ValueError):
@@ -116,10 +116,10 @@ def fit_velocity_response(t: object, u: object, v: object) -> VelocityFit:
 
     start = np.array([0.5, 2.5])
     fits: dict[float, OptimizeResult] = {}
-    for delay in np.arange(0.0, MAX_DELAY_S + 1e-9, 0.02):
+    for delay in np.arange(0.0, MAX_DELAY_S + 1e-9, 0.04):
         fits[round(float(delay), 6)] = fit_at(float(delay), start)
     d0 = min(fits, key=lambda d: float(fits[d].cost))
-    for delay in np.arange(max(0.0, d0 - 0.015), d0 + 0.0151, 0.005):
+    for delay in np.arange(max(0.0, d0 - 0.035), d0 + 0.0351, 0.005):
         key = round(float(delay), 6)
         if key not in fits:
             fits[key] = fit_at(key, fits[d0].x)

@@ -141,11 +141,13 @@ def make_operator(
         s = speed_m_s / math.sqrt(2.0)
         return lambda t, tel: np.array([s, -s, 0.0])  # forward and right
     rng = np.random.default_rng(seed)
-    plan: dict[str, float | FloatArray] = {"until": -1.0, "world": np.zeros(3)}
+    until = -1.0
+    stick = np.zeros(3)  # world ENU, m/s
 
     def adversarial(t: float, tel: Telemetry) -> FloatArray:
-        if t >= float(plan["until"]):  # type: ignore[arg-type]
-            plan["until"] = t + float(rng.uniform(1.0, 3.0))
+        nonlocal until, stick
+        if t >= until:
+            until = t + float(rng.uniform(1.0, 3.0))
             direction = None
             if rng.uniform() < 0.5 and tel.position_m is not None:
                 _, _, q = world.near(tel.position_m, 20.0, 1)
@@ -157,9 +159,9 @@ def make_operator(
             if direction is None:
                 a = float(rng.uniform(0.0, 2 * math.pi))
                 direction = np.array([math.cos(a), math.sin(a), 0.0])
-            plan["world"] = speed_m_s * direction
+            stick = speed_m_s * direction
         yaw = tel.yaw_rad or 0.0
-        return rotate_z(np.asarray(plan["world"]), -yaw)  # world ENU -> heading frame
+        return rotate_z(stick, -yaw)  # world ENU -> heading frame
 
     return adversarial
 

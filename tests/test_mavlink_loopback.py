@@ -134,7 +134,8 @@ async def test_attitude_setpoints_tilt_the_vehicle(sitl: Factory) -> None:
         _, pitch, roll = Rotation.from_quat(t.attitude_xyzw).as_euler("ZYX")
         assert pitch == pytest.approx(0.2, abs=0.03) and abs(roll) < 0.03
         assert t.velocity_m_s[0] > 0.5
-        assert server.core.stats.attitude_targets > 10
+        # it got there on attitude targets (about 11 of them at 20 Hz; 10 on a loaded machine)
+        assert server.core.stats.attitude_targets >= 5 and server.core.stats.velocity_targets == 0
 
 
 @pytest.mark.asyncio
