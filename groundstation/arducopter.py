@@ -33,12 +33,13 @@ from typing import TypeVar
 import numpy as np
 
 from avoidance import FilterConfig, SafetyFilter, World
-from avoidance.geometry import count_crossings, min_distance_brute
+from avoidance.geometry import min_distance_brute
 from drivers.mavlink.driver import MavlinkDriver
 from drivers.types import Telemetry, rotate_z
 from estimation.identify import VelocityFit, fit_velocity_response
 from groundstation.assist import AssistedFlight, fly_assisted
 from groundstation.vehicles import filter_model, open_vehicle
+from groundstation.worlds import in_free_space
 
 FloatArray = np.ndarray
 _T = TypeVar("_T")
@@ -166,19 +167,6 @@ def make_operator(
     return adversarial
 
 
-def inside(world: World, p: FloatArray) -> bool:
-    """Whether p is on the free side of a fence or room: of three horizontal rays (tilted off
-    the triangles' shared edges), most cross the world's surfaces an odd number of times.
-    Horizontal, so that a fence of walls only (no floor, no ceiling) counts too."""
-    lo, hi = world.bounds()
-    reach = float(np.linalg.norm(hi - lo)) + float(np.linalg.norm(p - (lo + hi) / 2)) + 1.0
-    odd = 0
-    for a in (0.1234, 2.2345, 4.3456):
-        d = np.array([math.cos(a), math.sin(a), 0.0137])
-        odd += count_crossings(p, p + reach * d, world.triangles) % 2
-    return odd >= 2
-
-
 def summarize(
     run: AssistedFlight, world: World, trial: Trial, radius_m: float
 ) -> dict[str, object]:
@@ -186,7 +174,7 @@ def summarize(
     ok = ~np.isnan(run.position_m).any(axis=1)
     pos = run.position_m[ok]
     dist = np.array([min_distance_brute(p, world.triangles) for p in pos])
-    outside = np.array([not inside(world, p) for p in pos], dtype=bool)
+    outside = np.array([not in_free_space(world, p) for p in pos], dtype=bool)
     signed = np.where(outside, -dist, dist)  # negative beyond the wall
     depth = trial.clearance_m - signed
     hover = np.array([s.startswith("hover") for s in run.status])

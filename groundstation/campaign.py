@@ -240,19 +240,9 @@ def _free_start(world: World, rng: np.random.Generator, keep_m: float) -> FloatA
 
 
 def _inside(world: World, p: FloatArray) -> bool:
-    """Whether p is in free space: rays up and down each cross an odd number of surfaces
-    (inside the enclosure, and not inside a solid standing in it). A random direction tilt
-    keeps the rays off the triangles' shared edges."""
-    from avoidance.geometry import count_crossings
+    from groundstation.worlds import in_free_space
 
-    lo, hi = world.bounds()
-    tilt = np.array([0.0123, 0.0371, 0.0])
-    up = p + (hi[2] - p[2] + 1.0) * (np.array([0.0, 0.0, 1.0]) + tilt)
-    down = p + (p[2] - lo[2] + 1.0) * (np.array([0.0, 0.0, -1.0]) + tilt)
-    return bool(
-        count_crossings(p, up, world.triangles) % 2 == 1
-        and count_crossings(p, down, world.triangles) % 2 == 1
-    )
+    return in_free_space(world, p)
 
 
 def fly_one(

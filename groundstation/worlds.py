@@ -161,6 +161,29 @@ SHIPPED: dict[str, Callable[[], World]] = {
 }
 
 
+def in_free_space(world: World, p: FloatArray) -> bool:
+    """Whether p is in the world's free space: inside its enclosure and not inside a solid
+    standing in it. Rays up and down each cross an odd number of surfaces (a random tilt keeps
+    them off the triangles' shared edges); where nothing is above or below p (a fence of walls
+    only, no floor or ceiling), most of three horizontal rays do."""
+    from avoidance.geometry import count_crossings
+
+    lo, hi = world.bounds()
+    tris = world.triangles
+    tilt = np.array([0.0123, 0.0371, 0.0])
+    up = p + (hi[2] - p[2] + 1.0) * (np.array([0.0, 0.0, 1.0]) + tilt)
+    down = p + (p[2] - lo[2] + 1.0) * (np.array([0.0, 0.0, -1.0]) + tilt)
+    n_up, n_down = count_crossings(p, up, tris), count_crossings(p, down, tris)
+    if n_up or n_down:
+        return bool(n_up % 2 == 1 and n_down % 2 == 1)
+    reach = float(np.linalg.norm(hi - lo)) + float(np.linalg.norm(p - (lo + hi) / 2)) + 1.0
+    odd = 0
+    for a in (0.1234, 2.2345, 4.3456):
+        d = np.array([math.cos(a), math.sin(a), 0.0])
+        odd += count_crossings(p, p + reach * d, tris) % 2
+    return odd >= 2
+
+
 def load_world(spec: str) -> World:
     """A World from a shipped name, a TOML world file or a mesh file (see the module doc)."""
     if spec in SHIPPED:

@@ -199,3 +199,33 @@ def test_large_triangles_query_as_brute_force(rng: np.random.Generator) -> None:
         assert (a is None) == (b is None)
         if a is not None and b is not None:
             assert (a.segment, a.fraction) == pytest.approx((b.segment, b.fraction), abs=1e-12)
+
+
+def test_free_space_in_fences_of_walls_only_and_in_closed_rooms(tmp_path: Path) -> None:
+    from groundstation.worlds import in_free_space
+
+    apex = load_world("apex-30")
+    assert in_free_space(apex, np.array([0.0, 10.0, 3.0]))
+    assert not in_free_space(apex, np.array([0.0, 35.0, 3.0]))  # beyond the apex
+    assert not in_free_space(apex, np.array([9.0, 0.0, 3.0]))  # outside the east wall
+    p = tmp_path / "pillar.toml"
+    p.write_text(
+        "[[fence]]\nvertices = [[0, 0], [20, 0], [20, 20], [0, 20]]\nceiling = 10\ncaps = false\n"
+        "[[fence]]\nvertices = [[9, 9], [11, 9], [11, 11], [9, 11]]\nceiling = 10\n"
+        "inside = false\ncaps = false\n"
+    )
+    field = load_world(str(p))
+    assert in_free_space(field, np.array([5.0, 5.0, 2.0]))
+    assert not in_free_space(field, np.array([10.0, 10.0, 2.0]))  # inside the pillar
+    lab = load_world("lab")
+    assert in_free_space(lab, np.array([0.0, 0.0, 1.0]))
+    assert not in_free_space(lab, np.array([0.0, 0.0, 2.8]))  # above the ceiling
+    assert not in_free_space(lab, np.array([-0.4, 1.9, 1.0]))  # inside the protrusion
+
+
+@pytest.mark.parametrize("world", ["apex-30", "square-20"])
+def test_campaigns_fly_in_fences_of_walls_only(world: str) -> None:
+    from groundstation.campaign import fly_one
+
+    r = fly_one(world, "best", 5, vehicle="velocity")  # a free start is found, and kept clear
+    assert not r.collided and r.ticks > 100
