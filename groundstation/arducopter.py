@@ -225,7 +225,8 @@ async def fly_trial(
     """Take off at the URI's vehicle and fly the trial (see the module docstring). The
     vehicle's profile (full-stick speed, acceleration, ...) is the URI's."""
     model = filter_model(uri)
-    config = FilterConfig(tau_s=trial.tau_s, margin_m=max(0.0, trial.clearance_m - 0.3))
+    radius = FilterConfig().radius_m
+    config = FilterConfig(tau_s=trial.tau_s, margin_m=max(0.0, trial.clearance_m - radius))
     flt = SafetyFilter(model, world, config) if trial.filtered else None
     driver = open_vehicle(uri)
     speed = float(driver.u_max[0])

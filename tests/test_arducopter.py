@@ -21,7 +21,8 @@ from groundstation.worlds import load_world
 BINARY = find_arducopter()
 needs_arducopter = pytest.mark.skipif(
     BINARY is None,
-    reason="ArduPilot SITL not installed: put `arducopter` on PATH or set ARDUCOPTER to run it",
+    reason="no ArduCopter SITL binary found (neither $ARDUCOPTER nor `arducopter` on PATH): "
+    "build it (README: Flying ArduPilot's own SITL) and name it to run these",
 )
 
 
