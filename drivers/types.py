@@ -77,6 +77,38 @@ class Telemetry:
         return now - (self.velocity_t_s if self.velocity_t_s is not None else self.t_s)
 
 
+@dataclass(frozen=True)
+class PoseSample:
+    """One pose of the vehicle from a pose source (mocap, a UDP stream, zenoh, the vehicle).
+
+    t_s: when it was received (the caller's monotonic clock); capture_t_s: when it was
+    measured, on the same clock: t_s less the latency the source reports (t_s where it reports
+    none); position_m (3,) world ENU; attitude_xyzw (4,) the body (FLU) to world (ENU)
+    rotation [x, y, z, w], None where the source has none; source: the scheme it came from;
+    seq: the source's frame or sequence number; latency_s: the latency the source reported.
+    """
+
+    t_s: float
+    capture_t_s: float
+    position_m: FloatArray
+    attitude_xyzw: FloatArray | None = None
+    source: str = ""
+    seq: int | None = None
+    latency_s: float | None = None
+
+    def age_s(self, now: float) -> float:
+        """Seconds since it was measured."""
+        return now - self.capture_t_s
+
+    @property
+    def yaw_rad(self) -> float | None:
+        """The heading about world z (counter-clockwise from east), from the attitude."""
+        if self.attitude_xyzw is None:
+            return None
+        x, y, z, w = (float(c) for c in self.attitude_xyzw)
+        return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
 def quaternion_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> FloatArray:
     """[x, y, z, w] of the body-to-world rotation R = Rz(yaw) Ry(pitch) Rx(roll) (FLU/ENU)."""
     cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
