@@ -115,8 +115,8 @@ def decode(data: bytes) -> WirePose:
             raise PoseFormatError("json_field", "'p' (the position) is missing")
         q = _vector(obj, "q", 4)
         try:
-            age = float(obj.get("age", 0.0))  # type: ignore[arg-type]
-            stamp = float(obj.get("t", 0.0))  # type: ignore[arg-type]
+            age = float(obj.get("age", 0.0))
+            stamp = float(obj.get("t", 0.0))
         except (TypeError, ValueError):
             raise PoseFormatError("json_field", "'age' and 't' are numbers") from None
         return WirePose(seq, p, q, stamp, age)  # type: ignore[arg-type]
