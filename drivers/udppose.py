@@ -276,8 +276,8 @@ class UdpPoseSource(PoseSource):
 
 def wire_pose(
     seq: int,
-    position_m: Sequence[float],
-    attitude_xyzw: Sequence[float] | None = None,
+    position_m: Sequence[float] | np.ndarray,
+    attitude_xyzw: Sequence[float] | np.ndarray | None = None,
     stamp_s: float = 0.0,
     age_s: float = 0.0,
 ) -> WirePose:

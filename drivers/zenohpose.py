@@ -156,9 +156,10 @@ class ZenohPosePublisher:
         self._session = open_session(self.address, self.uri)
         self._publisher = self._session.declare_publisher(self.address.key)
 
-    def put(self, pose: WirePose) -> None:
+    def put(self, pose: WirePose | bytes) -> None:
+        """A pose, or a payload already in one of the stream's formats."""
         assert self._publisher is not None, "open() first"
-        self._publisher.put(encode(pose))
+        self._publisher.put(pose if isinstance(pose, bytes) else encode(pose))
 
     def peers(self) -> int:
         return 0 if self._session is None else len(list(self._session.info.peers_zid()))

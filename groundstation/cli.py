@@ -204,6 +204,72 @@ def _emulate(args: argparse.Namespace) -> int:
     return asyncio.run(serve(drone, args.host, args.at_port, args.navdata_port))
 
 
+def _emulate_natnet(args: argparse.Namespace) -> int:
+    import asyncio
+    from pathlib import Path
+
+    from drivers.natnet.emulator import read_lenprefixed
+    from groundstation.emulate import serve_natnet
+
+    multicast = None if args.multicast.lower() == "off" else args.multicast
+    try:
+        frames = read_lenprefixed(Path(args.replay).read_bytes()) if args.replay else []
+    except (OSError, ValueError) as exc:
+        print(f"groundstation emulate natnet: {args.replay}: {exc}", file=sys.stderr)
+        return 2
+    return asyncio.run(
+        serve_natnet(
+            world_spec=args.world,
+            start_xy=args.start,
+            host=args.host,
+            command_port=args.port,
+            data_port=args.data_port,
+            multicast=multicast,
+            version=args.version,
+            rate_hz=args.rate,
+            body_id=args.body_id,
+            body_name=args.body_name,
+            replay=args.replay,
+            frames=frames,
+        )
+    )
+
+
+def _emulate_pose(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from groundstation.emulate import serve_pose
+
+    return asyncio.run(
+        serve_pose(
+            to=args.to,
+            world_spec=args.world,
+            start_xy=args.start,
+            rate_hz=args.rate,
+            json_lines=args.json,
+        )
+    )
+
+
+def _inputs(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from groundstation.inputs import run_inputs
+
+    try:
+        return asyncio.run(
+            run_inputs(
+                args.uri,
+                vehicle=args.vehicle,
+                duration_s=args.duration,
+                rate_hz=args.rate,
+                as_json=args.json,
+            )
+        )
+    except KeyboardInterrupt:
+        return 130
+
+
 def _sitl(args: argparse.Namespace) -> int:
     import asyncio
 
@@ -540,7 +606,7 @@ def build_parser() -> argparse.ArgumentParser:
     camp.add_argument("--quiet", action="store_true", help="no progress bar")
     camp.set_defaults(func=_campaign)
 
-    emu = sub.add_parser("emulate", help="run a pretend vehicle on local sockets")
+    emu = sub.add_parser("emulate", help="run a pretend vehicle or mocap on local sockets")
     emu_sub = emu.add_subparsers(dest="vehicle", required=True, metavar="VEHICLE")
     ard = emu_sub.add_parser("ardrone", help="an AR.Drone 2.0 (AT commands and navdata on UDP)")
     ard.add_argument("--host", default="127.0.0.1", help="address to listen on")
@@ -550,6 +616,54 @@ def build_parser() -> argparse.ArgumentParser:
     ard.add_argument("--start", type=_xy, default=None, help="X,Y on the floor (default: centre)")
     ard.add_argument("--seed", type=int, default=0, help="seed of the simulated vehicle")
     ard.set_defaults(func=_emulate)
+
+    nat = emu_sub.add_parser(
+        "natnet", help="an OptiTrack NatNet server (Motive) streaming a body's pose on UDP"
+    )
+    nat.add_argument("--host", default="127.0.0.1", help="address to serve on")
+    nat.add_argument("--port", type=_port, default=1510, help="command port (0: any)")
+    nat.add_argument("--data-port", type=_port, default=1511, help="multicast data port")
+    nat.add_argument(
+        "--multicast",
+        default="239.255.42.99",
+        help="group to stream frames to, or 'off' for unicast to each connected client",
+    )
+    nat.add_argument("--version", default="3.0", help="NatNet stream version, 2.5 to 4.1")
+    nat.add_argument("--rate", type=_positive, default=120.0, help="frames a second")
+    nat.add_argument("--body-id", type=int, default=1, help="the rigid body's id")
+    nat.add_argument("--body-name", default="Drone", help="the rigid body's name")
+    nat.add_argument("--world", default="lab", help="the world whose centre the body circles")
+    nat.add_argument("--start", type=_xy, default=None, help="X,Y of the circle's centre")
+    nat.add_argument(
+        "--replay",
+        default=None,
+        metavar="FILE",
+        help="stream captured frames instead (uint32-LE length, then the datagram, each)",
+    )
+    nat.set_defaults(func=_emulate_natnet)
+    pose = emu_sub.add_parser(
+        "pose", help="stream a body's pose in the UDP pose format to udp:// or zenoh://"
+    )
+    pose.add_argument("--to", required=True, help="udp://HOST:PORT or zenoh://KEY_EXPR")
+    pose.add_argument("--rate", type=_positive, default=100.0, help="poses a second")
+    pose.add_argument("--json", action="store_true", help="JSON lines instead of binary")
+    pose.add_argument("--world", default="lab", help="the world whose centre the body circles")
+    pose.add_argument("--start", type=_xy, default=None, help="X,Y of the circle's centre")
+    pose.set_defaults(func=_emulate_pose)
+
+    inp = sub.add_parser(
+        "inputs", help="open a gamepad, a scripted operator or a pose source and print it"
+    )
+    inp.add_argument(
+        "uri",
+        help="gamepad://0, gamepad://NAME, script://wander, natnet://HOST?body=1, "
+        "udp://[HOST:]PORT, zenoh://KEY, vehicle:// (with --vehicle)",
+    )
+    inp.add_argument("--vehicle", default=None, help="the vehicle whose pose vehicle:// reads")
+    inp.add_argument("--duration", type=_positive, default=None, help="seconds (default: ^C)")
+    inp.add_argument("--rate", type=_positive, default=10.0, help="lines a second")
+    inp.add_argument("--json", action="store_true", help="JSON lines")
+    inp.set_defaults(func=_inputs)
 
     sitl = sub.add_parser("sitl", help="run an ArduCopter-like MAVLink vehicle for SITL tests")
     sitl.add_argument(

@@ -227,3 +227,170 @@ async def serve_sitl(
     await _until_interrupted(ready, server.close)
     print(json.dumps(sitl_summary(core, server)), flush=True)
     return 0
+
+
+# --- pose emulators ----------------------------------------------------------------------------
+
+
+def pose_path(
+    world_spec: str,
+    start_xy: tuple[float, float] | None,
+    radius_m: float = 1.0,
+    height_m: float = 1.0,
+) -> tuple[World, tuple[float, float, float]]:
+    """Where the emulated pose flies: a circle of radius_m, height_m above the floor, round
+    start_xy (default the centre of the world's bounds)."""
+    world = load_world(world_spec)
+    lo, hi = world.bounds()
+    x, y = start_xy if start_xy is not None else ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2)
+    return world, (x, y, floor_under(world, x, y) + height_m)
+
+
+async def serve_natnet(
+    *,
+    world_spec: str,
+    start_xy: tuple[float, float] | None,
+    host: str,
+    command_port: int,
+    data_port: int,
+    multicast: str | None,
+    version: str,
+    rate_hz: float,
+    body_id: int,
+    body_name: str,
+    replay: str | None,
+    frames: list[bytes],
+) -> int:
+    """`groundstation emulate natnet`: a NatNet server streaming a body flying a circle in the
+    world (or `frames`, read from the capture `replay`, as they were), until interrupted."""
+    from drivers.natnet.codec import Version
+    from drivers.natnet.emulator import NatNetServer, NatNetServerCore, circle_poses
+
+    try:
+        v = Version.parse(version)
+        world, centre = pose_path(world_spec, start_xy)
+        core = NatNetServerCore(
+            {body_id: body_name},
+            None if frames else circle_poses(body_id, centre),
+            version=v,
+            rate_hz=rate_hz,
+            data_port=data_port,
+            multicast=multicast,
+            replay=frames,
+        )
+    except (OSError, ValueError) as exc:
+        print(f"groundstation emulate natnet: {exc}", file=sys.stderr)
+        return 2
+    server = NatNetServer(core, host, command_port)
+    try:
+        port = await server.start()
+    except OSError as exc:
+        print(
+            f"groundstation emulate natnet: cannot bind {host}:{command_port}: {exc}",
+            file=sys.stderr,
+        )
+        return 2
+    query = f"command_port={port}&body={body_name}" + ("" if multicast else "&multicast=off")
+    ready = {
+        "emulator": "natnet",
+        "host": host,
+        "command_port": port,
+        "data_port": data_port,
+        "multicast": multicast,
+        "version": str(v),
+        "rate_hz": rate_hz,
+        "body": {"id": body_id, "name": body_name},
+        "world": world.name,
+        "replay": replay,
+        "uri": f"natnet://{host}?{query}",
+    }
+    await _until_interrupted(ready, server.close)
+    print(
+        json.dumps(
+            {"emulator": "natnet", "frames_sent": server.frames_sent, "commands": dict(core.counts)}
+        ),
+        flush=True,
+    )
+    return 0
+
+
+async def serve_pose(
+    *,
+    to: str,
+    world_spec: str,
+    start_xy: tuple[float, float] | None,
+    rate_hz: float,
+    json_lines: bool,
+) -> int:
+    """`groundstation emulate pose --to udp://HOST:PORT|zenoh://KEY`: the UDP pose stream's
+    format (drivers.udppose), a body flying a circle, until interrupted."""
+    import socket
+
+    from drivers.natnet.emulator import circle_poses
+    from drivers.udppose import encode, encode_json, wire_pose
+    from drivers.zenohpose import ZenohPosePublisher
+
+    scheme = to.partition(":")[0].lower()
+    try:
+        world, centre = pose_path(world_spec, start_xy)
+        send: Callable[[bytes], None]
+        if scheme == "udp":
+            from urllib.parse import urlsplit
+
+            parts = urlsplit(to)
+            if not parts.hostname or not parts.port:
+                raise ValueError(f"{to}: say where to send: udp://HOST:PORT")
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            dest = (parts.hostname, parts.port)
+
+            def send(b: bytes) -> None:
+                sock.sendto(b, dest)
+
+            close: Callable[[], None] = sock.close
+        elif scheme == "zenoh":
+            pub = ZenohPosePublisher(to)
+            await asyncio.to_thread(pub.open)
+
+            send = pub.put
+            close = pub.close
+        else:
+            raise ValueError(f"{to}: send to udp://HOST:PORT or zenoh://KEY")
+    except (OSError, ValueError) as exc:
+        print(f"groundstation emulate pose: {exc}", file=sys.stderr)
+        return 2
+    poses = circle_poses(0, centre)
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    sent = 0
+
+    async def stream() -> None:
+        nonlocal sent
+        period = 1.0 / rate_hz
+        nxt = loop.time()
+        while True:
+            nxt += period
+            await asyncio.sleep(max(0.0, nxt - loop.time()))
+            t = loop.time() - t0
+            (b,) = poses(t)
+            w = wire_pose(sent + 1, b.position_m, b.attitude_xyzw, stamp_s=t)
+            send(encode_json(w) if json_lines else encode(w))
+            sent += 1
+
+    task = asyncio.create_task(stream())
+
+    async def stop() -> None:
+        from drivers.aio import stop_task
+
+        await stop_task(task)
+        close()
+
+    ready = {
+        "emulator": "pose",
+        "to": to,
+        "rate_hz": rate_hz,
+        "world": world.name,
+        "format": "json" if json_lines else "binary",
+    }
+    await _until_interrupted(ready, stop)
+    print(json.dumps({"emulator": "pose", "sent": sent}), flush=True)
+    return 0

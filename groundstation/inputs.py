@@ -1,0 +1,345 @@
+"""The operator's inputs and the pose sources, chosen by URI, and `groundstation inputs URI`,
+which opens one and prints what it reads.
+
+Operator inputs: `gamepad://INDEX|NAME` (drivers.gamepad.sdl) and `script://NAME[?seed=N]`,
+scripted sticks that stand in for a pad (below). Pose sources: `natnet://`, `udp://`,
+`zenoh://` (drivers.registry) and `vehicle://`, the vehicle's own position estimate (a
+MAVLink vehicle's LOCAL_POSITION_NED, the simulator's), read from its driver.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from drivers.base import VehicleDriver
+from drivers.errors import DriverError, UriError
+from drivers.gamepad.mapping import GamepadEvent, GamepadReading
+from drivers.pose import PoseSource
+from drivers.registry import pose_source, register_pose
+from drivers.types import PoseSample
+from drivers.uri import Query
+
+# --- scripted operators ------------------------------------------------------------------------
+
+
+def _forward(t: float, _rng: np.random.Generator) -> tuple[float, float, float, float]:
+    return (0.0, 1.0, 0.0, 0.0)
+
+
+def _diagonal(t: float, _rng: np.random.Generator) -> tuple[float, float, float, float]:
+    return (1.0, 1.0, 0.0, 0.0)
+
+
+def _circle(t: float, _rng: np.random.Generator) -> tuple[float, float, float, float]:
+    a = 2 * math.pi * t / 8.0
+    return (math.cos(a), math.sin(a), 0.0, 0.0)
+
+
+def _hover(t: float, _rng: np.random.Generator) -> tuple[float, float, float, float]:
+    return (0.0, 0.0, 0.0, 0.0)
+
+
+SCRIPTS: dict[str, tuple[str, Callable[[float, np.random.Generator], tuple[float, ...]]]] = {
+    "forward": ("full pitch forward, for ever", _forward),
+    "diagonal": ("full pitch and full roll, for ever", _diagonal),
+    "circle": ("the right stick round its rim once every 8 s", _circle),
+    "hover": ("sticks centred", _hover),
+    "wander": (
+        "full stick towards a new random direction every 0.5-2 s, climbing and "
+        "descending too: an operator trying to fly into the walls",
+        _hover,
+    ),
+}
+
+
+class ScriptedInput:
+    """Sticks from a script, read like a gamepad (`latest`, `events`, `connected`); the time
+    is the loop's since open(). `wander` draws its moves from `seed`."""
+
+    scheme = "script"
+
+    def __init__(self, uri: str) -> None:
+        q = Query(uri, "script", {"seed"})
+        self.uri = uri
+        self.name = (q.parts.netloc + q.parts.path).strip("/")
+        if self.name not in SCRIPTS:
+            raise UriError(f"{uri}: no script {self.name!r}; known: {', '.join(sorted(SCRIPTS))}")
+        self.seed = int(q.number("seed", 0, 0, 2**32 - 1))
+        self.rng = np.random.default_rng(self.seed)
+        self.connected = False
+        self.counts: dict[str, int] = {"readings": 0}
+        self._t0 = 0.0
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._next_move = 0.0
+        self._move = (0.0, 0.0, 0.0, 0.0)
+        self._events: list[GamepadEvent] = []
+
+    async def open(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self._t0 = self._loop.time()
+        self.connected = True
+        self._events.append(GamepadEvent("connected", self._t0))
+
+    def sticks_at(self, t: float) -> tuple[float, float, float, float]:
+        if self.name != "wander":
+            return SCRIPTS[self.name][1](t, self.rng)  # type: ignore[return-value]
+        while t >= self._next_move:
+            a = self.rng.uniform(-math.pi, math.pi)
+            self._move = (
+                math.cos(a),
+                math.sin(a),
+                float(self.rng.choice([-1.0, 0.0, 1.0])),
+                float(self.rng.uniform(-0.3, 0.3)),
+            )
+            self._next_move += float(self.rng.uniform(0.5, 2.0))
+        return self._move
+
+    @property
+    def latest(self) -> GamepadReading | None:
+        if not self.connected or self._loop is None:
+            return None
+        now = self._loop.time()
+        roll, pitch, throttle, yaw = self.sticks_at(now - self._t0)
+        self.counts["readings"] += 1
+        return GamepadReading(now, roll, pitch, throttle, yaw)
+
+    def events(self) -> list[GamepadEvent]:
+        out, self._events = self._events, []
+        return out
+
+    def feedback(self, override: float) -> None:
+        """A script feels nothing."""
+
+    async def close(self) -> None:
+        self.connected = False
+
+    def status(self) -> dict[str, object]:
+        return {
+            "uri": self.uri,
+            "script": self.name,
+            "about": SCRIPTS[self.name][0],
+            "seed": self.seed,
+            "connected": self.connected,
+        }
+
+
+def operator_input(uri: str) -> Any:
+    """The operator input for `uri` (not yet open): a Gamepad or a ScriptedInput."""
+    scheme = uri.partition(":")[0].lower()
+    if scheme == "gamepad" and "://" in uri:
+        from drivers.gamepad.sdl import Gamepad
+
+        return Gamepad(uri)
+    if scheme == "script" and "://" in uri:
+        return ScriptedInput(uri)
+    raise UriError(f"unknown input URI {uri!r}: known schemes are gamepad://, script://")
+
+
+# --- the vehicle's own pose ----------------------------------------------------------------------
+
+
+class VehiclePoseSource(PoseSource):
+    """`vehicle://`: the position the vehicle's driver reports, as poses. A telemetry whose
+    position did not change its measurement time (a live link, a frozen estimate) is not a
+    new pose (`repeated`)."""
+
+    scheme = "vehicle"
+
+    def __init__(self, uri: str, driver: VehicleDriver | None = None) -> None:
+        super().__init__(uri)
+        Query(uri, "vehicle", set())
+        self.driver = driver
+        self._task: asyncio.Task[None] | None = None
+        self._last_t: float | None = None
+        self._seq = 0
+
+    async def open(self) -> None:
+        if self.driver is None:
+            raise DriverError(
+                f"{self.uri}: the vehicle's own pose needs the vehicle (--vehicle URI)"
+            )
+        self._task = asyncio.create_task(self._run(), name="vehicle pose")
+
+    async def _run(self) -> None:
+        assert self.driver is not None
+        while True:
+            try:
+                tel = await self.driver.next_telemetry(1.0)
+            except DriverError:
+                self.counts["telemetry_timeouts"] += 1
+                continue
+            self.counts["packets"] += 1
+            if tel.position_m is None:
+                self.counts["no_position"] += 1
+                continue
+            t_meas = tel.position_t_s if tel.position_t_s is not None else tel.t_s
+            if self._last_t is not None and t_meas <= self._last_t:
+                self.counts["repeated"] += 1
+                continue
+            self._last_t = t_meas
+            self._seq += 1
+            self._deliver(
+                PoseSample(
+                    t_s=tel.t_s,
+                    capture_t_s=t_meas,
+                    position_m=np.asarray(tel.position_m, dtype=float),
+                    attitude_xyzw=None
+                    if tel.attitude_xyzw is None
+                    else np.asarray(tel.attitude_xyzw, dtype=float),
+                    source="vehicle",
+                    seq=self._seq,
+                    latency_s=tel.t_s - t_meas,
+                )
+            )
+
+    async def close(self) -> None:
+        from drivers.aio import stop_task
+
+        await stop_task(self._task)
+        self._task = None
+
+
+def open_pose(uri: str, driver: VehicleDriver | None = None) -> PoseSource:
+    """The pose source for any pose URI (not yet open); `vehicle://` reads `driver`."""
+    register_pose("vehicle", lambda u: VehiclePoseSource(u, driver))
+    return pose_source(uri)
+
+
+# --- `groundstation inputs URI` ----------------------------------------------------------------
+
+
+def _pose_line(s: PoseSample, t: float) -> str:
+    p = s.position_m
+    yaw = s.yaw_rad
+    lat = "" if s.latency_s is None else f" latency {s.latency_s * 1e3:.1f} ms"
+    return (
+        f"{t:7.2f} s  {s.source} #{s.seq}  x {p[0]:+.3f}  y {p[1]:+.3f}  z {p[2]:+.3f} m"
+        + ("" if yaw is None else f"  yaw {math.degrees(yaw):+6.1f} deg")
+        + lat
+    )
+
+
+def _pose_json(s: PoseSample, t: float) -> dict[str, object]:
+    return {
+        "t_s": round(t, 4),
+        "source": s.source,
+        "seq": s.seq,
+        "position_m": [round(float(v), 5) for v in s.position_m],
+        "attitude_xyzw": None
+        if s.attitude_xyzw is None
+        else [round(float(v), 6) for v in s.attitude_xyzw],
+        "yaw_rad": None if s.yaw_rad is None else round(s.yaw_rad, 5),
+        "latency_s": s.latency_s,
+    }
+
+
+def _stick_line(r: GamepadReading, t: float, events: list[GamepadEvent]) -> str:
+    ev = f"  events {','.join(e.kind for e in events)}" if events else ""
+    held = f"  held {'+'.join(sorted(r.buttons))}" if r.buttons else ""
+    return (
+        f"{t:7.2f} s  roll {r.roll:+.2f}  pitch {r.pitch:+.2f}  throttle {r.throttle:+.2f}  "
+        f"yaw {r.yaw:+.2f}{held}{ev}"
+    )
+
+
+async def run_inputs(
+    uri: str,
+    *,
+    vehicle: str | None = None,
+    duration_s: float | None = None,
+    rate_hz: float = 10.0,
+    as_json: bool = False,
+    out: Any = None,
+) -> int:
+    """Open the input or pose source `uri`, print what it reads `rate_hz` times a second
+    until duration_s (or Ctrl-C), then its status. Exit status 0, or 2 with one line on
+    stderr when it cannot be opened."""
+    out = out or sys.stdout
+    scheme = uri.partition(":")[0].lower()
+    driver: VehicleDriver | None = None
+    try:
+        if scheme in ("gamepad", "script"):
+            src: Any = operator_input(uri)
+        else:
+            if scheme == "vehicle" and vehicle is not None:
+                from groundstation.vehicles import open_vehicle
+
+                driver = open_vehicle(vehicle)
+                await driver.open()
+            src = open_pose(uri, driver)
+        await src.open()
+    except (DriverError, ValueError, OSError) as exc:
+        if driver is not None:
+            await driver.close()
+        print(f"groundstation inputs: {exc}", file=sys.stderr)
+        return 2
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    period = 1.0 / rate_hz
+    printed = 0
+    try:
+        while duration_s is None or loop.time() - t0 < duration_s:
+            await asyncio.sleep(period)
+            t = loop.time() - t0
+            if isinstance(src, PoseSource):
+                s = src.latest
+                if s is None:
+                    continue
+                line: object = _pose_json(s, t) if as_json else _pose_line(s, t)
+            else:
+                events = src.events()
+                r = src.latest
+                if r is None:
+                    if events:
+                        line = (
+                            {"t_s": round(t, 4), "events": [e.kind for e in events]}
+                            if as_json
+                            else f"{t:7.2f} s  events " + ",".join(e.kind for e in events)
+                        )
+                    else:
+                        continue
+                elif as_json:
+                    line = {
+                        "t_s": round(t, 4),
+                        "roll": r.roll,
+                        "pitch": r.pitch,
+                        "throttle": r.throttle,
+                        "yaw": r.yaw,
+                        "buttons": sorted(r.buttons),
+                        "events": [e.kind for e in events],
+                    }
+                else:
+                    line = _stick_line(r, t, events)
+            print(json.dumps(line) if as_json else line, file=out, flush=True)
+            printed += 1
+    except (asyncio.CancelledError, KeyboardInterrupt):
+        pass
+    finally:
+        status = src.status()
+        await src.close()
+        if driver is not None:
+            await driver.close()
+    status["lines"] = printed
+    if as_json:
+        print(json.dumps({"status": status}, default=str), file=out, flush=True)
+    else:
+        print("status: " + json.dumps(status, default=str), file=out, flush=True)
+        if printed == 0:
+            print(
+                f"groundstation inputs: nothing read from {uri} ({_nothing_why(src)})",
+                file=sys.stderr,
+            )
+    return 0
+
+
+def _nothing_why(src: Any) -> str:
+    if isinstance(src, PoseSource):
+        return src.describe_drops()
+    return "no reading"
