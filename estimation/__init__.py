@@ -5,7 +5,13 @@ from a logged flight (estimation.identify)."""
 
 from estimation.identify import IdentificationError, VelocityFit, fit_velocity_response
 from estimation.kinematic import Estimate, EstimatorConfig, EstimatorError, KinematicEstimator
-from estimation.state import AttitudeConfig, StateAssembler, StateEstimate, heading_relative
+from estimation.state import (
+    AttitudeConfig,
+    StateAssembler,
+    StateEstimate,
+    heading_relative,
+    quaternion_from,
+)
 
 __all__ = [
     "AttitudeConfig",
@@ -19,4 +25,5 @@ __all__ = [
     "VelocityFit",
     "fit_velocity_response",
     "heading_relative",
+    "quaternion_from",
 ]

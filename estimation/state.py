@@ -29,7 +29,6 @@ from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from estimation.kinematic import EstimatorConfig, EstimatorError, KinematicEstimator
 
@@ -65,25 +64,70 @@ class StateEstimate:
     attitude_age_s: float | None
 
 
+def _qmul(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float, float]:
+    """The Hamilton product a b of quaternions [x, y, z, w]."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
+def _rotvec(q: tuple[float, ...]) -> tuple[float, float, float]:
+    x, y, z, w = q
+    if w < 0.0:  # the shorter way round
+        x, y, z, w = -x, -y, -z, -w
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-12:
+        return (2.0 * x, 2.0 * y, 2.0 * z)
+    k = 2.0 * math.atan2(s, w) / s
+    return (k * x, k * y, k * z)
+
+
+def quaternion_from(r: FloatArray, yaw_rad: float) -> FloatArray:
+    """[x, y, z, w] of Rz(yaw) exp(r): the attitude whose heading is yaw and whose attitude
+    relative to the heading frame is the rotation vector r."""
+    rx, ry, rz = (float(v) for v in r)
+    th = math.sqrt(rx * rx + ry * ry + rz * rz)
+    k = 0.5 - th * th / 48.0 if th < 1e-4 else math.sin(th / 2.0) / th
+    qr = (k * rx, k * ry, k * rz, math.cos(th / 2.0))
+    qz = (0.0, 0.0, math.sin(yaw_rad / 2.0), math.cos(yaw_rad / 2.0))
+    return np.array(_qmul(qz, qr))
+
+
 def heading_relative(q_xyzw: FloatArray) -> tuple[float, FloatArray]:
     """(yaw, r) with q = Rz(yaw) exp(r) and r_z = 0: the heading, and the attitude relative
     to the frame turned by it as a rotation vector (the AR.Drone model's r and the
     simulator's split of its attitude). Found by Newton's method from the heading of the
-    body's x axis (r_z changes by about -1 per radian of yaw)."""
-    rot = Rotation.from_quat(q_xyzw)
-    fwd = rot.apply([1.0, 0.0, 0.0])
-    if math.hypot(fwd[0], fwd[1]) < 1e-6:  # pointing straight up or down: take the y axis
-        left = rot.apply([0.0, 1.0, 0.0])
-        yaw = math.atan2(-left[0], left[1])
+    body's x axis (r_z changes by about -1 per radian of yaw), then by secant steps. Plain arithmetic: it runs at
+    every pose."""
+    x, y, z, w = (float(c) for c in q_xyzw)
+    fx, fy = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z)
+    if math.hypot(fx, fy) < 1e-6:  # pointing straight up or down: take the y axis
+        lx, ly = 2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z)
+        yaw = math.atan2(-lx, ly)
     else:
-        yaw = math.atan2(fwd[1], fwd[0])
-    r = (Rotation.from_euler("z", -yaw) * rot).as_rotvec()
-    for _ in range(6):
-        if abs(r[2]) < 1e-12:
+        yaw = math.atan2(fy, fx)
+    q = (x, y, z, w)
+
+    def rel(a: float) -> tuple[float, float, float]:
+        return _rotvec(_qmul((0.0, 0.0, -math.sin(a / 2.0), math.cos(a / 2.0)), q))
+
+    r = rel(yaw)
+    prev: tuple[float, float] | None = None
+    for _ in range(12):  # Newton's first step, then secant steps
+        if abs(r[2]) < 1e-13:
             break
-        yaw += float(r[2])
-        r = (Rotation.from_euler("z", -yaw) * rot).as_rotvec()
-    return math.remainder(yaw, math.tau), r
+        step = r[2]
+        if prev is not None and prev[1] != r[2]:
+            step = -r[2] * (yaw - prev[0]) / (r[2] - prev[1])
+        prev = (yaw, r[2])
+        yaw += step
+        r = rel(yaw)
+    return math.remainder(yaw, math.tau), np.array(r)
 
 
 class StateAssembler:

@@ -25,7 +25,7 @@ from avoidance.models import VehicleModel
 from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig
 from avoidance.world import World
 from drivers.sim import SimConfig, SimFlight, SimVehicle
-from estimation import EstimatorConfig, KinematicEstimator
+from estimation import EstimatorConfig, StateAssembler, quaternion_from
 
 FloatArray = np.ndarray
 Operator = Callable[[float, FloatArray], FloatArray]  # (t, state) -> operator input
@@ -172,7 +172,8 @@ def run_closed_loop(
     and no floor: the world's own surfaces are what the vehicle can hit); rng (default seed
     0) draws them. The pose's age (delay and dropouts) goes to the policy. estimator: feed
     the filter the state estimated from the pose samples (estimation.KinematicEstimator:
-    position and velocity fused, predicted to the tick) instead of the newest sample itself
+    position and velocity fused, and for the AR.Drone its attitude, predicted to the tick:
+    estimation.StateAssembler) instead of the newest sample itself
     (None: the sample, noise and delay and all)."""
     cfg = sim if sim is not None else SimConfig(floor_z_m=None)
     flt.reset()
@@ -203,7 +204,9 @@ def run_closed_loop(
     far = max(1.0, 2.0 * flt.config.clearance_m)
     distance = flt.world.distance
     landing = False
-    est = KinematicEstimator(estimator) if estimator is not None else None
+    est = None
+    if estimator is not None:
+        est = StateAssembler(12 if model.n_x == 12 else 6, estimator)
     fused_t = -math.inf
     x_seen = np.empty((n, plant_model.n_x))
     for i in range(n):
@@ -217,17 +220,21 @@ def run_closed_loop(
         age = t - seen.t_s
         u = np.asarray(operator(t, seen.x), dtype=float)
         x_in = seen.x
+        heading = seen.yaw_rad
         if est is not None:
             if seen.t_s != fused_t:
-                est.add(seen.t_s, seen.x[0:3], seen.x[3:6])
+                est.kinematic.add(seen.t_s, seen.x[0:3], seen.x[3:6])
+                if est.n_x == 12:
+                    est.add_attitude(seen.t_s, quaternion_from(seen.x[6:9], seen.yaw_rad))
                 fused_t = seen.t_s
             e = est.estimate(t)
             if e is not None:
                 x_in = seen.x.copy()
-                x_in[0:3] = e.position
-                x_in[3:6] = e.velocity
+                x_in[: est.n_x] = e.x
+                if e.attitude_age_s is not None:  # the heading predicted with the attitude
+                    heading = e.yaw_rad
         x_seen[i] = x_in
-        tick = decide.tick(flt if filter_on else None, x_in, u, seen.yaw_rad, Health(age, age), t)
+        tick = decide.tick(flt if filter_on else None, x_in, u, heading, Health(age, age), t)
         cmd = tick.command
         if not filter_on:
             status.append("off")

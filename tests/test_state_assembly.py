@@ -118,3 +118,21 @@ def test_bad_and_outlying_attitudes_are_counted_and_dropped() -> None:
     assert e is not None and e.x[6] == pytest.approx(2.0, abs=1e-6)
     with pytest.raises(EstimatorError, match="6 or 12"):
         StateAssembler(9)
+
+
+def test_quaternion_arithmetic_matches_scipy() -> None:
+    from estimation import quaternion_from
+
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        r = rng.normal(0, 0.4, 3)
+        r[2] = 0.0
+        yaw = float(rng.uniform(-math.pi, math.pi))
+        q = quaternion_from(r, yaw)
+        want = _quat(r, yaw)
+        assert abs(abs(float(q @ want)) - 1.0) < 1e-12
+        y2, r2 = heading_relative(q)
+        assert math.remainder(y2 - yaw, math.tau) == pytest.approx(0.0, abs=1e-8)
+        np.testing.assert_allclose(r2, r, atol=1e-8)
+    tiny = quaternion_from(np.array([1e-9, 0, 0]), 0.0)
+    np.testing.assert_allclose(tiny, (5e-10, 0, 0, 1), atol=1e-15)
