@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 from abc import ABC, abstractmethod
 from collections import Counter
+from collections.abc import Callable
 from types import TracebackType
 from typing import Self
 
@@ -30,6 +31,8 @@ class PoseSource(ABC):
         self.counts: Counter[str] = Counter()
         self._latest: PoseSample | None = None
         self._changed = asyncio.Event()
+        # called with every sample as it is delivered (an estimator fusing each one)
+        self.listeners: list[Callable[[PoseSample], None]] = []
 
     @property
     def latest(self) -> PoseSample | None:
@@ -40,6 +43,8 @@ class PoseSource(ABC):
         self._latest = sample
         self.counts["poses"] += 1
         self._changed.set()
+        for listener in self.listeners:
+            listener(sample)
 
     async def next_pose(self, timeout_s: float) -> PoseSample:
         """The next sample after this call; LinkLost naming the source and what it dropped

@@ -201,7 +201,7 @@ def _emulate(args: argparse.Namespace) -> int:
     except (WorldFileError, ValueError) as exc:
         print(f"groundstation emulate: {exc}", file=sys.stderr)
         return 2
-    return asyncio.run(serve(drone, args.host, args.at_port, args.navdata_port))
+    return asyncio.run(serve(drone, args.host, args.at_port, args.navdata_port, args.natnet))
 
 
 def _emulate_natnet(args: argparse.Namespace) -> int:
@@ -264,6 +264,7 @@ def _inputs(args: argparse.Namespace) -> int:
                 duration_s=args.duration,
                 rate_hz=args.rate,
                 as_json=args.json,
+                estimate=args.estimate,
             )
         )
     except KeyboardInterrupt:
@@ -615,6 +616,14 @@ def build_parser() -> argparse.ArgumentParser:
     ard.add_argument("--world", default="lab", help="a shipped world, a .toml or a mesh file")
     ard.add_argument("--start", type=_xy, default=None, help="X,Y on the floor (default: centre)")
     ard.add_argument("--seed", type=int, default=0, help="seed of the simulated vehicle")
+    ard.add_argument(
+        "--natnet",
+        type=_port,
+        default=None,
+        metavar="PORT",
+        help="also serve the drone's pose as OptiTrack NatNet on this command port (0: any), "
+        "as the mocap room of the thesis would",
+    )
     ard.set_defaults(func=_emulate)
 
     nat = emu_sub.add_parser(
@@ -663,6 +672,12 @@ def build_parser() -> argparse.ArgumentParser:
     inp.add_argument("--duration", type=_positive, default=None, help="seconds (default: ^C)")
     inp.add_argument("--rate", type=_positive, default=10.0, help="lines a second")
     inp.add_argument("--json", action="store_true", help="JSON lines")
+    inp.add_argument(
+        "--estimate",
+        action="store_true",
+        help="a pose source's poses through the state estimator too: its estimate, spread "
+        "and age (with --vehicle, the vehicle's velocity fused as well)",
+    )
     inp.set_defaults(func=_inputs)
 
     sitl = sub.add_parser("sitl", help="run an ArduCopter-like MAVLink vehicle for SITL tests")

@@ -163,14 +163,49 @@ async def _until_interrupted(
         await close()
 
 
-async def serve(drone: EmulatedDrone, host: str, at_port: int, navdata_port: int) -> int:
+def vehicle_poses(vehicle: SimVehicle, body_id: int) -> Callable[[float], list[object]]:
+    """The simulated vehicle's true pose now, as a mocap body (the AR.Drone has no position
+    of its own: in the lab, OptiTrack gives it)."""
+    from drivers.natnet.emulator import BodyPose
+    from estimation import quaternion_from
+
+    def poses(_t: float) -> list[object]:
+        x = vehicle.state
+        r = x[6:9] if len(x) >= 9 else np.zeros(3)
+        return [BodyPose(body_id, x[0:3].copy(), quaternion_from(r, vehicle.yaw_rad))]
+
+    return poses
+
+
+async def serve(
+    drone: EmulatedDrone,
+    host: str,
+    at_port: int,
+    navdata_port: int,
+    natnet_port: int | None = None,
+) -> int:
+    """The AR.Drone on its ports; with natnet_port, also a NatNet server (unicast to each
+    client that connects) streaming the drone's true pose as rigid body 1, "ardrone"."""
     server = ArDroneEmulator(drone.core, host, at_port, navdata_port)
+    mocap = None
     try:
         at, nav = await server.start()
+        if natnet_port is not None:
+            from drivers.natnet.emulator import NatNetServer, NatNetServerCore
+
+            core = NatNetServerCore(
+                {1: "ardrone"},
+                vehicle_poses(drone.core.vehicle, 1),  # type: ignore[arg-type]
+                multicast=None,
+                latency_s=0.0,  # the pose streamed is the vehicle's now
+            )
+            mocap = NatNetServer(core, host, natnet_port)
+            natnet_port = await mocap.start()
     except OSError as exc:
+        await server.close()
         print(f"groundstation emulate ardrone: cannot bind {host}: {exc}", file=sys.stderr)
         return 2
-    ready = {
+    ready: dict[str, object] = {
         "emulator": "ardrone",
         "host": host,
         "at_port": at,
@@ -178,7 +213,17 @@ async def serve(drone: EmulatedDrone, host: str, at_port: int, navdata_port: int
         "world": drone.world.name,
         "start_m": [round(float(v), 4) for v in drone.start_m],
     }
-    await _until_interrupted(ready, server.close)
+    if mocap is not None:
+        ready["natnet_uri"] = (
+            f"natnet://{host}?command_port={natnet_port}&body=ardrone&multicast=off"
+        )
+
+    async def close() -> None:
+        if mocap is not None:
+            await mocap.close()
+        await server.close()
+
+    await _until_interrupted(ready, close)
     print(json.dumps(summary(drone)), flush=True)
     return 0
 

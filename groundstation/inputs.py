@@ -25,6 +25,7 @@ from drivers.pose import PoseSource
 from drivers.registry import pose_source, register_pose
 from drivers.types import PoseSample
 from drivers.uri import Query
+from estimation import StateAssembler, StateEstimate
 
 # --- scripted operators ------------------------------------------------------------------------
 
@@ -240,6 +241,49 @@ def _pose_json(s: PoseSample, t: float) -> dict[str, object]:
     }
 
 
+def _attach_estimator(src: PoseSource, driver: VehicleDriver | None) -> StateAssembler:
+    """An estimator fed every pose the source delivers (position and attitude, at their
+    capture times) and, with a vehicle, the velocity of each telemetry."""
+    assembler = StateAssembler(6)
+
+    def on_pose(s: PoseSample) -> None:
+        assembler.add_position(s.capture_t_s, s.position_m)
+        if s.attitude_xyzw is not None:
+            assembler.add_attitude(s.capture_t_s, s.attitude_xyzw)
+        if driver is not None:
+            tel = driver.telemetry
+            if tel is not None and tel.velocity_m_s is not None:
+                v_t = tel.velocity_t_s if tel.velocity_t_s is not None else tel.t_s
+                assembler.add_velocity(v_t, tel.velocity_m_s)
+
+    src.listeners.append(on_pose)
+    return assembler
+
+
+def _estimate_json(e: StateEstimate) -> dict[str, object]:
+    sd = np.sqrt(np.diag(e.covariance))
+    return {
+        "position_m": [round(float(v), 5) for v in e.x[0:3]],
+        "velocity_m_s": [round(float(v), 5) for v in e.x[3:6]],
+        "yaw_rad": round(e.yaw_rad, 5),
+        "position_sd_m": [round(float(v), 5) for v in sd[0:3]],
+        "velocity_sd_m_s": [round(float(v), 5) for v in sd[3:6]],
+        "position_age_s": round(e.position_age_s, 5),
+        "velocity_age_s": None if e.velocity_age_s is None else round(e.velocity_age_s, 5),
+    }
+
+
+def _estimate_line(e: StateEstimate) -> str:
+    sd = np.sqrt(np.diag(e.covariance))
+    p, v = e.x[0:3], e.x[3:6]
+    return (
+        f"estimate x {p[0]:+.3f}  y {p[1]:+.3f}  z {p[2]:+.3f} m  "
+        f"v ({v[0]:+.2f}, {v[1]:+.2f}, {v[2]:+.2f}) m/s  "
+        f"sd {1e3 * float(np.max(sd[0:3])):.1f} mm, {float(np.max(sd[3:6])):.2f} m/s  "
+        f"age {1e3 * e.position_age_s:.0f} ms"
+    )
+
+
 def _stick_line(r: GamepadReading, t: float, events: list[GamepadEvent]) -> str:
     ev = f"  events {','.join(e.kind for e in events)}" if events else ""
     held = f"  held {'+'.join(sorted(r.buttons))}" if r.buttons else ""
@@ -256,11 +300,14 @@ async def run_inputs(
     duration_s: float | None = None,
     rate_hz: float = 10.0,
     as_json: bool = False,
+    estimate: bool = False,
     out: Any = None,
 ) -> int:
     """Open the input or pose source `uri`, print what it reads `rate_hz` times a second
-    until duration_s (or Ctrl-C), then its status. Exit status 0, or 2 with one line on
-    stderr when it cannot be opened."""
+    until duration_s (or Ctrl-C), then its status. estimate: for a pose source, also the
+    state estimator's estimate from every pose (and, with a vehicle, its velocity), predicted
+    to the moment printed. Exit status 0, or 2 with one line on stderr when it cannot be
+    opened."""
     out = out or sys.stdout
     scheme = uri.partition(":")[0].lower()
     driver: VehicleDriver | None = None
@@ -284,6 +331,9 @@ async def run_inputs(
     t0 = loop.time()
     period = 1.0 / rate_hz
     printed = 0
+    assembler = None
+    if estimate and isinstance(src, PoseSource):
+        assembler = _attach_estimator(src, driver)
     try:
         while duration_s is None or loop.time() - t0 < duration_s:
             await asyncio.sleep(period)
@@ -293,6 +343,13 @@ async def run_inputs(
                 if s is None:
                     continue
                 line: object = _pose_json(s, t) if as_json else _pose_line(s, t)
+                if assembler is not None:
+                    e = assembler.estimate(loop.time())
+                    if e is not None:
+                        if as_json:
+                            line["estimate"] = _estimate_json(e)  # type: ignore[index]
+                        else:
+                            line = f"{line}\n{'':9} {_estimate_line(e)}"
             else:
                 events = src.events()
                 r = src.latest

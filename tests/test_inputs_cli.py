@@ -56,7 +56,7 @@ def _emulator(*args: str) -> Iterator[dict[str, object]]:
         out, err = proc.communicate(timeout=20)
         assert proc.returncode == 0, err
         summary = json.loads(out.strip().splitlines()[-1])
-        assert summary["emulator"] in ("natnet", "pose")
+        assert summary["emulator"] in ("natnet", "pose", "ardrone")
 
 
 def _lines(stdout: str) -> tuple[list[dict[str, object]], dict[str, object]]:
@@ -96,6 +96,25 @@ def test_inputs_reads_the_natnet_emulator() -> None:
         assert abs((x**2 + y**2) ** 0.5 - 1.0) < 1e-3 and abs(z - 1.0) < 1e-4  # the lab's circle
         assert ln["latency_s"] == pytest.approx(0.004, abs=1e-6)
     assert status["models"] == {"Quad": 5} and status["version"] == "4.1.0.0"
+
+
+def test_the_ardrone_emulator_serves_its_pose_over_natnet() -> None:
+    """`emulate ardrone --natnet 0`: the drone's true pose as a mocap body, where the drone
+    stands (its start on the floor at X,Y), in ENU, level, read with the estimator on."""
+    with _emulator(
+        "ardrone", "--at-port", "0", "--navdata-port", "0", "--natnet", "0", "--start", "1.5,-0.5"
+    ) as ready:
+        uri = str(ready["natnet_uri"])
+        r = _gs("inputs", uri, "--duration", "1", "--rate", "4", "--json", "--estimate")
+    assert r.returncode == 0, r.stderr
+    lines, status = _lines(r.stdout)
+    assert lines and status["models"] == {"ardrone": 1}
+    for ln in lines:
+        assert ln["position_m"] == pytest.approx(ready["start_m"], abs=1e-6)
+        assert ln["attitude_xyzw"] == pytest.approx([0, 0, 0, 1], abs=1e-6)
+        est = ln["estimate"]
+        assert est["position_m"] == pytest.approx(ready["start_m"], abs=0.01)  # type: ignore[index]
+        assert max(est["velocity_m_s"]) < 0.05  # type: ignore[index]
 
 
 def test_inputs_reads_udp_and_zenoh_poses_from_the_pose_emulator() -> None:
