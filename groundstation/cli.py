@@ -251,6 +251,52 @@ def _emulate_pose(args: argparse.Namespace) -> int:
     )
 
 
+def _fly(args: argparse.Namespace) -> int:
+    import asyncio
+    import dataclasses
+
+    from groundstation.fly import FlyConfig, FlyConfigError, fly, format_summary, load_config
+
+    try:
+        cfg = load_config(args.config) if args.config else FlyConfig()
+        flags = {
+            "vehicle": args.vehicle,
+            "pose": args.pose,
+            "input": args.input,
+            "world": args.world,
+            "tau_s": args.tau,
+            "filter": args.filter,
+            "rate_hz": args.rate,
+            "duration_s": args.duration,
+            "takeoff": args.takeoff,
+        }
+        changes: dict[str, object] = {k: v for k, v in flags.items() if v is not None}
+        if args.zenoh is not None:
+            changes["zenoh"] = None if args.zenoh == "off" else args.zenoh
+        cfg = dataclasses.replace(cfg, json=args.json, **changes)  # type: ignore[arg-type]
+    except FlyConfigError as exc:
+        print(f"groundstation fly: {exc}", file=sys.stderr)
+        return 2
+    try:
+        code, summary = asyncio.run(fly(cfg))
+    except KeyboardInterrupt:
+        return 130
+    if summary is not None:
+        print(json.dumps({"summary": summary}) if args.json else format_summary(summary))
+    return code
+
+
+def _watch(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from groundstation.fly import watch
+
+    try:
+        return asyncio.run(watch(args.key, args.connect, args.duration, args.json))
+    except KeyboardInterrupt:
+        return 130
+
+
 def _inputs(args: argparse.Namespace) -> int:
     import asyncio
 
@@ -659,6 +705,65 @@ def build_parser() -> argparse.ArgumentParser:
     pose.add_argument("--world", default="lab", help="the world whose centre the body circles")
     pose.add_argument("--start", type=_xy, default=None, help="X,Y of the circle's centre")
     pose.set_defaults(func=_emulate_pose)
+
+    fl = sub.add_parser(
+        "fly",
+        help="the live ground station: gamepad and pose in, the command filtered, the vehicle "
+        "flown (no arguments: the simulated AR.Drone in the lab)",
+    )
+    fl.add_argument(
+        "--config",
+        default=None,
+        metavar="FILE",
+        help="a TOML file with [fly] (every flag's key) and [gamepad] tables",
+    )
+    fl.add_argument(
+        "--vehicle",
+        default=None,
+        help="sim://WORLD[?...], ardrone://HOST, mavlink:LINK (default sim://lab)",
+    )
+    fl.add_argument(
+        "--pose",
+        default=None,
+        help="natnet://..., udp://..., zenoh://... (default: the vehicle's own)",
+    )
+    fl.add_argument(
+        "--input",
+        default=None,
+        help="gamepad://0, script://wander, virtual://wander (default: a pad if one "
+        "is plugged in, else script://wander)",
+    )
+    fl.add_argument("--world", default=None, help="a shipped world, a .toml or a mesh file")
+    fl.add_argument("--tau", type=_positive, default=None, help="horizon, seconds")
+    fl.add_argument("--filter", default=None, choices=("best", "thesis", "none"))
+    fl.add_argument("--rate", type=_positive, default=None, help="control rate, Hz (50)")
+    fl.add_argument(
+        "--duration",
+        type=_positive,
+        default=None,
+        help="seconds of flight (default: 20 for a script, until landed for a pad)",
+    )
+    fl.add_argument(
+        "--takeoff",
+        default=None,
+        choices=("auto", "button"),
+        help="take off when ready (auto) or on the pad's take-off button",
+    )
+    fl.add_argument(
+        "--zenoh",
+        default=None,
+        metavar="PREFIX",
+        help="the key prefix to publish on (gs/vehicle), or 'off'",
+    )
+    fl.add_argument("--json", action="store_true", help="events and the summary as JSON lines")
+    fl.set_defaults(func=_fly)
+
+    watch = sub.add_parser("watch", help="show what a flying ground station publishes on zenoh")
+    watch.add_argument("--key", default="gs/vehicle", help="the prefix it publishes on")
+    watch.add_argument("--connect", default=None, help="tcp/HOST:PORT of its machine")
+    watch.add_argument("--duration", type=_positive, default=None, help="seconds (default: ^C)")
+    watch.add_argument("--json", action="store_true", help="JSON lines")
+    watch.set_defaults(func=_watch)
 
     inp = sub.add_parser(
         "inputs", help="open a gamepad, a scripted operator or a pose source and print it"

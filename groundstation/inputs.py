@@ -1,8 +1,9 @@
 """The operator's inputs and the pose sources, chosen by URI, and `groundstation inputs URI`,
 which opens one and prints what it reads.
 
-Operator inputs: `gamepad://INDEX|NAME` (drivers.gamepad.sdl) and `script://NAME[?seed=N]`,
-scripted sticks that stand in for a pad (below). Pose sources: `natnet://`, `udp://`,
+Operator inputs: `gamepad://INDEX|NAME` (drivers.gamepad.sdl), `script://NAME[?seed=N]`,
+scripted sticks that stand in for a pad (below), and `virtual://NAME`, the same script played
+on SDL's virtual joystick and read back as a gamepad. Pose sources: `natnet://`, `udp://`,
 `zenoh://` (drivers.registry) and `vehicle://`, the vehicle's own position estimate (a
 MAVLink vehicle's LOCAL_POSITION_NED, the simulator's), read from its driver.
 """
@@ -20,7 +21,7 @@ import numpy as np
 
 from drivers.base import VehicleDriver
 from drivers.errors import DriverError, UriError
-from drivers.gamepad.mapping import GamepadEvent, GamepadReading
+from drivers.gamepad.mapping import GamepadEvent, GamepadMapping, GamepadReading
 from drivers.pose import PoseSource
 from drivers.registry import pose_source, register_pose
 from drivers.types import PoseSample
@@ -131,16 +132,121 @@ class ScriptedInput:
         }
 
 
-def operator_input(uri: str) -> Any:
-    """The operator input for `uri` (not yet open): a Gamepad or a ScriptedInput."""
+class VirtualGamepadInput:
+    """`virtual://SCRIPT[?seed=N&unplug_at=S&replug_at=S]`: a script's sticks played on SDL's
+    virtual joystick (an Xbox 360 pad to SDL) and read back through the real gamepad input,
+    mapping, dead zones and hot-plug included: the whole gamepad path without a pad.
+    unplug_at / replug_at (seconds after open) pull the pad out and put it back."""
+
+    scheme = "virtual"
+
+    def __init__(self, uri: str, mapping: GamepadMapping | None = None) -> None:
+        from drivers.gamepad.sdl import Gamepad
+
+        q = Query(uri, "virtual", {"seed", "unplug_at", "replug_at"})
+        name = (q.parts.netloc + q.parts.path).strip("/")
+        seed = int(q.number("seed", 0, 0, 2**32 - 1))
+        self.script = ScriptedInput(f"script://{name}?seed={seed}")
+        self.unplug_at = q.number("unplug_at", math.inf, 0.0, 1e9)
+        self.replug_at = q.number("replug_at", math.inf, 0.0, 1e9)
+        self.uri = uri
+        self.pad_name = f"Virtual pad {id(self):x}"
+        self.pad: Any = None
+        self.gamepad = Gamepad(f"gamepad://{self.pad_name}", mapping)
+        self._timer: asyncio.TimerHandle | None = None
+        self._t0 = 0.0
+        self._plugged = False
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return self.gamepad.counts
+
+    @property
+    def latest(self) -> GamepadReading | None:
+        return self.gamepad.latest
+
+    @property
+    def connected(self) -> bool:
+        return self.gamepad.connected
+
+    def events(self) -> list[GamepadEvent]:
+        return self.gamepad.events()
+
+    def feedback(self, override: float) -> None:
+        self.gamepad.feedback(override)
+
+    def _plug(self) -> None:
+        from drivers.gamepad.virtual import VirtualPad
+
+        self.pad = VirtualPad(self.pad_name).attach()
+        self._plugged = True
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        self._plug()
+        await self.script.open()
+        self.script.events()
+        self._t0 = loop.time()
+        self._drive()
+        await self.gamepad.open()
+
+    def _drive(self) -> None:
+        """Move the virtual sticks to the script's (SDL's y axes are positive down)."""
+        loop = asyncio.get_running_loop()
+        t = loop.time() - self._t0
+        if self._plugged and self.unplug_at <= t < self.replug_at:
+            self.pad.detach()
+            self._plugged = False
+        elif not self._plugged and t >= self.replug_at:
+            self._plug()
+        if self._plugged:
+            roll, pitch, throttle, yaw = self.script.sticks_at(t)
+            m = self.gamepad.mapping
+            for stick, v in (
+                ("roll", roll),
+                ("pitch", pitch),
+                ("throttle", throttle),
+                ("yaw", yaw),
+            ):
+                axis = getattr(m, stick)
+                # the raw value whose shaped stick is v: invert the dead zone (expo 0 here)
+                raw = (
+                    0.0
+                    if v == 0
+                    else math.copysign(axis.deadzone + abs(v) * (1 - axis.deadzone), v)
+                )
+                self.pad.axis(axis.axis, -raw if axis.invert else raw)
+        self._timer = loop.call_later(0.01, self._drive)
+
+    async def close(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+        await self.gamepad.close()
+        if self._plugged:
+            self.pad.detach()
+            self._plugged = False
+
+    def status(self) -> dict[str, object]:
+        out = self.gamepad.status()
+        out.update({"uri": self.uri, "script": self.script.name})
+        return out
+
+
+def operator_input(uri: str, mapping: GamepadMapping | None = None) -> Any:
+    """The operator input for `uri` (not yet open): a Gamepad, a ScriptedInput, or a
+    VirtualGamepadInput; mapping: the stick mapping of a gamepad."""
     scheme = uri.partition(":")[0].lower()
     if scheme == "gamepad" and "://" in uri:
         from drivers.gamepad.sdl import Gamepad
 
-        return Gamepad(uri)
+        return Gamepad(uri, mapping)
     if scheme == "script" and "://" in uri:
         return ScriptedInput(uri)
-    raise UriError(f"unknown input URI {uri!r}: known schemes are gamepad://, script://")
+    if scheme == "virtual" and "://" in uri:
+        return VirtualGamepadInput(uri, mapping)
+    raise UriError(
+        f"unknown input URI {uri!r}: known schemes are gamepad://, script://, virtual://"
+    )
 
 
 # --- the vehicle's own pose ----------------------------------------------------------------------
@@ -312,7 +418,7 @@ async def run_inputs(
     scheme = uri.partition(":")[0].lower()
     driver: VehicleDriver | None = None
     try:
-        if scheme in ("gamepad", "script"):
+        if scheme in ("gamepad", "script", "virtual"):
             src: Any = operator_input(uri)
         else:
             if scheme == "vehicle" and vehicle is not None:

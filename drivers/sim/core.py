@@ -291,6 +291,12 @@ class SimVehicle:
         """The clearance at the true position now, None without a clearance function."""
         return None if self._clearance is None else float(self._clearance(self._x[:3]))
 
+    def restart_clearance(self) -> None:
+        """Measure the smallest clearance from now on (say, once airborne: a vehicle standing
+        on the floor is inside the floor's clearance)."""
+        c = self.clearance_now()
+        self.min_clearance_m = math.inf if c is None else c
+
     @property
     def collided(self) -> bool:
         return self.min_clearance_m < 0.0

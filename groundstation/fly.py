@@ -1,0 +1,837 @@
+"""`groundstation fly`: the live ground station.
+
+The operator's input and the pose in, the state estimated, the command filtered at a fixed
+rate through the one command policy (avoidance.policy: the same the simulator and the
+campaign use), sent through the vehicle's driver, shown on the terminal (or as JSON lines)
+and published on zenoh.
+
+One asyncio TaskGroup holds the flight's tasks: the control loop, the telemetry feed, the
+display and the publisher; every task is referenced, cancellation is re-raised. The filter
+call is the only computation on the loop and is bounded; every kernel a flight can reach is
+loaded (or compiled) before take-off, and the world is built before the loop starts.
+
+Failsafes (each an event): a pose older than `pose_stale_s` → hover, older than
+`pose_land_s` → land; the operator's input lost (a gamepad unplugged) likewise with
+`input_stale_s` and `input_land_s`; a filter error, a non-finite path or a filter call that
+overran a whole period → hover that tick, never the raw input; the vehicle's telemetry
+silent for a second → "link lost" reported (the driver keeps trying; the vehicle's own
+failsafe acts meanwhile); avoidance turned off deliberately (the pad's held chord) → shown
+and reported for as long as it is off; Ctrl-C or SIGTERM → hover, land, exit 130.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import math
+import signal
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from avoidance import ArDroneModel, ArDroneParams, VelocityModel
+from avoidance.filter import SafetyFilter
+from avoidance.models import VehicleModel
+from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig
+from drivers.base import VehicleDriver
+from drivers.errors import DriverError, LinkLost
+from drivers.gamepad.mapping import GamepadMapping, MappingError, mapping_from_dict
+from drivers.pose import PoseSource
+from drivers.sim.driver import SimDriver
+from drivers.types import PoseSample, Telemetry
+from estimation import StateAssembler
+from groundstation.sticks import LoiterMapping, Sticks, TiltMapping
+
+FloatArray = np.ndarray
+
+
+class FlyConfigError(ValueError):
+    """A bad flight configuration: the message names the file (or flag) and the key."""
+
+
+@dataclass(frozen=True)
+class FlyConfig:
+    """Everything `groundstation fly` takes (the TOML file's [fly] table, the flags)."""
+
+    vehicle: str = "sim://lab"
+    pose: str | None = None  # None: the vehicle's own (vehicle://)
+    input: str | None = None  # None: gamepad://0 when a pad is connected, else script://wander
+    world: str | None = None  # None: a sim:// URI's own world, else "lab"
+    tau_s: float | None = None
+    filter: str = "best"
+    rate_hz: float = 50.0
+    duration_s: float | None = None  # None: 20 s for a script, until landed for a gamepad
+    takeoff: str = "auto"  # auto (when ready) or button (the pad's take-off button)
+    arm_timeout_s: float = 10.0
+    pose_stale_s: float = 0.3
+    pose_land_s: float = 3.0
+    input_stale_s: float = 0.3
+    input_land_s: float = 3.0
+    zenoh: str | None = "gs/vehicle"  # the key prefix published; None: nothing published
+    json: bool = False
+    mapping: GamepadMapping = field(default_factory=GamepadMapping)
+
+    def __post_init__(self) -> None:
+        for name in (
+            "rate_hz",
+            "arm_timeout_s",
+            "pose_stale_s",
+            "pose_land_s",
+            "input_stale_s",
+            "input_land_s",
+        ):
+            v = getattr(self, name)
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, int | float)
+                or not (math.isfinite(v) and v > 0)
+            ):
+                raise FlyConfigError(f"{name} must be a number > 0, got {v!r}")
+        if not 1.0 <= self.rate_hz <= 500.0:
+            raise FlyConfigError(f"rate_hz must be 1 to 500, got {self.rate_hz!r}")
+        for name in ("tau_s", "duration_s"):
+            v = getattr(self, name)
+            if v is not None and (
+                isinstance(v, bool)
+                or not isinstance(v, int | float)
+                or not (math.isfinite(v) and v > 0)
+            ):
+                raise FlyConfigError(f"{name} must be a number > 0, got {v!r}")
+        if self.takeoff not in ("auto", "button"):
+            raise FlyConfigError(f"takeoff must be auto or button, got {self.takeoff!r}")
+        if self.pose_land_s < self.pose_stale_s or self.input_land_s < self.input_stale_s:
+            raise FlyConfigError("a land bound must be at least its hover (stale) bound")
+        from groundstation.campaign import FILTERS
+
+        if self.filter not in FILTERS or self.filter == "stop-slide":
+            raise FlyConfigError(f"filter must be best, thesis or none, got {self.filter!r}")
+
+
+_TOML_KEYS = {f.name for f in fields(FlyConfig)} - {"mapping", "json"}
+
+
+def load_config(path: str | Path, base: FlyConfig | None = None) -> FlyConfig:
+    """A flight configuration from TOML: a [fly] table with FlyConfig's keys, a [gamepad]
+    table with the stick mapping (drivers.gamepad.mapping). Errors name the file and key."""
+    p = Path(path)
+    try:
+        doc = tomllib.loads(p.read_text())
+    except OSError as exc:
+        raise FlyConfigError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise FlyConfigError(f"{p}: not TOML: {exc}") from None
+    for top in doc:
+        if top not in ("fly", "gamepad"):
+            raise FlyConfigError(f"{p}: unknown table [{top}]; known: [fly], [gamepad]")
+    values: dict[str, Any] = {}
+    fly_table = doc.get("fly", {})
+    if not isinstance(fly_table, dict):
+        raise FlyConfigError(f"{p}: fly must be a table")
+    for key, value in fly_table.items():
+        if key not in _TOML_KEYS:
+            raise FlyConfigError(
+                f"{p}: unknown key fly.{key}; known: {', '.join(sorted(_TOML_KEYS))}"
+            )
+        values[key] = value
+    try:
+        if "gamepad" in doc:
+            values["mapping"] = mapping_from_dict(doc["gamepad"], p)
+        return replace(base or FlyConfig(), **values)
+    except MappingError as exc:
+        raise FlyConfigError(str(exc)) from None
+    except FlyConfigError as exc:
+        raise FlyConfigError(f"{p}: fly.{exc}") from None
+    except TypeError as exc:
+        raise FlyConfigError(f"{p}: {exc}") from None
+
+
+# --- what the vehicle flies ------------------------------------------------------------------
+
+
+def model_for(driver: VehicleDriver, uri: str) -> VehicleModel:
+    """The filter's model with the driver's own input bounds (full stick is the edge of the
+    filter's input box, the same numbers on both sides)."""
+    from groundstation.vehicles import vehicle_profile
+
+    if driver.input_names[0] == "vz_cmd_m_s":  # flown by attitude: the AR.Drone model
+        return ArDroneModel(
+            ArDroneParams(max_vz_m_s=float(driver.u_max[0]), max_tilt_rad=float(driver.u_max[1]))
+        )
+    profile = vehicle_profile(uri)
+    model = VelocityModel(profile)
+    if not (np.allclose(model.u_max, driver.u_max) and np.allclose(model.u_min, driver.u_min)):
+        raise FlyConfigError(
+            f"{uri}: the vehicle's full stick {driver.u_max.tolist()} is not its profile's "
+            f"{model.u_max.tolist()}"
+        )
+    return model
+
+
+def stick_mapping(model: VehicleModel, driver: VehicleDriver, uri: str) -> Any:
+    if model.name.startswith("ardrone"):
+        return TiltMapping(
+            max_tilt_rad=float(driver.u_max[1]),
+            max_vz_m_s=float(driver.u_max[0]),
+            max_yaw_rate_rad_s=driver.max_yaw_rate_rad_s,
+        )
+    from groundstation.vehicles import vehicle_profile
+
+    return LoiterMapping.for_profile(vehicle_profile(uri))
+
+
+def _pad_connected() -> bool:
+    try:
+        from drivers.gamepad.sdl import controllers, load_sdl, release_sdl
+
+        sdl2 = load_sdl()
+        try:
+            return bool(controllers(sdl2))
+        finally:
+            release_sdl(sdl2)
+    except DriverError:
+        return False
+
+
+def _percentiles(values: list[float]) -> dict[str, float | None]:
+    if not values:
+        return {"p50": None, "p99": None, "max": None}
+    a = np.asarray(values)
+    return {
+        "p50": round(float(np.percentile(a, 50)), 4),
+        "p99": round(float(np.percentile(a, 99)), 4),
+        "max": round(float(a.max()), 4),
+    }
+
+
+class Flight:
+    """One flight, from open to close. `run()` returns the summary."""
+
+    def __init__(self, cfg: FlyConfig, out: TextIO | None = None) -> None:
+        self.cfg = cfg
+        self.out = out or sys.stdout
+        self.events: list[dict[str, object]] = []
+        self.stop = asyncio.Event()
+        self.interrupted = False
+        self.finished_reason = "duration"
+        self.ticks = 0
+        self.actions: dict[str, int] = {"send": 0, "hover": 0, "land": 0}
+        self.skipped = 0
+        self.overridden = 0
+        self.override_sum = 0.0
+        self.jitter_ms: list[float] = []
+        self.filter_ms: list[float] = []
+        self.latency_ms: list[float] = []
+        self.pose_age_ms: list[float] = []
+        self.min_clearance: float = math.inf
+        self.avoidance = True
+        self.last: dict[str, object] = {}
+        self.publish_dropped = 0
+        self._queue: asyncio.Queue[tuple[str, dict[str, object]]] = asyncio.Queue(maxsize=512)
+        self._failsafe: str | None = None
+        self._link_lost = False
+        self._newest_pose: PoseSample | None = None
+        self._telemetry_t: float | None = None
+        self.sim_min_clearance: float | None = None
+
+    # -- events ------------------------------------------------------------------------------
+
+    def event(self, name: str, now: float, **info: object) -> None:
+        e: dict[str, object] = {"event": name, "t_s": round(now - self.t0, 3), **info}
+        self.events.append(e)
+        if self.cfg.json:
+            print(json.dumps(e), file=self.out, flush=True)
+        elif not self._tty:
+            print(
+                f"{e['t_s']:8.2f} s  {name}" + "".join(f"  {k} {v}" for k, v in info.items()),
+                file=self.out,
+                flush=True,
+            )
+        self._publish("event", e)
+
+    def _publish(self, what: str, payload: dict[str, object]) -> None:
+        if self._zenoh is None:
+            return
+        try:
+            self._queue.put_nowait((what, payload))
+        except asyncio.QueueFull:
+            self.publish_dropped += 1
+
+    # -- setup -------------------------------------------------------------------------------
+
+    async def run(self) -> dict[str, object]:
+        from groundstation.campaign import make_filter
+        from groundstation.inputs import open_pose, operator_input
+        from groundstation.vehicles import open_vehicle
+        from groundstation.warmup import warm_up
+        from groundstation.worlds import load_world
+
+        cfg = self.cfg
+        loop = asyncio.get_running_loop()
+        self.t0 = loop.time()
+        self._tty = bool(getattr(self.out, "isatty", lambda: False)()) and not cfg.json
+        self._zenoh: Any = None
+        world_spec = cfg.world
+        if world_spec is None:
+            world_spec = "lab"
+            if cfg.vehicle.startswith("sim://"):
+                head = cfg.vehicle[len("sim://") :].split("?")[0]
+                world_spec = head or "lab"
+        self.world = load_world(world_spec)  # built before the loop flies
+        self.driver = open_vehicle(cfg.vehicle)
+        self.model = model_for(self.driver, cfg.vehicle)
+        filter_kind = "best" if cfg.filter == "none" else cfg.filter
+        flt = make_filter(filter_kind, self.model, self.world, cfg.tau_s)
+        assert isinstance(flt, SafetyFilter)
+        self.flt = flt
+        self.avoidance = cfg.filter != "none"
+        self.sticks = stick_mapping(self.model, self.driver, cfg.vehicle)
+        input_uri = cfg.input or ("gamepad://0" if _pad_connected() else "script://wander")
+        self.input_uri = input_uri
+        scripted = input_uri.startswith(("script:", "virtual:"))
+        self.duration_s = (
+            cfg.duration_s if cfg.duration_s is not None else (20.0 if scripted else None)
+        )
+        warm = await asyncio.to_thread(warm_up, self.flt)  # before anything flies
+        self.warmup_s = warm.seconds
+        self.event(
+            "warmed_up",
+            loop.time(),
+            seconds=round(warm.seconds, 3),
+            compiled=warm.compiled,
+            loaded=warm.loaded,
+        )
+        self.policy = CommandPolicy(
+            self.model.u_min,
+            self.model.u_max,
+            self.model.hover_input(),
+            PolicyConfig(
+                stale_s=cfg.pose_stale_s,
+                land_after_s=cfg.pose_land_s,
+                input_stale_s=cfg.input_stale_s,
+            ),
+        )
+        self.input = operator_input(input_uri, cfg.mapping)
+        self.own_pose = cfg.pose is None or cfg.pose.startswith("vehicle:")
+        self.pose: PoseSource | None = None if self.own_pose else open_pose(cfg.pose or "")
+        self.assembler = StateAssembler(12 if self.model.n_x == 12 else 6)
+        if self.pose is not None:
+            self.pose.listeners.append(self._on_pose)
+        opened: list[Any] = []
+        try:
+            await self.driver.open()
+            opened.append(self.driver)
+            if self.pose is not None:
+                await self.pose.open()
+                opened.append(self.pose)
+            await self.input.open()
+            opened.append(self.input)
+            if cfg.zenoh:
+                self._zenoh = await asyncio.to_thread(_open_publisher, cfg.zenoh)
+            return await self._fly()
+        finally:
+            await self._close(opened)
+
+    def _on_pose(self, s: PoseSample) -> None:
+        self._newest_pose = s
+        self.assembler.add_position(s.capture_t_s, s.position_m)
+        if s.attitude_xyzw is not None:
+            self.assembler.add_attitude(s.capture_t_s, s.attitude_xyzw)
+
+    def _on_telemetry(self, tel: Telemetry) -> None:
+        """The vehicle's own state: its position, velocity and attitude when it is the pose
+        source (the same frame); otherwise nothing of it is fused (an AR.Drone's heading zero,
+        and so its world velocity, is its own, not the mocap room's)."""
+        self._telemetry_t = tel.t_s
+        if not self.own_pose:
+            return
+        if tel.position_m is not None:
+            t_p = tel.position_t_s if tel.position_t_s is not None else tel.t_s
+            self._newest_pose = PoseSample(
+                tel.t_s, t_p, np.asarray(tel.position_m, float), tel.attitude_xyzw, "vehicle"
+            )
+            self.assembler.add_position(t_p, tel.position_m)
+        if tel.velocity_m_s is not None:
+            t_v = tel.velocity_t_s if tel.velocity_t_s is not None else tel.t_s
+            self.assembler.add_velocity(t_v, tel.velocity_m_s)
+        if tel.attitude_xyzw is not None:
+            self.assembler.add_attitude(
+                tel.position_t_s if tel.position_t_s is not None else tel.t_s, tel.attitude_xyzw
+            )
+        elif tel.yaw_rad is not None:
+            yaw = tel.yaw_rad
+            self.assembler.add_attitude(tel.t_s, [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)])
+
+    async def _close(self, opened: list[Any]) -> None:
+        """Hover, land, close everything (also after an error or a cancellation)."""
+        for thing in reversed(opened):
+            with contextlib.suppress(Exception):
+                if thing is self.driver:
+                    self.driver.hover()
+                    await asyncio.wait_for(self.driver.close(), 30.0)
+                else:
+                    await thing.close()
+        if self._zenoh is not None:
+            with contextlib.suppress(Exception):
+                await asyncio.to_thread(self._zenoh.close)
+
+    # -- the flight ----------------------------------------------------------------------------
+
+    async def _fly(self) -> dict[str, object]:
+        loop = asyncio.get_running_loop()
+        async with asyncio.TaskGroup() as tg:
+            feed = tg.create_task(self._telemetry_feed(), name="telemetry")
+            publisher = tg.create_task(self._publisher(), name="publisher")
+            display = tg.create_task(self._display(), name="display")
+            try:
+                armed = await self._arm()
+                if armed:
+                    await self._control()
+            finally:
+                for t in (feed, publisher, display):
+                    t.cancel()
+        if not self.cfg.json and self._tty:
+            print(file=self.out)
+        return self.summary(loop.time())
+
+    async def _telemetry_feed(self) -> None:
+        loop = asyncio.get_running_loop()
+        while True:
+            try:
+                tel = await self.driver.next_telemetry(1.0)
+            except (LinkLost, DriverError):
+                if not self._link_lost:
+                    self._link_lost = True
+                    self.event("link_lost", loop.time(), vehicle=self.cfg.vehicle)
+                continue
+            if self._link_lost:
+                self._link_lost = False
+                self.event("link_restored", loop.time())
+            self._on_telemetry(tel)
+
+    def _ready(self, now: float) -> str | None:
+        """What arming still waits for; None when ready."""
+        e = self.assembler.estimate(now)
+        if e is None or e.position_age_s > self.cfg.pose_stale_s:
+            src = self.pose.describe_drops() if self.pose is not None else "vehicle telemetry"
+            return f"a fresh pose ({self.cfg.pose or 'vehicle://'}: {src})"
+        if self.input.latest is None:
+            return f"a working input ({self.input_uri})"
+        return None
+
+    async def _arm(self) -> bool:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.cfg.arm_timeout_s
+        waiting = None
+        while (waiting := self._ready(loop.time())) is not None:
+            if self.stop.is_set():
+                return False
+            if loop.time() > deadline:
+                raise FlyConfigError(
+                    f"not ready to take off after {self.cfg.arm_timeout_s:g} s: "
+                    f"waiting for {waiting}"
+                )
+            await asyncio.sleep(0.05)
+        self.event(
+            "armed",
+            loop.time(),
+            input=self.input_uri,
+            pose=self.cfg.pose or "vehicle://",
+            world=self.world.name,
+        )
+        if self.cfg.takeoff == "button":
+            self.event("waiting_for_takeoff_button", loop.time(), button=self.cfg.mapping.takeoff)
+            while not self.stop.is_set():
+                kinds = [e.kind for e in self.input.events()]
+                if "takeoff" in kinds:
+                    break
+                if "emergency" in kinds or "land" in kinds:
+                    self.finished_reason = "operator"
+                    return False
+                await asyncio.sleep(0.02)
+            if self.stop.is_set():
+                return False
+        self.event("takeoff", loop.time())
+        await self.driver.takeoff()
+        self.event("airborne", loop.time())
+        if isinstance(self.driver, SimDriver):  # the simulator knows the truth: from now on
+            self.driver.vehicle.restart_clearance()
+        return True
+
+    async def _control(self) -> None:
+        loop = asyncio.get_running_loop()
+        period = 1.0 / self.cfg.rate_hz
+        start = loop.time()
+        self.t_airborne = start
+        t_next = start
+        far = max(1.0, 2.0 * self.flt.config.clearance_m)
+        radius = self.flt.config.radius_m
+        span = self.model.u_max - self.model.u_min
+        while not self.stop.is_set():
+            t_next += period
+            delay = t_next - loop.time()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            now = loop.time()
+            late = now - t_next
+            if late >= period:  # a stall: keep the schedule, skip what was missed, no burst
+                missed = int(late // period)
+                self.skipped += missed
+                t_next += missed * period
+                late = now - t_next
+            self.jitter_ms.append(1e3 * max(0.0, late))
+            if self.duration_s is not None and now - start >= self.duration_s:
+                break
+            done = await self._tick(now, period, far, radius, span)
+            if done:
+                break
+        self.finished_reason = "interrupted" if self.interrupted else self.finished_reason
+        self._freeze_true_clearance()
+
+    def _freeze_true_clearance(self) -> None:
+        """The simulator's smallest clearance of the flight proper, before any landing."""
+        if isinstance(self.driver, SimDriver) and self.sim_min_clearance is None:
+            self.sim_min_clearance = float(self.driver.vehicle.min_clearance_m)
+
+    async def _tick(
+        self, now: float, period: float, far: float, radius: float, span: FloatArray
+    ) -> bool:
+        """One control tick; True when the flight is over (landed, emergency)."""
+        self.ticks += 1
+        for ev in self.input.events():
+            if await self._button(ev.kind, now):
+                return True
+        reading = self.input.latest
+        input_age = None if reading is None else max(0.0, now - reading.t_s)
+        if reading is not None:
+            sticks = Sticks(reading.roll, reading.pitch, reading.throttle, reading.yaw)
+            u_op, yaw_rate = self.sticks(sticks)
+        else:
+            u_op, yaw_rate = np.full(self.model.n_u, np.nan), 0.0
+        e = self.assembler.estimate(now)
+        x = None
+        heading = 0.0
+        pos_age = vel_age = None
+        if e is not None:
+            x = e.x
+            heading = e.yaw_rad
+            pos_age = e.position_age_s
+            # a velocity estimated from the positions alone is as fresh as they are
+            vel_age = e.velocity_age_s if e.velocity_age_s is not None else pos_age
+            self.min_clearance = min(
+                self.min_clearance, float(self.world.distance(x[:3], far)) - radius
+            )
+        health = Health(pos_age, vel_age, input_age)
+        t_f = time.perf_counter()
+        try:
+            tick = self.policy.tick(
+                self.flt if self.avoidance else None, x, u_op, heading, health, now
+            )
+            cmd = tick.command
+            status = tick.decision.status.value if tick.decision is not None else None
+        except Exception as exc:  # a bug must not fly the raw input: the safe policy
+            cmd = self.policy(None, u_op, health, now, error=f"{type(exc).__name__}: {exc}")
+            status = "error"
+        filter_s = time.perf_counter() - t_f
+        self.filter_ms.append(1e3 * filter_s)
+        if self.avoidance and filter_s > period and cmd.action is Action.SEND:
+            # the answer is for a state a whole period old: not sent
+            cmd = self.policy(None, u_op, health, now, error=f"overran {1e3 * filter_s:.1f} ms")
+            self.event("filter_overrun", now, ms=round(1e3 * filter_s, 2))
+        self.actions[cmd.action.value] += 1
+        if cmd.action is Action.SEND:
+            self.driver.send(cmd.u, yaw_rate if reading is not None else 0.0)
+        elif cmd.action is Action.HOVER:
+            self.driver.hover()
+        sent_at = asyncio.get_running_loop().time()
+        if self._newest_pose is not None:
+            self.latency_ms.append(1e3 * (sent_at - self._newest_pose.t_s))
+            self.pose_age_ms.append(1e3 * (now - self._newest_pose.t_s))
+        override = 0.0
+        if reading is not None and np.all(np.isfinite(u_op)):
+            sent = cmd.u if cmd.action is Action.SEND else self.model.hover_input()
+            override = float(np.max(np.abs(sent - u_op) / span))
+        if cmd.overridden and cmd.reason != "filter off":
+            self.overridden += 1
+            self.override_sum += override
+        self.input.feedback(override)
+        self._failsafe_events(cmd.reason, cmd.action, now)
+        self.last = {
+            "t_s": round(now - self.t0, 3),
+            "operator": [round(float(v), 3) for v in u_op],
+            "sent": [round(float(v), 3) for v in cmd.u] if cmd.action is Action.SEND else None,
+            "action": cmd.action.value,
+            "reason": cmd.reason,
+            "status": status,
+            "position_m": None if x is None else [round(float(v), 3) for v in x[:3]],
+            "velocity_m_s": None if x is None else [round(float(v), 3) for v in x[3:6]],
+            "clearance_m": None
+            if x is None
+            else round(float(self.world.distance(x[:3], far)) - radius, 3),
+            "pose_age_ms": None if pos_age is None else round(1e3 * pos_age, 1),
+            "input_age_ms": None if input_age is None else round(1e3 * input_age, 1),
+            "filter_ms": round(1e3 * filter_s, 3),
+            "avoidance": self.avoidance,
+        }
+        self._publish("tick", self.last)
+        if cmd.action is Action.LAND:
+            self._freeze_true_clearance()
+            self.event("landing", now, reason=cmd.reason)
+            await self.driver.land()
+            self.finished_reason = f"failsafe: {cmd.reason}"
+            return True
+        return False
+
+    async def _button(self, kind: str, now: float) -> bool:
+        if kind in ("lost", "connected"):
+            self.event("input_" + kind, now, input=self.input_uri)
+            return False
+        if kind == "avoidance_off" and self.avoidance:
+            self.avoidance = False
+            self.event("avoidance_off", now)
+        elif kind == "avoidance_on" and not self.avoidance and self.cfg.filter != "none":
+            self.avoidance = True
+            self.flt.reset()
+            self.event("avoidance_on", now)
+        elif kind == "land":
+            self._freeze_true_clearance()
+            self.event("land", now, by="operator")
+            await self.driver.land()
+            self.finished_reason = "landed by the operator"
+            return True
+        elif kind == "emergency":
+            self._freeze_true_clearance()
+            self.event("emergency", now, by="operator")
+            await self.driver.emergency()
+            self.finished_reason = "emergency"
+            return True
+        return False
+
+    def _failsafe_events(self, reason: str, action: Action, now: float) -> None:
+        kind = None
+        if reason.startswith(("stale position", "no position", "stale velocity", "no velocity")):
+            kind = "pose_stale"
+        elif reason.startswith(("stale input", "no input")):
+            kind = "input_lost"
+        elif reason.startswith("filter error") or reason.startswith("nonfinite"):
+            kind = "filter_error"
+        if kind is not None and action is Action.LAND:
+            kind += "_land"
+        if kind != self._failsafe:
+            if kind is not None:
+                self.event("failsafe", now, kind=kind, action=action.value, reason=reason)
+            elif self._failsafe is not None:
+                self.event("failsafe_cleared", now, was=self._failsafe)
+            self._failsafe = kind
+
+    # -- display and bus ---------------------------------------------------------------------
+
+    async def _display(self) -> None:
+        if not self._tty:
+            return
+        drawn = 0
+        while True:
+            await asyncio.sleep(0.2)
+            lines = self._status_lines()
+            if drawn:
+                self.out.write(f"\x1b[{drawn}A")
+            for ln in lines:
+                self.out.write("\r\x1b[K" + ln + "\n")
+            self.out.flush()
+            drawn = len(lines)
+
+    def _status_lines(self) -> list[str]:
+        s = self.last
+        if not s:
+            return ["waiting to arm ..."]
+        tel = self.driver.telemetry
+        battery = "-" if tel is None or tel.battery_pct is None else f"{tel.battery_pct:.0f} %"
+        link = "LOST" if self._link_lost else "ok"
+        av = "ON" if self.avoidance else "OFF (deliberately: y turns it back on)"
+        jit = _percentiles(self.jitter_ms[-250:])
+        flt = _percentiles(self.filter_ms[-250:])
+        return [
+            f"t {s['t_s']:7.1f} s   avoidance {av}   {s['action']}: {s['reason']}",
+            f"operator {s['operator']}   sent {s['sent']}",
+            f"position {s['position_m']}   clearance {s['clearance_m']} m",
+            f"pose age {s['pose_age_ms']} ms   input age {s['input_age_ms']} ms   link {link}"
+            f"   battery {battery}",
+            f"loop jitter p99 {jit['p99']} ms   filter p99 {flt['p99']} ms",
+        ]
+
+    async def _publisher(self) -> None:
+        if self._zenoh is None:
+            return
+        prefix = self.cfg.zenoh
+        while True:
+            what, payload = await self._queue.get()
+            self._zenoh.put(f"{prefix}/{what}", json.dumps(payload).encode())
+
+    # -- the end -------------------------------------------------------------------------------
+
+    def summary(self, now: float) -> dict[str, object]:
+        collided = None
+        true_min = None
+        if self.sim_min_clearance is not None:
+            m = self.sim_min_clearance
+            collided = bool(m < 0.0)
+            true_min = None if math.isinf(m) else round(m, 4)
+        ticks = max(1, self.ticks)
+        return {
+            "vehicle": self.cfg.vehicle,
+            "pose": self.cfg.pose or "vehicle://",
+            "input": self.input_uri,
+            "world": self.world.name,
+            "tau_s": self.flt.config.tau_s,
+            "rate_hz": self.cfg.rate_hz,
+            "finished": self.finished_reason,
+            "warmup_s": round(self.warmup_s, 3),
+            "flight_s": round(now - getattr(self, "t_airborne", now), 2),
+            "ticks": self.ticks,
+            "actions": dict(self.actions),
+            "skipped_ticks": self.skipped,
+            "collided": collided,
+            "min_clearance_m": None
+            if math.isinf(self.min_clearance)
+            else round(self.min_clearance, 4),
+            "true_min_clearance_m": true_min,
+            "overridden_share": round(self.overridden / ticks, 4),
+            "mean_override": round(self.override_sum / max(1, self.overridden), 4),
+            "jitter_ms": _percentiles(self.jitter_ms),
+            "filter_ms": _percentiles(self.filter_ms),
+            "added_latency_ms": _percentiles(self.latency_ms),
+            "pose_age_at_tick_ms": _percentiles(self.pose_age_ms),
+            "failsafes": [
+                e for e in self.events if e["event"] in ("failsafe", "link_lost", "filter_overrun")
+            ],
+            "avoidance_off_events": sum(1 for e in self.events if e["event"] == "avoidance_off"),
+            "published_dropped": self.publish_dropped,
+            "events": len(self.events),
+        }
+
+
+def _open_publisher(prefix: str) -> Any:
+    from drivers.zenohpose import ZenohAddress, open_session
+
+    session = open_session(ZenohAddress(prefix), f"zenoh://{prefix}")
+    return session
+
+
+async def fly(cfg: FlyConfig, out: TextIO | None = None) -> tuple[int, dict[str, object] | None]:
+    """Fly; (exit status, summary). 0 done, 1 collided (in simulation), 2 could not fly
+    (the message on stderr), 130 interrupted (Ctrl-C, SIGTERM: the vehicle landed first)."""
+    loop = asyncio.get_running_loop()
+    flight = Flight(cfg, out)
+
+    def interrupt() -> None:
+        flight.interrupted = True
+        flight.stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, interrupt)
+    try:
+        summary = await flight.run()
+    except (DriverError, FlyConfigError, ValueError, OSError) as exc:
+        print(f"groundstation fly: {exc}", file=sys.stderr)
+        return 2, None
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+    if flight.interrupted:
+        return 130, summary
+    return (1 if summary["collided"] else 0), summary
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    j, f, a = s["jitter_ms"], s["filter_ms"], s["added_latency_ms"]
+    lines = [
+        f"flew {s['vehicle']} with {s['input']}, pose {s['pose']}, world {s['world']}: "
+        f"{s['finished']} after {s['flight_s']} s",
+        f"collided: {s['collided']}   smallest clearance {s['min_clearance_m']} m (estimated)"
+        + (
+            f", {s['true_min_clearance_m']} m (true)"
+            if s["true_min_clearance_m"] is not None
+            else ""
+        ),
+        f"ticks {s['ticks']} {s['actions']}, skipped {s['skipped_ticks']}; overridden "
+        f"{100 * float(s['overridden_share']):.1f} % of ticks, mean override "
+        f"{s['mean_override']}",
+        f"loop jitter p50 {j['p50']} p99 {j['p99']} ms; filter p50 {f['p50']} p99 {f['p99']} "
+        f"ms; added latency p50 {a['p50']} p99 {a['p99']} ms; warm-up {s['warmup_s']} s",
+        f"failsafes: {len(s['failsafes'])}"
+        + "".join(
+            f"\n  {e['t_s']} s {e.get('kind', e['event'])}: {e.get('reason', '')}"
+            for e in s["failsafes"]
+        ),
+    ]
+    return "\n".join(lines)
+
+
+async def watch(
+    prefix: str,
+    connect: str | None,
+    duration_s: float | None,
+    as_json: bool,
+    out: TextIO | None = None,
+) -> int:
+    """`groundstation watch`: what a flying ground station publishes under `prefix` (its
+    ticks and events), from this or another machine, printed as they come (ticks at most
+    5 a second)."""
+    from drivers.zenohpose import ZenohAddress, open_session
+
+    out = out or sys.stdout
+    loop = asyncio.get_running_loop()
+    address = ZenohAddress(prefix, connect=(connect,) if connect else ())
+    try:
+        session = await asyncio.to_thread(open_session, address, f"zenoh://{prefix}")
+    except DriverError as exc:
+        print(f"groundstation watch: {exc}", file=sys.stderr)
+        return 2
+    inbox: asyncio.Queue[tuple[str, bytes]] = asyncio.Queue()
+
+    def on_sample(sample: Any) -> None:  # zenoh's thread
+        loop.call_soon_threadsafe(
+            inbox.put_nowait, (str(sample.key_expr), bytes(sample.payload.to_bytes()))
+        )
+
+    sub = session.declare_subscriber(f"{prefix}/**", on_sample)
+    last_tick = -math.inf
+    end = math.inf if duration_s is None else loop.time() + duration_s
+    shown = 0
+    try:
+        while (left := end - loop.time()) > 0:
+            try:
+                key, data = await asyncio.wait_for(inbox.get(), min(left, 1.0))
+            except TimeoutError:
+                continue
+            try:
+                msg = json.loads(data)
+            except ValueError:
+                continue
+            is_tick = key.endswith("/tick")
+            if is_tick and loop.time() - last_tick < 0.2:
+                continue
+            if is_tick:
+                last_tick = loop.time()
+            shown += 1
+            if as_json:
+                print(json.dumps({"key": key, **msg}), file=out, flush=True)
+            elif is_tick:
+                print(
+                    f"{msg['t_s']:8.2f} s  {msg['action']}: {msg['reason']}  position "
+                    f"{msg['position_m']}  clearance {msg['clearance_m']} m  operator "
+                    f"{msg['operator']}  sent {msg['sent']}",
+                    file=out,
+                    flush=True,
+                )
+            else:
+                print(f"{msg['t_s']:8.2f} s  EVENT {msg['event']}", file=out, flush=True)
+    finally:
+        sub.undeclare()
+        await asyncio.to_thread(session.close)
+    return 0
