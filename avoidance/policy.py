@@ -65,13 +65,15 @@ class Health:
 class PolicyConfig:
     """stale_s: an input older than this means hover; land_after_s: older than this, land;
     input_stale_s: the operator's input's bound; on_uncleared: brake, hover or last (see the
-    module); last_for_s: how long "last" may repeat a cleared input."""
+    module); last_for_s: how long "last" may repeat a cleared input; input_land_after_s: the
+    operator's input's land bound (None: land_after_s)."""
 
     stale_s: float = 0.5
     land_after_s: float = 3.0
     input_stale_s: float = 0.5
     on_uncleared: str = "brake"
     last_for_s: float = 0.2
+    input_land_after_s: float | None = None  # None: land_after_s
 
     def __post_init__(self) -> None:
         for name in ("stale_s", "land_after_s", "input_stale_s", "last_for_s"):
@@ -82,6 +84,13 @@ class PolicyConfig:
                 )
         if self.land_after_s < self.stale_s:
             raise InvalidInputError("policy config: land_after_s must be at least stale_s")
+        land = self.input_land_after_s
+        if land is not None and not (
+            isinstance(land, int | float) and math.isfinite(land) and land >= self.input_stale_s
+        ):
+            raise InvalidInputError(
+                f"policy config: input_land_after_s must be at least input_stale_s, got {land!r}"
+            )
         if self.on_uncleared not in UNCLEARED_CHOICES:
             raise InvalidInputError(
                 f"policy config: on_uncleared must be one of {', '.join(UNCLEARED_CHOICES)}, "
@@ -151,7 +160,10 @@ class CommandPolicy:
             return None
         if age is None:
             return Command(Action.HOVER, self.u_hover, f"no {what}")
-        if age > cfg.land_after_s + AGE_TOLERANCE_S:
+        land = cfg.land_after_s
+        if what == "input" and cfg.input_land_after_s is not None:
+            land = cfg.input_land_after_s
+        if age > land + AGE_TOLERANCE_S:
             return Command(Action.LAND, self.u_hover, f"stale {what} {age:.2f} s: land")
         return Command(Action.HOVER, self.u_hover, f"stale {what} {age:.2f} s")
 

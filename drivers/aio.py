@@ -44,5 +44,8 @@ async def wait_for_telemetry(
         left = deadline - loop.time()
         if left <= 0:
             raise LinkLost(lost())
+        # asyncio.timeout, not wait_for: Python 3.11's wait_for loses a cancellation that
+        # arrives as the event is set (the task then never ends)
         with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(changed.wait(), min(left, 0.1))
+            async with asyncio.timeout(min(left, 0.1)):
+                await changed.wait()

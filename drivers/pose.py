@@ -51,7 +51,8 @@ class PoseSource(ABC):
         after timeout_s."""
         self._changed.clear()
         try:
-            await asyncio.wait_for(self._changed.wait(), timeout_s)
+            async with asyncio.timeout(timeout_s):  # (not wait_for: see drivers.aio)
+                await self._changed.wait()
         except TimeoutError:
             raise LinkLost(
                 f"{self.uri}: no pose for {timeout_s:g} s ({self.describe_drops()})"

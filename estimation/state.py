@@ -101,9 +101,9 @@ def quaternion_from(r: FloatArray, yaw_rad: float) -> FloatArray:
 def heading_relative(q_xyzw: FloatArray) -> tuple[float, FloatArray]:
     """(yaw, r) with q = Rz(yaw) exp(r) and r_z = 0: the heading, and the attitude relative
     to the frame turned by it as a rotation vector (the AR.Drone model's r and the
-    simulator's split of its attitude). Found by Newton's method from the heading of the
-    body's x axis (r_z changes by about -1 per radian of yaw), then by secant steps. Plain arithmetic: it runs at
-    every pose."""
+    simulator's split of its attitude). Found from the heading of the body's x axis by a
+    Newton step (r_z changes by about -1 per radian of yaw), then secant steps. Plain
+    arithmetic: it runs at every pose."""
     x, y, z, w = (float(c) for c in q_xyzw)
     fx, fy = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z)
     if math.hypot(fx, fy) < 1e-6:  # pointing straight up or down: take the y axis

@@ -51,6 +51,10 @@ from groundstation.sticks import LoiterMapping, Sticks, TiltMapping
 FloatArray = np.ndarray
 
 
+# the loop wakes this early on asyncio's timer and sleeps the rest precisely (blocking)
+PRECISE_WAKE_S = 0.0015
+
+
 class FlyConfigError(ValueError):
     """A bad flight configuration: the message names the file (or flag) and the key."""
 
@@ -217,6 +221,7 @@ class Flight:
         self.out = out or sys.stdout
         self.events: list[dict[str, object]] = []
         self.stop = asyncio.Event()
+        self.feed_stop = asyncio.Event()
         self.interrupted = False
         self.finished_reason = "duration"
         self.ticks = 0
@@ -228,6 +233,7 @@ class Flight:
         self.filter_ms: list[float] = []
         self.latency_ms: list[float] = []
         self.pose_age_ms: list[float] = []
+        self.processing_ms: list[float] = []
         self.min_clearance: float = math.inf
         self.avoidance = True
         self.last: dict[str, object] = {}
@@ -238,6 +244,7 @@ class Flight:
         self._newest_pose: PoseSample | None = None
         self._telemetry_t: float | None = None
         self.sim_min_clearance: float | None = None
+        self._input_t: float | None = None
 
     # -- events ------------------------------------------------------------------------------
 
@@ -314,6 +321,7 @@ class Flight:
                 stale_s=cfg.pose_stale_s,
                 land_after_s=cfg.pose_land_s,
                 input_stale_s=cfg.input_stale_s,
+                input_land_after_s=cfg.input_land_s,
             ),
         )
         self.input = operator_input(input_uri, cfg.mapping)
@@ -384,6 +392,7 @@ class Flight:
 
     async def _fly(self) -> dict[str, object]:
         loop = asyncio.get_running_loop()
+        error: Exception | None = None
         async with asyncio.TaskGroup() as tg:
             feed = tg.create_task(self._telemetry_feed(), name="telemetry")
             publisher = tg.create_task(self._publisher(), name="publisher")
@@ -392,16 +401,21 @@ class Flight:
                 armed = await self._arm()
                 if armed:
                     await self._control()
+            except (DriverError, FlyConfigError) as exc:
+                error = exc  # raised after the group, as itself (not in an ExceptionGroup)
             finally:
+                self.feed_stop.set()
                 for t in (feed, publisher, display):
                     t.cancel()
+        if error is not None:
+            raise error
         if not self.cfg.json and self._tty:
             print(file=self.out)
         return self.summary(loop.time())
 
     async def _telemetry_feed(self) -> None:
         loop = asyncio.get_running_loop()
-        while True:
+        while not self.feed_stop.is_set():  # (as well as cancelled: see drivers.aio)
             try:
                 tel = await self.driver.next_telemetry(1.0)
             except (LinkLost, DriverError):
@@ -475,8 +489,13 @@ class Flight:
         while not self.stop.is_set():
             t_next += period
             delay = t_next - loop.time()
-            if delay > 0:
-                await asyncio.sleep(delay)
+            if delay > PRECISE_WAKE_S:
+                await asyncio.sleep(delay - PRECISE_WAKE_S)
+            rest = t_next - loop.time()
+            if 0.0 < rest <= PRECISE_WAKE_S:
+                # asyncio's timers wake up to a millisecond late (epoll counts milliseconds):
+                # the last stretch is one precise sleep, at most PRECISE_WAKE_S of the loop
+                time.sleep(rest)  # noqa: ASYNC251 (deliberate, bounded)
             now = loop.time()
             late = now - t_next
             if late >= period:  # a stall: keep the schedule, skip what was missed, no burst
@@ -487,6 +506,7 @@ class Flight:
             self.jitter_ms.append(1e3 * max(0.0, late))
             if self.duration_s is not None and now - start >= self.duration_s:
                 break
+            self.t_last_tick = now
             done = await self._tick(now, period, far, radius, span)
             if done:
                 break
@@ -507,7 +527,13 @@ class Flight:
             if await self._button(ev.kind, now):
                 return True
         reading = self.input.latest
-        input_age = None if reading is None else max(0.0, now - reading.t_s)
+        if reading is not None:
+            self._input_t = reading.t_s
+        # a pad that went away ages from its last reading, never "none", and is stale at
+        # once (hover now, land input_land_s after its last reading)
+        input_age = None if self._input_t is None else max(0.0, now - self._input_t)
+        if reading is None and input_age is not None:
+            input_age = max(input_age, self.cfg.input_stale_s + 1e-3)
         if reading is not None:
             sticks = Sticks(reading.roll, reading.pitch, reading.throttle, reading.yaw)
             u_op, yaw_rate = self.sticks(sticks)
@@ -549,6 +575,7 @@ class Flight:
         elif cmd.action is Action.HOVER:
             self.driver.hover()
         sent_at = asyncio.get_running_loop().time()
+        self.processing_ms.append(1e3 * (sent_at - now))
         if self._newest_pose is not None:
             self.latency_ms.append(1e3 * (sent_at - self._newest_pose.t_s))
             self.pose_age_ms.append(1e3 * (now - self._newest_pose.t_s))
@@ -582,8 +609,8 @@ class Flight:
         if cmd.action is Action.LAND:
             self._freeze_true_clearance()
             self.event("landing", now, reason=cmd.reason)
-            await self.driver.land()
             self.finished_reason = f"failsafe: {cmd.reason}"
+            await self._land()
             return True
         return False
 
@@ -601,7 +628,7 @@ class Flight:
         elif kind == "land":
             self._freeze_true_clearance()
             self.event("land", now, by="operator")
-            await self.driver.land()
+            await self._land()
             self.finished_reason = "landed by the operator"
             return True
         elif kind == "emergency":
@@ -611,6 +638,14 @@ class Flight:
             self.finished_reason = "emergency"
             return True
         return False
+
+    async def _land(self) -> None:
+        """Land; a vehicle that does not confirm (a lost link) is reported, its own failsafe
+        then has it."""
+        try:
+            await self.driver.land()
+        except DriverError as exc:
+            self.event("land_unconfirmed", asyncio.get_running_loop().time(), error=str(exc))
 
     def _failsafe_events(self, reason: str, action: Action, now: float) -> None:
         kind = None
@@ -691,7 +726,14 @@ class Flight:
             "rate_hz": self.cfg.rate_hz,
             "finished": self.finished_reason,
             "warmup_s": round(self.warmup_s, 3),
-            "flight_s": round(now - getattr(self, "t_airborne", now), 2),
+            # the control loop's span: airborne to the last tick (a landing after it not
+            # included)
+            "flight_s": round(
+                getattr(self, "t_last_tick", now)
+                - getattr(self, "t_airborne", now)
+                + (1.0 / self.cfg.rate_hz if hasattr(self, "t_last_tick") else 0.0),
+                3,
+            ),
             "ticks": self.ticks,
             "actions": dict(self.actions),
             "skipped_ticks": self.skipped,
@@ -704,7 +746,10 @@ class Flight:
             "mean_override": round(self.override_sum / max(1, self.overridden), 4),
             "jitter_ms": _percentiles(self.jitter_ms),
             "filter_ms": _percentiles(self.filter_ms),
+            # from the newest pose's arrival to the command sent: its wait for the tick (up to a
+            # pose period) and the tick's own work (processing: tick start to command sent)
             "added_latency_ms": _percentiles(self.latency_ms),
+            "processing_ms": _percentiles(self.processing_ms),
             "pose_age_at_tick_ms": _percentiles(self.pose_age_ms),
             "failsafes": [
                 e for e in self.events if e["event"] in ("failsafe", "link_lost", "filter_overrun")
@@ -762,7 +807,8 @@ def format_summary(s: dict[str, Any]) -> str:
         f"{100 * float(s['overridden_share']):.1f} % of ticks, mean override "
         f"{s['mean_override']}",
         f"loop jitter p50 {j['p50']} p99 {j['p99']} ms; filter p50 {f['p50']} p99 {f['p99']} "
-        f"ms; added latency p50 {a['p50']} p99 {a['p99']} ms; warm-up {s['warmup_s']} s",
+        f"ms; added latency p50 {a['p50']} p99 {a['p99']} ms (of it processing p99 "
+        f"{s['processing_ms']['p99']} ms); warm-up {s['warmup_s']} s",
         f"failsafes: {len(s['failsafes'])}"
         + "".join(
             f"\n  {e['t_s']} s {e.get('kind', e['event'])}: {e.get('reason', '')}"

@@ -133,19 +133,22 @@ class ScriptedInput:
 
 
 class VirtualGamepadInput:
-    """`virtual://SCRIPT[?seed=N&unplug_at=S&replug_at=S]`: a script's sticks played on SDL's
-    virtual joystick (an Xbox 360 pad to SDL) and read back through the real gamepad input,
-    mapping, dead zones and hot-plug included: the whole gamepad path without a pad.
-    unplug_at / replug_at (seconds after open) pull the pad out and put it back."""
+    """`virtual://SCRIPT[?seed=N&unplug_at=S&replug_at=S&buttons=B[+B]@T0-T1,...]`: a
+    script's sticks played on SDL's virtual joystick (an Xbox 360 pad to SDL) and read back
+    through the real gamepad input, mapping, dead zones and hot-plug included: the whole
+    gamepad path without a pad. unplug_at / replug_at (seconds after open) pull the pad out
+    and put it back; buttons holds buttons down from T0 to T1 (seconds after open), e.g.
+    `leftshoulder+rightshoulder@2-3.5` (the avoidance-off chord) or `b@6-6.2` (land)."""
 
     scheme = "virtual"
 
     def __init__(self, uri: str, mapping: GamepadMapping | None = None) -> None:
         from drivers.gamepad.sdl import Gamepad
 
-        q = Query(uri, "virtual", {"seed", "unplug_at", "replug_at"})
+        q = Query(uri, "virtual", {"seed", "unplug_at", "replug_at", "buttons"})
         name = (q.parts.netloc + q.parts.path).strip("/")
         seed = int(q.number("seed", 0, 0, 2**32 - 1))
+        self.presses = _presses(uri, q.text("buttons"))
         self.script = ScriptedInput(f"script://{name}?seed={seed}")
         self.unplug_at = q.number("unplug_at", math.inf, 0.0, 1e9)
         self.replug_at = q.number("replug_at", math.inf, 0.0, 1e9)
@@ -200,6 +203,9 @@ class VirtualGamepadInput:
         elif not self._plugged and t >= self.replug_at:
             self._plug()
         if self._plugged:
+            for names, t_on, t_off in self.presses:
+                for b in names:
+                    self.pad.button(b, t_on <= t < t_off)
             roll, pitch, throttle, yaw = self.script.sticks_at(t)
             m = self.gamepad.mapping
             for stick, v in (
@@ -230,6 +236,28 @@ class VirtualGamepadInput:
         out = self.gamepad.status()
         out.update({"uri": self.uri, "script": self.script.name})
         return out
+
+
+def _presses(uri: str, text: str | None) -> list[tuple[tuple[str, ...], float, float]]:
+    from drivers.gamepad.mapping import BUTTONS
+
+    out = []
+    for part in (text or "").split(","):
+        if not part:
+            continue
+        names, _, span = part.partition("@")
+        t0, _, t1 = span.partition("-")
+        try:
+            on, off = float(t0), float(t1)
+        except ValueError:
+            raise UriError(f"{uri}: buttons {part!r} is not NAME[+NAME]@START-END") from None
+        # (a '+' in a URI's query reads as a space: both separate the chord's buttons)
+        chord = tuple(b for b in names.replace("+", " ").split(" ") if b)
+        bad = [b for b in chord if b not in BUTTONS]
+        if bad or not on < off:
+            raise UriError(f"{uri}: buttons {part!r}: unknown button or empty time span")
+        out.append((chord, on, off))
+    return out
 
 
 def operator_input(uri: str, mapping: GamepadMapping | None = None) -> Any:

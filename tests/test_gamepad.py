@@ -110,7 +110,8 @@ async def _pumps(pad: object, n: int = 3) -> None:
     start = counts["pumps"]
     loop = asyncio.get_running_loop()
     deadline = loop.time() + 2.0
-    while counts["pumps"] < start + n and loop.time() < deadline:
+    # (SDL has no event for "my pump ran": its counter is what is watched, bounded)
+    while counts["pumps"] < start + n and loop.time() < deadline:  # noqa: ASYNC110
         await asyncio.sleep(0.005)
     assert counts["pumps"] >= start + n, "the gamepad's pump did not run"
 

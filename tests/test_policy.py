@@ -154,3 +154,21 @@ def test_the_closed_loop_flies_the_policy() -> None:
     )
     late = [r for t, r in zip(run.t, run.reasons, strict=False) if t > 0.6]
     assert late and all(r.startswith("hover: stale position") for r in late)
+
+
+def test_the_operator_input_has_its_own_land_bound() -> None:
+    from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig
+
+    p = CommandPolicy(
+        np.full(3, -1.0),
+        np.ones(3),
+        np.zeros(3),
+        PolicyConfig(stale_s=0.3, land_after_s=3.0, input_stale_s=0.2, input_land_after_s=1.0),
+    )
+    u = np.zeros(3)
+    assert p(None, u, Health(0.0, 0.0, 0.5), 0.0, filter_on=False).action is Action.HOVER
+    assert p(None, u, Health(0.0, 0.0, 1.1), 0.0, filter_on=False).action is Action.LAND
+    # the pose keeps its own: 1.1 s is only hover for it
+    assert p(None, u, Health(1.1, 1.1, 0.0), 0.0, filter_on=False).action is Action.HOVER
+    with pytest.raises(Exception, match="input_land_after_s must be at least input_stale_s"):
+        PolicyConfig(input_stale_s=0.5, input_land_after_s=0.2)

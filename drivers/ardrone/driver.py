@@ -225,7 +225,8 @@ class ArDroneDriver(VehicleDriver):
             await self._wait(lambda t: True, timeout_s, "navdata")
             self._changed.clear()
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._changed.wait(), 0.1)
+                async with asyncio.timeout(0.1):  # (not wait_for: see drivers.aio)
+                    await self._changed.wait()
         failed = self.session.stats.configs_failed
         if failed:
             raise CommandRejected("config", f"the drone did not acknowledge {', '.join(failed)}")

@@ -229,7 +229,8 @@ class Gamepad:
         """Wait up to timeout_s for events; [] when none came."""
         if not self._events:
             try:
-                await asyncio.wait_for(self._event_waiters.wait(), timeout_s)
+                async with asyncio.timeout(timeout_s):  # (not wait_for: see drivers.aio)
+                    await self._event_waiters.wait()
             except TimeoutError:
                 return []
         return self.events()

@@ -1,0 +1,473 @@
+"""`groundstation fly` as a user runs it: a process, checked through its JSON lines (events,
+then the summary), against the simulator, the AR.Drone emulator with the NatNet emulator's
+pose and SDL's virtual pad, and the MAVLink SITL vehicle over TCP and UDP; each failsafe made
+to fire by cutting its input. Each flight stops by itself (--duration, or the failsafe's
+landing)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.conftest import REPO
+
+ENV = {**os.environ, "PYTHONPATH": str(REPO)}
+
+
+def _fly(*args: str, timeout: float = 120) -> tuple[int, list[dict[str, Any]], dict[str, Any]]:
+    """Run `groundstation fly ARGS --json`: (exit status, events, summary)."""
+    r = subprocess.run(
+        [sys.executable, "-m", "groundstation", "fly", *args, "--json"],
+        cwd=REPO,
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    lines = [json.loads(x) for x in r.stdout.strip().splitlines() if x.startswith("{")]
+    assert lines and "summary" in lines[-1], (r.returncode, r.stdout[-2000:], r.stderr[-3000:])
+    return r.returncode, lines[:-1], lines[-1]["summary"]
+
+
+@contextmanager
+def _process(*args: str) -> Iterator[tuple[subprocess.Popen[str], dict[str, Any]]]:
+    """A `groundstation ...` process that prints a ready line first; SIGTERM at the end."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "groundstation", *args],
+        cwd=REPO,
+        env=ENV,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        assert line, proc.stderr.read() if proc.stderr else "no ready line"
+        yield proc, json.loads(line)
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+        proc.communicate(timeout=30)
+
+
+def _kinds(events: list[dict[str, Any]]) -> list[str]:
+    return [e["event"] for e in events]
+
+
+def _failsafes(events: list[dict[str, Any]]) -> list[str]:
+    return [e["kind"] for e in events if e["event"] == "failsafe"]
+
+
+def _accounted(s: dict[str, Any]) -> None:
+    """Every tick is accounted for: sent, hovered or landed, and the ticks with the skipped
+    ones are the flight's length at its rate."""
+    assert sum(s["actions"].values()) == s["ticks"]
+    expected = s["flight_s"] * s["rate_hz"]
+    assert abs(s["ticks"] + s["skipped_ticks"] - expected) <= 3, s
+
+
+def _udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def _tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def test_fly_the_simulated_ardrone_with_a_script_into_the_walls() -> None:
+    code, events, s = _fly(
+        "--vehicle", "sim://lab", "--input", "script://wander", "--duration", "8", "--zenoh", "off"
+    )
+    assert code == 0
+    kinds = _kinds(events)
+    assert kinds[:4] == ["warmed_up", "armed", "takeoff", "airborne"]
+    assert s["collided"] is False and s["true_min_clearance_m"] > 0
+    assert s["overridden_share"] > 0.2  # it tried to fly into the walls
+    assert s["failsafes"] == []
+    assert s["warmup_s"] < 60 and s["filter_ms"]["p99"] is not None
+    _accounted(s)
+
+
+def test_fly_the_ardrone_emulator_with_natnet_and_a_virtual_pad() -> None:
+    """The thesis's setup, emulated: the AR.Drone on its UDP ports, its pose from OptiTrack
+    (the NatNet emulator inside the AR.Drone emulator), the operator an SDL virtual pad held
+    at full forward stick. The emulator's own record says the drone never touched a wall."""
+    with _process(
+        "emulate",
+        "ardrone",
+        "--at-port",
+        "0",
+        "--navdata-port",
+        "0",
+        "--natnet",
+        "0",
+        "--world",
+        "lab",
+    ) as (emu, ready):
+        vehicle = (
+            f"ardrone://127.0.0.1?at_port={ready['at_port']}"
+            f"&navdata_port={ready['navdata_port']}&local_navdata_port=0"
+        )
+        code, _events, s = _fly(
+            "--vehicle",
+            vehicle,
+            "--pose",
+            ready["natnet_uri"],
+            "--input",
+            "virtual://forward",
+            "--duration",
+            "10",
+            "--zenoh",
+            "off",
+        )
+        emu.terminate()
+        out, _ = emu.communicate(timeout=30)
+    emulator = json.loads(out.strip().splitlines()[-1])
+    assert code == 0, s
+    assert s["pose"].startswith("natnet://") and s["input"] == "virtual://forward"
+    assert emulator["pcmd"] > 100  # the filtered commands reached the drone
+    assert emulator["min_flying_clearance_m"] is not None
+    assert emulator["min_flying_clearance_m"] > 0.0  # it never touched the wall
+    assert s["overridden_share"] > 0.2
+    assert s["failsafes"] == []
+    _accounted(s)
+
+
+@pytest.mark.parametrize("transport", ["tcp", "udp"])
+def test_fly_the_mavlink_sitl_vehicle(transport: str) -> None:
+    if transport == "tcp":
+        port = _tcp_port()
+        listen, link = f"tcp:127.0.0.1:{port}", f"mavlink:tcp:127.0.0.1:{port}"
+    else:
+        port = _udp_port()
+        listen, link = f"udpin:127.0.0.1:{port}", f"mavlink:udpout:127.0.0.1:{port}"
+    with _process("sitl", "--listen", listen, "--world", "lab", "--ready-s", "0.5") as (
+        sitl,
+        _ready,
+    ):
+        code, events, s = _fly(
+            "--vehicle",
+            link,
+            "--input",
+            "script://forward",
+            "--duration",
+            "8",
+            "--zenoh",
+            "off",
+            "--world",
+            "lab",
+        )
+        sitl.terminate()
+        out, _ = sitl.communicate(timeout=30)
+    vehicle = json.loads(out.strip().splitlines()[-1])
+    assert code == 0, (events, s)
+    assert vehicle["velocity_targets"] > 100
+    assert vehicle["min_flying_clearance_m"] is not None
+    assert vehicle["min_flying_clearance_m"] > 0.0
+    _accounted(s)
+
+
+def test_a_lost_gamepad_hovers_then_lands() -> None:
+    code, events, s = _fly(
+        "--vehicle",
+        "sim://lab",
+        "--input",
+        "virtual://circle?unplug_at=3",
+        "--duration",
+        "20",
+        "--zenoh",
+        "off",
+        "--config",
+        str(_config(input_stale_s=0.2, input_land_s=1.5)),
+    )
+    kinds = _kinds(events)
+    assert "input_lost" in kinds
+    assert _failsafes(events)[:2] == ["input_lost", "input_lost_land"]
+    assert kinds[-1] == "landing"
+    assert s["finished"].startswith("failsafe: stale input")
+    assert s["actions"]["hover"] >= 0.9 * (1.5 - 0.2) * 50  # hovered until the land bound
+    assert code == 0 and s["collided"] is False
+    _accounted(s)
+
+
+_CONFIGS: list[Path] = []
+
+
+def _config(**fly: object) -> Path:
+    import tempfile
+
+    text = "[fly]\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in fly.items())
+    f = Path(tempfile.mkstemp(suffix=".toml")[1])
+    f.write_text(text)
+    _CONFIGS.append(f)
+    return f
+
+
+def test_a_stale_pose_hovers_then_lands() -> None:
+    """The pose from a UDP stream that stops (its sender killed): hover at once, land after
+    the longer bound."""
+    port = _udp_port()
+    with _process("emulate", "pose", "--to", f"udp://127.0.0.1:{port}") as (sender, _):
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "groundstation",
+                "fly",
+                "--vehicle",
+                "sim://lab",
+                "--pose",
+                f"udp://127.0.0.1:{port}",
+                "--input",
+                "script://hover",
+                "--duration",
+                "30",
+                "--zenoh",
+                "off",
+                "--json",
+                "--config",
+                str(_config(pose_stale_s=0.2, pose_land_s=1.0)),
+            ],
+            cwd=REPO,
+            env=ENV,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert proc.stdout is not None
+        for line in proc.stdout:  # wait until it flies, then cut the pose
+            if json.loads(line).get("event") == "airborne":
+                break
+        time.sleep(1.0)
+        sender.terminate()
+        out, err = proc.communicate(timeout=60)
+    lines = [json.loads(x) for x in out.strip().splitlines()]
+    events, s = lines[:-1], lines[-1]["summary"]
+    assert _failsafes(events)[:2] == ["pose_stale", "pose_stale_land"], err
+    assert s["finished"].startswith("failsafe: stale position")
+
+
+def test_sigterm_lands_and_exits_130() -> None:
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "groundstation",
+            "fly",
+            "--vehicle",
+            "sim://lab",
+            "--input",
+            "script://circle",
+            "--duration",
+            "60",
+            "--zenoh",
+            "off",
+            "--json",
+        ],
+        cwd=REPO,
+        env=ENV,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        if json.loads(line).get("event") == "airborne":
+            break
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    s = json.loads(out.strip().splitlines()[-1])["summary"]
+    assert s["finished"] == "interrupted" and s["collided"] is False
+    assert 0.5 < s["flight_s"] < 10
+
+
+def test_avoidance_off_needs_the_held_chord_and_is_reported() -> None:
+    code, events, s = _fly(
+        "--vehicle",
+        "sim://lab",
+        "--zenoh",
+        "off",
+        "--duration",
+        "6",
+        "--input",
+        "virtual://hover?buttons=leftshoulder+rightshoulder@4-5.5,y@6.5-6.7",
+    )
+    kinds = _kinds(events)
+    off, on = kinds.index("avoidance_off"), kinds.index("avoidance_on")
+    assert off < on
+    # off once the chord was held 1 s (from 4 s), on at the press of y (6.5 s)
+    assert (events[on]["t_s"] - events[off]["t_s"]) == pytest.approx(6.5 - (4 + 1.0), abs=0.2)
+    assert s["avoidance_off_events"] == 1 and code == 0
+
+
+def test_the_operator_lands_with_the_button() -> None:
+    code, events, s = _fly(
+        "--vehicle",
+        "sim://lab",
+        "--zenoh",
+        "off",
+        "--duration",
+        "30",
+        "--input",
+        "virtual://hover?buttons=b@3-3.3",
+    )
+    assert code == 0
+    assert "land" in _kinds(events) and s["finished"] == "landed by the operator"
+    assert s["flight_s"] < 10
+
+
+def test_a_filter_error_hovers_never_the_raw_input(monkeypatch: pytest.MonkeyPatch) -> None:
+    """In-process: a filter that raises from the 50th call on. Those ticks hover (the
+    policy's safe command), each counted, and the failsafe is reported once."""
+    import asyncio
+
+    from avoidance.errors import AvoidanceError
+    from avoidance.filter import SafetyFilter
+    from groundstation import campaign
+    from groundstation.fly import FlyConfig, fly
+
+    real = campaign.make_filter
+
+    class Failing(SafetyFilter):
+        calls = 0
+
+        def __call__(self, x: Any, u: Any, heading_rad: float = 0.0) -> Any:
+            Failing.calls += 1
+            if Failing.calls > 50:
+                raise AvoidanceError("injected")
+            return super().__call__(x, u, heading_rad)
+
+    def make(kind: str, model: Any, world: Any, tau_s: float | None = None) -> Any:
+        f = real(kind, model, world, tau_s)
+        return Failing(f.model, f.world, f.config)
+
+    monkeypatch.setattr(campaign, "make_filter", make)
+    import io
+
+    out = io.StringIO()
+    cfg = FlyConfig(
+        vehicle="sim://lab", input="script://forward", duration_s=3.0, zenoh=None, json=True
+    )
+    code, s = asyncio.run(fly(cfg, out))
+    assert s is not None and code == 0
+    events = [json.loads(x) for x in out.getvalue().splitlines()]
+    assert _failsafes(events) == ["filter_error"]
+    assert s["actions"]["hover"] >= s["ticks"] - 60
+    assert s["collided"] is False
+
+
+def test_not_ready_to_arm_says_what_it_waits_for() -> None:
+    port = _udp_port()
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "groundstation",
+            "fly",
+            "--vehicle",
+            "sim://lab",
+            "--pose",
+            f"udp://127.0.0.1:{port}",
+            "--input",
+            "script://hover",
+            "--zenoh",
+            "off",
+            "--config",
+            str(_config(arm_timeout_s=1.0)),
+        ],
+        cwd=REPO,
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2
+    assert "not ready to take off after 1 s: waiting for a fresh pose (udp://" in r.stderr
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[fly]\nrate = 50\n", "unknown key fly.rate"),
+        ("[fly]\nrate_hz = 0\n", "rate_hz must be a number > 0"),
+        ("[fly]\ntakeoff = 'now'\n", "takeoff must be auto or button"),
+        ("[flight]\n", "unknown table [flight]"),
+        ("[gamepad]\nland = 'q'\n", "gamepad.land 'q' is not a button"),
+    ],
+)
+def test_a_bad_config_names_the_file_and_the_key(tmp_path: Path, text: str, message: str) -> None:
+    f = tmp_path / "flight.toml"
+    f.write_text(text)
+    r = subprocess.run(
+        [sys.executable, "-m", "groundstation", "fly", "--config", str(f)],
+        cwd=REPO,
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2
+    assert str(f) in r.stderr and message in r.stderr
+
+
+def test_watch_shows_a_flight_from_another_process() -> None:
+    prefix = f"gs/test{uuid.uuid4().hex[:6]}"
+    watcher = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "groundstation",
+            "watch",
+            "--key",
+            prefix,
+            "--duration",
+            "25",
+            "--json",
+        ],
+        cwd=REPO,
+        env=ENV,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        code, _events, _s = _fly(
+            "--vehicle",
+            "sim://lab",
+            "--input",
+            "script://forward",
+            "--duration",
+            "4",
+            "--zenoh",
+            prefix,
+        )
+        assert code == 0
+    finally:
+        time.sleep(0.5)
+        watcher.send_signal(signal.SIGINT)
+        out, err = watcher.communicate(timeout=30)
+    seen = [json.loads(x) for x in out.strip().splitlines()]
+    keys = {m["key"] for m in seen}
+    assert f"{prefix}/tick" in keys and f"{prefix}/event" in keys, err
+    assert any(m.get("event") == "airborne" for m in seen)
+    ticks = [m for m in seen if m["key"].endswith("/tick")]
+    assert all(m["action"] in ("send", "hover") for m in ticks)
