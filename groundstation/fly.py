@@ -80,6 +80,20 @@ class FlyConfig:
     zenoh: str | None = "gs/vehicle"  # the key prefix published; None: nothing published
     json: bool = False
     mapping: GamepadMapping = field(default_factory=GamepadMapping)
+    # the [vehicle] table: a velocity vehicle's profile (speed, climb, accel, time_constant,
+    # yaw_rate), added to the vehicle URI's query where it does not name them itself
+    profile: tuple[tuple[str, float], ...] = ()
+
+    @property
+    def vehicle_uri(self) -> str:
+        if not self.profile:
+            return self.vehicle
+        head, _, query = self.vehicle.partition("?")
+        given = {kv.partition("=")[0] for kv in query.split("&") if kv}
+        extra = [f"{k}={v:g}" for k, v in self.profile if k not in given]
+        if not extra:
+            return self.vehicle
+        return head + "?" + "&".join([q for q in query.split("&") if q] + extra)
 
     def __post_init__(self) -> None:
         for name in (
@@ -117,7 +131,7 @@ class FlyConfig:
             raise FlyConfigError(f"filter must be best, thesis or none, got {self.filter!r}")
 
 
-_TOML_KEYS = {f.name for f in fields(FlyConfig)} - {"mapping", "json"}
+_TOML_KEYS = {f.name for f in fields(FlyConfig)} - {"mapping", "json", "profile"}
 
 
 def load_config(path: str | Path, base: FlyConfig | None = None) -> FlyConfig:
@@ -131,8 +145,8 @@ def load_config(path: str | Path, base: FlyConfig | None = None) -> FlyConfig:
     except tomllib.TOMLDecodeError as exc:
         raise FlyConfigError(f"{p}: not TOML: {exc}") from None
     for top in doc:
-        if top not in ("fly", "gamepad"):
-            raise FlyConfigError(f"{p}: unknown table [{top}]; known: [fly], [gamepad]")
+        if top not in ("fly", "gamepad", "vehicle"):
+            raise FlyConfigError(f"{p}: unknown table [{top}]; known: [fly], [gamepad], [vehicle]")
     values: dict[str, Any] = {}
     fly_table = doc.get("fly", {})
     if not isinstance(fly_table, dict):
@@ -142,7 +156,27 @@ def load_config(path: str | Path, base: FlyConfig | None = None) -> FlyConfig:
             raise FlyConfigError(
                 f"{p}: unknown key fly.{key}; known: {', '.join(sorted(_TOML_KEYS))}"
             )
-        values[key] = value
+        values[key] = None if key == "zenoh" and value in ("off", False) else value
+    from avoidance.models import PROFILE_KEYS
+
+    vehicle = doc.get("vehicle", {})
+    if not isinstance(vehicle, dict):
+        raise FlyConfigError(f"{p}: vehicle must be a table")
+    profile = []
+    for key, value in vehicle.items():
+        if key not in PROFILE_KEYS:
+            raise FlyConfigError(
+                f"{p}: unknown key vehicle.{key}; known: {', '.join(sorted(PROFILE_KEYS))}"
+            )
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or not (math.isfinite(value) and value > 0)
+        ):
+            raise FlyConfigError(f"{p}: vehicle.{key} must be a number > 0, got {value!r}")
+        profile.append((key, float(value)))
+    if profile:
+        values["profile"] = tuple(profile)
     try:
         if "gamepad" in doc:
             values["mapping"] = mapping_from_dict(doc["gamepad"], p)
@@ -290,14 +324,14 @@ class Flight:
                 head = cfg.vehicle[len("sim://") :].split("?")[0]
                 world_spec = head or "lab"
         self.world = load_world(world_spec)  # built before the loop flies
-        self.driver = open_vehicle(cfg.vehicle)
-        self.model = model_for(self.driver, cfg.vehicle)
+        self.driver = open_vehicle(cfg.vehicle_uri)
+        self.model = model_for(self.driver, cfg.vehicle_uri)
         filter_kind = "best" if cfg.filter == "none" else cfg.filter
         flt = make_filter(filter_kind, self.model, self.world, cfg.tau_s)
         assert isinstance(flt, SafetyFilter)
         self.flt = flt
         self.avoidance = cfg.filter != "none"
-        self.sticks = stick_mapping(self.model, self.driver, cfg.vehicle)
+        self.sticks = stick_mapping(self.model, self.driver, cfg.vehicle_uri)
         input_uri = cfg.input or ("gamepad://0" if _pad_connected() else "script://wander")
         self.input_uri = input_uri
         scripted = input_uri.startswith(("script:", "virtual:"))
@@ -718,7 +752,7 @@ class Flight:
             true_min = None if math.isinf(m) else round(m, 4)
         ticks = max(1, self.ticks)
         return {
-            "vehicle": self.cfg.vehicle,
+            "vehicle": self.cfg.vehicle_uri,
             "pose": self.cfg.pose or "vehicle://",
             "input": self.input_uri,
             "world": self.world.name,
@@ -755,6 +789,8 @@ class Flight:
                 e for e in self.events if e["event"] in ("failsafe", "link_lost", "filter_overrun")
             ],
             "avoidance_off_events": sum(1 for e in self.events if e["event"] == "avoidance_off"),
+            "published": self.cfg.zenoh is not None,
+            "zenoh_prefix": self.cfg.zenoh,
             "published_dropped": self.publish_dropped,
             "events": len(self.events),
         }
