@@ -577,15 +577,15 @@ class Flight:
         x = None
         heading = 0.0
         pos_age = vel_age = None
+        clearance = math.inf
         if e is not None:
             x = e.x
             heading = e.yaw_rad
             pos_age = e.position_age_s
             # a velocity estimated from the positions alone is as fresh as they are
             vel_age = e.velocity_age_s if e.velocity_age_s is not None else pos_age
-            self.min_clearance = min(
-                self.min_clearance, float(self.world.distance(x[:3], far)) - radius
-            )
+            clearance = float(self.world.distance(x[:3], far)) - radius
+            self.min_clearance = min(self.min_clearance, clearance)
         health = Health(pos_age, vel_age, input_age)
         t_f = time.perf_counter()
         try:
@@ -631,9 +631,7 @@ class Flight:
             "status": status,
             "position_m": None if x is None else [round(float(v), 3) for v in x[:3]],
             "velocity_m_s": None if x is None else [round(float(v), 3) for v in x[3:6]],
-            "clearance_m": None
-            if x is None
-            else round(float(self.world.distance(x[:3], far)) - radius, 3),
+            "clearance_m": None if x is None else round(clearance, 3),
             "pose_age_ms": None if pos_age is None else round(1e3 * pos_age, 1),
             "input_age_ms": None if input_age is None else round(1e3 * input_age, 1),
             "filter_ms": round(1e3 * filter_s, 3),

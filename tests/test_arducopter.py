@@ -7,7 +7,12 @@ everywhere (test_trial_cli)."""
 
 from __future__ import annotations
 
+import asyncio
+import json
 import math
+import os
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,6 +22,7 @@ from groundstation.arducopter import Trial, arducopter, defaults_for, find_arduc
 from groundstation.assist import fly_assisted
 from groundstation.vehicles import open_vehicle
 from groundstation.worlds import load_world
+from tests.conftest import REPO
 
 BINARY = find_arducopter()
 needs_arducopter = pytest.mark.skipif(
@@ -97,3 +103,44 @@ async def test_arducopter_sitl_stops_before_a_virtual_wall() -> None:
     north = run.position_m[~np.isnan(run.position_m[:, 1]), 1]  # as ArduPilot reported it
     assert len(north) > 200 and north.max() > 1.0  # it flew north, every tick
     assert north.max() < 4.0 - 0.3, f"ArduPilot reported {north.max():.2f} m, wall at 4 m"
+
+
+@needs_arducopter
+@pytest.mark.asyncio
+async def test_groundstation_fly_on_real_arducopter(tmp_path: Path) -> None:
+    """`groundstation fly` as a user runs it, on ArduPilot's own SITL: full forward stick at
+    2 m/s in the 20 m square room for 25 s; it stops at the wall's clearance."""
+    assert BINARY is not None
+    cfg = tmp_path / "flight.toml"
+    cfg.write_text("[fly]\narm_timeout_s = 120\n")
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    async with arducopter(BINARY, defaults_for(BINARY)) as uri:
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable,
+            "-m",
+            "groundstation",
+            "fly",
+            "--vehicle",
+            uri,
+            "--world",
+            "square-20",
+            "--input",
+            "script://forward",
+            "--duration",
+            "25",
+            "--zenoh",
+            "off",
+            "--json",
+            "--config",
+            str(cfg),
+            cwd=REPO,
+            env=env,
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.PIPE,
+        )
+        out, err = await asyncio.wait_for(proc.communicate(), 300)
+    assert proc.returncode == 0, err.decode()[-3000:]
+    s = json.loads(out.decode().strip().splitlines()[-1])["summary"]
+    assert s["min_clearance_m"] > -0.02, s  # ArduPilot's own position, against the walls
+    assert s["min_clearance_m"] < 1.0, s  # it flew up to the wall, not stopped far off
+    assert s["failsafes"] == [], s

@@ -489,3 +489,70 @@ def test_watch_shows_a_flight_from_another_process() -> None:
     assert any(m.get("event") == "airborne" for m in seen)
     ticks = [m for m in seen if m["key"].endswith("/tick")]
     assert all(m["action"] in ("send", "hover") for m in ticks)
+
+
+def test_a_lost_link_is_reported_and_the_vehicle_is_not_flown_blind() -> None:
+    """The SITL vehicle killed mid-flight: the link is reported lost, its pose goes stale, the
+    loop hovers and then lands (unconfirmed: nobody answers), and the flight ends."""
+    port = _tcp_port()
+    sitl = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "groundstation",
+            "sitl",
+            "--listen",
+            f"tcp:127.0.0.1:{port}",
+            "--ready-s",
+            "0.5",
+        ],
+        cwd=REPO,
+        env=ENV,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert sitl.stdout is not None and sitl.stdout.readline()
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "groundstation",
+                "fly",
+                "--vehicle",
+                f"mavlink:tcp:127.0.0.1:{port}",
+                "--input",
+                "script://circle",
+                "--duration",
+                "40",
+                "--zenoh",
+                "off",
+                "--json",
+                "--config",
+                str(_config(pose_stale_s=0.3, pose_land_s=1.0)),
+            ],
+            cwd=REPO,
+            env=ENV,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if json.loads(line).get("event") == "airborne":
+                break
+        time.sleep(1.0)
+        sitl.kill()
+        out, err = proc.communicate(timeout=90)
+    finally:
+        if sitl.poll() is None:
+            sitl.kill()
+        sitl.communicate(timeout=30)
+    lines = [json.loads(x) for x in out.strip().splitlines()]
+    events, s = lines[:-1], lines[-1]["summary"]
+    kinds = _kinds(events)
+    assert "link_lost" in kinds, err
+    assert _failsafes(events)[:2] == ["pose_stale", "pose_stale_land"]
+    assert s["finished"].startswith("failsafe: stale position")
+    assert proc.returncode == 0
