@@ -8,6 +8,7 @@ import json
 import math
 import sys
 from collections.abc import Callable, Sequence
+from typing import Any
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -273,6 +274,8 @@ def _fly(args: argparse.Namespace) -> int:
         changes: dict[str, object] = {k: v for k, v in flags.items() if v is not None}
         if args.zenoh is not None:
             changes["zenoh"] = None if args.zenoh == "off" else args.zenoh
+        if args.log is not None:
+            changes["log"] = None if args.log == "off" else args.log
         cfg = dataclasses.replace(cfg, json=args.json, **changes)  # type: ignore[arg-type]
     except FlyConfigError as exc:
         print(f"groundstation fly: {exc}", file=sys.stderr)
@@ -284,6 +287,66 @@ def _fly(args: argparse.Namespace) -> int:
     if summary is not None:
         print(json.dumps({"summary": summary}) if args.json else format_summary(summary))
     return code
+
+
+def _logs_info(args: argparse.Namespace) -> int:
+    from logs.reader import LogError, info
+
+    try:
+        r: dict[str, Any] = info(args.file)
+    except LogError as exc:
+        print(f"groundstation logs info: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(r, default=str))
+        return 0
+    print(
+        f"{r['file']}: {r['duration_s']} s, vehicle {r['vehicle']}, world {r['world']}"
+        + ("" if r["complete"] else f" (truncated: {r['stopped']}; logs recover rebuilds it)")
+    )
+    print(
+        f"collided: {r['collided']}   smallest clearance {r['min_clearance_m']} m   "
+        f"overridden {100 * float(r['overridden_share']):.1f} % of ticks "
+        f"(mean {r['mean_override']})"
+    )
+    print("channels: " + ", ".join(f"{t} {n}" for t, n in r["channels"].items()))
+    fs = r["failsafes"]
+    print(
+        f"failsafes: {len(fs)}"
+        + "".join(f"\n  {e['t_s']} s {e.get('kind')}: {e.get('reason')}" for e in fs)
+    )
+    return 0
+
+
+def _logs_export(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from logs.reader import LogError, export_csv
+
+    out = args.output or str(Path(args.file).with_suffix(""))
+    try:
+        files = export_csv(args.file, out, args.channel)
+    except LogError as exc:
+        print(f"groundstation logs export: {exc}", file=sys.stderr)
+        return 2
+    for f in files:
+        print(f)
+    return 0
+
+
+def _logs_recover(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from logs.reader import LogError, recover
+
+    out = args.output or str(Path(args.file).with_suffix(".recovered.mcap"))
+    try:
+        r = recover(args.file, out)
+    except LogError as exc:
+        print(f"groundstation logs recover: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(r))
+    return 0
 
 
 def _watch(args: argparse.Namespace) -> int:
@@ -755,8 +818,31 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PREFIX",
         help="the key prefix to publish on (gs/vehicle), or 'off'",
     )
+    fl.add_argument(
+        "--log",
+        default=None,
+        metavar="DIR",
+        help="the folder of the flight's MCAP log (flight-logs/), or 'off'",
+    )
     fl.add_argument("--json", action="store_true", help="events and the summary as JSON lines")
     fl.set_defaults(func=_fly)
+
+    lg = sub.add_parser("logs", help="look at a flight's MCAP log")
+    lg_sub = lg.add_subparsers(dest="logs_command", required=True, metavar="COMMAND")
+    li = lg_sub.add_parser("info", help="duration, channels, vehicle, world, safety summary")
+    li.add_argument("file")
+    li.add_argument("--json", action="store_true")
+    li.set_defaults(func=_logs_info)
+    le = lg_sub.add_parser("export", help="tables a spreadsheet or pandas loads")
+    le.add_argument("file")
+    le.add_argument("--format", choices=("csv",), default="csv")
+    le.add_argument("--channel", action="append", default=None, help="a topic (repeatable)")
+    le.add_argument("-o", "--output", default=None, help="folder (default: FILE without .mcap)")
+    le.set_defaults(func=_logs_export)
+    lr = lg_sub.add_parser("recover", help="rebuild a truncated log into a complete one")
+    lr.add_argument("file")
+    lr.add_argument("-o", "--output", default=None, help="default: FILE.recovered.mcap")
+    lr.set_defaults(func=_logs_recover)
 
     watch = sub.add_parser("watch", help="show what a flying ground station publishes on zenoh")
     watch.add_argument("--key", default="gs/vehicle", help="the prefix it publishes on")

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
 import math
 import signal
@@ -78,6 +79,7 @@ class FlyConfig:
     input_stale_s: float = 0.3
     input_land_s: float = 3.0
     zenoh: str | None = "gs/vehicle"  # the key prefix published; None: nothing published
+    log: str | None = "flight-logs"  # the folder of the flight's MCAP log; None: not recorded
     json: bool = False
     mapping: GamepadMapping = field(default_factory=GamepadMapping)
     # the [vehicle] table: a velocity vehicle's profile (speed, climb, accel, time_constant,
@@ -156,7 +158,7 @@ def load_config(path: str | Path, base: FlyConfig | None = None) -> FlyConfig:
             raise FlyConfigError(
                 f"{p}: unknown key fly.{key}; known: {', '.join(sorted(_TOML_KEYS))}"
             )
-        values[key] = None if key == "zenoh" and value in ("off", False) else value
+        values[key] = None if key in ("zenoh", "log") and value in ("off", False) else value
     from avoidance.models import PROFILE_KEYS
 
     vehicle = doc.get("vehicle", {})
@@ -279,12 +281,15 @@ class Flight:
         self._telemetry_t: float | None = None
         self.sim_min_clearance: float | None = None
         self._input_t: float | None = None
+        self.recorder: Any = None
 
     # -- events ------------------------------------------------------------------------------
 
     def event(self, name: str, now: float, **info: object) -> None:
         e: dict[str, object] = {"event": name, "t_s": round(now - self.t0, 3), **info}
         self.events.append(e)
+        if self.recorder is not None:
+            self.recorder.record("/events", now - self.t0, e)
         if self.cfg.json:
             print(json.dumps(e), file=self.out, flush=True)
         elif not self._tty:
@@ -338,6 +343,17 @@ class Flight:
         self.duration_s = (
             cfg.duration_s if cfg.duration_s is not None else (20.0 if scripted else None)
         )
+        if cfg.log is not None:
+            from logs.recorder import FlightRecorder, log_name
+
+            self.recorder = FlightRecorder(
+                Path(cfg.log) / log_name(cfg.vehicle_uri),
+                metadata={"config": _config_table(cfg, input_uri, self.world.name)},
+                world_name=self.world.name,
+                world_triangles=self.world.triangles,
+            )
+            await asyncio.to_thread(self.recorder.open)  # the file made before the flight
+            self.event("recording", loop.time(), path=str(self.recorder.path))
         warm = await asyncio.to_thread(warm_up, self.flt)  # before anything flies
         self.warmup_s = warm.seconds
         self.event(
@@ -379,7 +395,23 @@ class Flight:
         finally:
             await self._close(opened)
 
+    def _record_pose(self, s: PoseSample) -> None:
+        if self.recorder is not None:
+            self.recorder.record(
+                "/pose",
+                s.t_s - self.t0,
+                {
+                    "t_s": s.t_s - self.t0,
+                    "capture_t_s": s.capture_t_s - self.t0,
+                    "position_m": s.position_m,
+                    "attitude_xyzw": s.attitude_xyzw,
+                    "source": s.source,
+                    "seq": s.seq,
+                },
+            )
+
     def _on_pose(self, s: PoseSample) -> None:
+        self._record_pose(s)
         self._newest_pose = s
         self.assembler.add_position(s.capture_t_s, s.position_m)
         if s.attitude_xyzw is not None:
@@ -390,6 +422,19 @@ class Flight:
         source (the same frame); otherwise nothing of it is fused (an AR.Drone's heading zero,
         and so its world velocity, is its own, not the mocap room's)."""
         self._telemetry_t = tel.t_s
+        if self.recorder is not None:
+            self.recorder.record(
+                "/telemetry",
+                tel.t_s - self.t0,
+                {
+                    "t_s": tel.t_s - self.t0,
+                    "flight_state": tel.flight_state.value,
+                    "position_m": tel.position_m,
+                    "velocity_m_s": tel.velocity_m_s,
+                    "attitude_xyzw": tel.attitude_xyzw,
+                    "battery_pct": tel.battery_pct,
+                },
+            )
         if not self.own_pose:
             return
         if tel.position_m is not None:
@@ -593,9 +638,11 @@ class Flight:
                 self.flt if self.avoidance else None, x, u_op, heading, health, now
             )
             cmd = tick.command
+            tick_decision = tick.decision
             status = tick.decision.status.value if tick.decision is not None else None
         except Exception as exc:  # a bug must not fly the raw input: the safe policy
             cmd = self.policy(None, u_op, health, now, error=f"{type(exc).__name__}: {exc}")
+            tick_decision = None
             status = "error"
         filter_s = time.perf_counter() - t_f
         self.filter_ms.append(1e3 * filter_s)
@@ -638,6 +685,23 @@ class Flight:
             "avoidance": self.avoidance,
         }
         self._publish("tick", self.last)
+        if self.recorder is not None:
+            self._record_tick(
+                now,
+                u_op,
+                yaw_rate,
+                reading,
+                input_age,
+                cmd,
+                tick_decision,
+                status,
+                filter_s,
+                heading,
+                e,
+                clearance,
+                health,
+                override,
+            )
         if cmd.action is Action.LAND:
             self._freeze_true_clearance()
             self.event("landing", now, reason=cmd.reason)
@@ -645,6 +709,93 @@ class Flight:
             await self._land()
             return True
         return False
+
+    def _record_tick(
+        self,
+        now: float,
+        u_op: FloatArray,
+        yaw_rate: float,
+        reading: Any,
+        input_age: float | None,
+        cmd: Any,
+        decision: Any,
+        status: str | None,
+        filter_s: float,
+        heading: float,
+        e: Any,
+        clearance: float,
+        health: Health,
+        override: float,
+    ) -> None:
+        """The tick's messages, queued for the writer thread (never waited for)."""
+        rec = self.recorder
+        t = now - self.t0
+        sticks = (
+            None
+            if reading is None
+            else [reading.roll, reading.pitch, reading.throttle, reading.yaw]
+        )
+        rec.record(
+            "/operator",
+            t,
+            {
+                "t_s": t,
+                "u": u_op,
+                "sticks": sticks,
+                "yaw_rate_rad_s": yaw_rate,
+                "input_age_s": input_age,
+            },
+        )
+        rec.record(
+            "/command",
+            t,
+            {
+                "t_s": t,
+                "action": cmd.action.value,
+                "u": cmd.u if cmd.action is Action.SEND else None,
+                "reason": cmd.reason,
+                "override": override,
+                "avoidance": self.avoidance,
+            },
+        )
+        rec.record(
+            "/decision",
+            t,
+            {
+                "t_s": t,
+                "status": status,
+                "u_operator": u_op,
+                "u_safe": None if decision is None else decision.u_safe,
+                "n_constraints": None if decision is None else len(decision.constraints),
+                "filter_ms": 1e3 * filter_s,
+                "heading_rad": heading,
+            },
+        )
+        if e is not None:
+            rec.record(
+                "/state",
+                t,
+                {
+                    "t_s": t,
+                    "x": e.x,
+                    "yaw_rad": e.yaw_rad,
+                    "position_sd_m": np.sqrt(np.diag(e.covariance)[:3]),
+                    "position_age_s": e.position_age_s,
+                    "velocity_age_s": e.velocity_age_s,
+                    "clearance_m": None if math.isinf(clearance) else clearance,
+                },
+            )
+        rec.record(
+            "/health",
+            t,
+            {
+                "t_s": t,
+                "position_age_s": health.position_age_s,
+                "velocity_age_s": health.velocity_age_s,
+                "input_age_s": health.input_age_s,
+                "link": "lost" if self._link_lost else "ok",
+            },
+        )
 
     async def _button(self, kind: str, now: float) -> bool:
         if kind in ("lost", "connected"):
@@ -794,6 +945,18 @@ class Flight:
         }
 
 
+def _config_table(cfg: FlyConfig, input_uri: str, world: str) -> dict[str, str]:
+    """The flight's configuration as the log's `config` metadata (a log is self-contained)."""
+    out = {f.name: str(getattr(cfg, f.name)) for f in fields(cfg) if f.name != "mapping"}
+    out.update(
+        vehicle=cfg.vehicle_uri,
+        input=input_uri,
+        world=world,
+        mapping=json.dumps(dataclasses.asdict(cfg.mapping)),
+    )
+    return out
+
+
 def _open_publisher(prefix: str) -> Any:
     from drivers.zenohpose import ZenohAddress, open_session
 
@@ -813,6 +976,7 @@ async def fly(cfg: FlyConfig, out: TextIO | None = None) -> tuple[int, dict[str,
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, interrupt)
+    summary = None
     try:
         summary = await flight.run()
     except (DriverError, FlyConfigError, ValueError, OSError) as exc:
@@ -821,6 +985,13 @@ async def fly(cfg: FlyConfig, out: TextIO | None = None) -> tuple[int, dict[str,
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
+        rec = flight.recorder
+        if rec is not None:
+            if summary is not None:
+                summary["log"] = str(rec.path)
+                summary["log_dropped"] = rec.stats.dropped
+                rec.record("/summary", loop.time() - flight.t0, summary)
+            await asyncio.to_thread(rec.close)  # the file finished, even after an error
     if flight.interrupted:
         return 130, summary
     return (1 if summary["collided"] else 0), summary

@@ -1,1 +1,2 @@
-"""The MCAP recorder and reader, summaries, plots and replay (later issues)."""
+"""Flight logs: the MCAP recorder (logs.recorder) and reader (logs.reader: info, CSV export,
+recovery of a truncated file)."""

@@ -133,6 +133,8 @@ async def test_groundstation_fly_on_real_arducopter(tmp_path: Path) -> None:
             "--json",
             "--config",
             str(cfg),
+            "--log",
+            str(tmp_path),
             cwd=REPO,
             env=env,
             stdout=asyncio.subprocess.PIPE,

@@ -12,6 +12,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import uuid
 from collections.abc import Iterator
@@ -24,13 +25,15 @@ import pytest
 from tests.conftest import REPO
 
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
+# the flights run in a folder of their own: their logs (flight-logs/) land there
+RUN_DIR = Path(tempfile.mkdtemp(prefix="gs-fly-"))
 
 
 def _fly(*args: str, timeout: float = 120) -> tuple[int, list[dict[str, Any]], dict[str, Any]]:
     """Run `groundstation fly ARGS --json`: (exit status, events, summary)."""
     r = subprocess.run(
         [sys.executable, "-m", "groundstation", "fly", *args, "--json"],
-        cwd=REPO,
+        cwd=RUN_DIR,
         env=ENV,
         capture_output=True,
         text=True,
@@ -46,7 +49,7 @@ def _process(*args: str) -> Iterator[tuple[subprocess.Popen[str], dict[str, Any]
     """A `groundstation ...` process that prints a ready line first; SIGTERM at the end."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "groundstation", *args],
-        cwd=REPO,
+        cwd=RUN_DIR,
         env=ENV,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -211,8 +214,6 @@ _CONFIGS: list[Path] = []
 
 
 def _config(**fly: object) -> Path:
-    import tempfile
-
     text = "[fly]\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in fly.items())
     f = Path(tempfile.mkstemp(suffix=".toml")[1])
     f.write_text(text)
@@ -245,7 +246,7 @@ def test_a_stale_pose_hovers_then_lands() -> None:
                 "--config",
                 str(_config(pose_stale_s=0.2, pose_land_s=1.0)),
             ],
-            cwd=REPO,
+            cwd=RUN_DIR,
             env=ENV,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -281,7 +282,7 @@ def test_sigterm_lands_and_exits_130() -> None:
             "off",
             "--json",
         ],
-        cwd=REPO,
+        cwd=RUN_DIR,
         env=ENV,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -365,7 +366,12 @@ def test_a_filter_error_hovers_never_the_raw_input(monkeypatch: pytest.MonkeyPat
 
     out = io.StringIO()
     cfg = FlyConfig(
-        vehicle="sim://lab", input="script://forward", duration_s=3.0, zenoh=None, json=True
+        vehicle="sim://lab",
+        input="script://forward",
+        duration_s=3.0,
+        zenoh=None,
+        json=True,
+        log=str(RUN_DIR / "in-process"),
     )
     code, s = asyncio.run(fly(cfg, out))
     assert s is not None and code == 0
@@ -394,7 +400,7 @@ def test_not_ready_to_arm_says_what_it_waits_for() -> None:
             "--config",
             str(_config(arm_timeout_s=1.0)),
         ],
-        cwd=REPO,
+        cwd=RUN_DIR,
         env=ENV,
         capture_output=True,
         text=True,
@@ -421,7 +427,7 @@ def test_a_bad_config_names_the_file_and_the_key(tmp_path: Path, text: str, mess
     f.write_text(text)
     r = subprocess.run(
         [sys.executable, "-m", "groundstation", "fly", "--config", str(f)],
-        cwd=REPO,
+        cwd=RUN_DIR,
         env=ENV,
         capture_output=True,
         text=True,
@@ -461,7 +467,7 @@ def test_watch_shows_a_flight_from_another_process() -> None:
             "25",
             "--json",
         ],
-        cwd=REPO,
+        cwd=RUN_DIR,
         env=ENV,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -506,7 +512,7 @@ def test_a_lost_link_is_reported_and_the_vehicle_is_not_flown_blind() -> None:
             "--ready-s",
             "0.5",
         ],
-        cwd=REPO,
+        cwd=RUN_DIR,
         env=ENV,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -532,7 +538,7 @@ def test_a_lost_link_is_reported_and_the_vehicle_is_not_flown_blind() -> None:
                 "--config",
                 str(_config(pose_stale_s=0.3, pose_land_s=1.0)),
             ],
-            cwd=REPO,
+            cwd=RUN_DIR,
             env=ENV,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,

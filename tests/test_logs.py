@@ -1,0 +1,248 @@
+"""Flight logs: a simulated flight's MCAP file read back with the mcap library itself and
+with `groundstation logs`; a flight killed with SIGKILL leaves a file `logs recover` makes
+whole, holding everything up to about the last second; empty and corrupt files get a clear
+one-line error."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from mcap.reader import make_reader
+
+from logs.reader import LogError, info, read_log, recover
+from logs.recorder import SCHEMAS, FlightRecorder, log_name
+from tests.conftest import REPO
+
+ENV = {**os.environ, "PYTHONPATH": str(REPO)}
+
+
+def _gs(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "groundstation", *args],
+        cwd=cwd,
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    """One simulated flight with its log: (the .mcap file, the flight's own summary)."""
+    d = tmp_path_factory.mktemp("flight")
+    r = _gs(
+        "fly",
+        "--vehicle",
+        "sim://lab",
+        "--input",
+        "script://wander",
+        "--duration",
+        "6",
+        "--zenoh",
+        "off",
+        "--json",
+        "--log",
+        str(d / "logs"),
+        cwd=d,
+    )
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout.strip().splitlines()[-1])["summary"]
+    (f,) = sorted((d / "logs").glob("*.mcap"))
+    assert summary["log"] == str(f)
+    return f, summary
+
+
+def test_the_log_is_a_complete_mcap_file_the_mcap_library_reads(
+    flight: tuple[Path, dict[str, Any]],
+) -> None:
+    f, s = flight
+    with open(f, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        topics = {c.id: c.topic for c in summary.channels.values()}
+        counts = {topics[cid]: n for cid, n in summary.statistics.channel_message_counts.items()}
+        assert set(topics.values()) == set(SCHEMAS)
+        for _schema, channel, message in reader.iter_messages(topics=["/command"]):
+            body = json.loads(message.data)
+            assert channel.message_encoding == "json"
+            assert body["action"] in ("send", "hover", "land")
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        attachments = {a.name: a.data for a in reader.iter_attachments()}
+    ticks = s["ticks"]
+    for topic in ("/operator", "/command", "/decision", "/health"):
+        assert counts[topic] == ticks  # every tick recorded
+    assert counts["/summary"] == 1 and counts["/telemetry"] > ticks / 2
+    assert meta["config"]["vehicle"] == "sim://lab" and meta["flight"]["world"] == "lab"
+    world = json.loads(attachments["world.json"])
+    assert world["name"] == "lab" and len(world["triangles"]) > 10  # self-contained
+    assert s["log_dropped"] == 0
+
+
+def test_logs_info_gives_the_flights_safety_summary(flight: tuple[Path, dict[str, Any]]) -> None:
+    f, s = flight
+    r = info(f)
+    assert r["complete"] is True and r["vehicle"] == "sim://lab" and r["world"] == "lab"
+    assert r["collided"] is False
+    assert r["min_clearance_m"] == pytest.approx(s["min_clearance_m"], abs=1e-3)
+    assert r["overridden_share"] == pytest.approx(s["overridden_share"], abs=0.01)
+    # the whole flight: arming, take-off, the flight proper, landing
+    assert s["flight_s"] <= r["duration_s"] <= s["flight_s"] + 15
+    cli = _gs("logs", "info", str(f), "--json", cwd=f.parent)
+    assert cli.returncode == 0 and json.loads(cli.stdout)["channels"]["/state"] == s["ticks"]
+    text = _gs("logs", "info", str(f), cwd=f.parent)
+    assert "collided: False" in text.stdout and "smallest clearance" in text.stdout
+
+
+def test_logs_export_writes_csv_tables(flight: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
+    f, s = flight
+    r = _gs(
+        "logs",
+        "export",
+        str(f),
+        "--channel",
+        "/state",
+        "--channel",
+        "/command",
+        "-o",
+        str(tmp_path / "csv"),
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stderr
+    with open(tmp_path / "csv" / "state.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == s["ticks"]
+    assert {"log_time_s", "x_0", "x_1", "x_2", "clearance_m"} <= set(rows[0])
+    assert min(float(row["clearance_m"]) for row in rows) == pytest.approx(
+        s["min_clearance_m"], abs=1e-3
+    )
+    bad = _gs("logs", "export", str(f), "--channel", "/nope", cwd=tmp_path)
+    assert bad.returncode == 2 and "no channel '/nope'" in bad.stderr
+
+
+def test_a_flight_killed_with_sigkill_is_recovered_to_its_last_second(tmp_path: Path) -> None:
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "groundstation",
+            "fly",
+            "--vehicle",
+            "sim://lab",
+            "--input",
+            "script://circle",
+            "--duration",
+            "60",
+            "--zenoh",
+            "off",
+            "--json",
+            "--log",
+            str(tmp_path),
+        ],
+        cwd=tmp_path,
+        env=ENV,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None
+    airborne_t = None
+    for line in proc.stdout:
+        e = json.loads(line)
+        if e.get("event") == "airborne":
+            airborne_t = float(e["t_s"])
+            break
+    assert airborne_t is not None
+    time.sleep(3.0)
+    killed_t = airborne_t + 3.0  # (the flight's clock, near enough: it started with the line)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=30)
+    (f,) = tmp_path.glob("*.mcap")
+    broken = read_log(f)
+    assert not broken.complete and broken.stopped
+    with pytest.raises(Exception):  # noqa: B017 (the library cannot read it whole)
+        with open(f, "rb") as fh:
+            list(make_reader(fh).iter_messages())
+    out = tmp_path / "whole.mcap"
+    r = _gs("logs", "recover", str(f), "-o", str(out), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert report["was_complete"] is False
+    # everything up to about the last second before the kill (chunks are flushed each second)
+    assert report["last_message_s"] >= killed_t - 1.6, report
+    with open(out, "rb") as fh:
+        reader = make_reader(fh)
+        n = sum(1 for _ in reader.iter_messages())
+        assert reader.get_summary() is not None
+    assert n == report["messages"] > 100
+    again = info(out)
+    assert again["complete"] is True and again["channels"]["/command"] > 50  # type: ignore[index]
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (b"", "the file is empty"),
+        (b"this is not a flight log at all" * 10, "not an MCAP file"),
+        (b"\x89MCAP0\r\n" + b"\x01" * 40, "not"),
+    ],
+)
+def test_a_corrupt_or_empty_file_is_a_clear_error(
+    tmp_path: Path, content: bytes, message: str
+) -> None:
+    f = tmp_path / "bad.mcap"
+    f.write_bytes(content)
+    with pytest.raises(LogError, match=message):
+        info(f)
+    for command in ("info", "recover", "export"):
+        r = _gs("logs", command, str(f), cwd=tmp_path)
+        assert r.returncode == 2, (command, r.stderr)
+        (line,) = r.stderr.strip().splitlines()
+        assert line.startswith(f"groundstation logs {command}: ") and str(f) in line
+    missing = _gs("logs", "info", str(tmp_path / "none.mcap"), cwd=tmp_path)
+    assert missing.returncode == 2 and "cannot read" in missing.stderr
+
+
+def test_recording_never_blocks_and_counts_what_it_drops(tmp_path: Path) -> None:
+    rec = FlightRecorder(tmp_path / "x.mcap", queue_max=10)
+    assert rec.record("/events", 0.0, {"event": "before open"}) is False  # not open: dropped
+    rec.open()
+    t0 = time.perf_counter()
+    results = [
+        rec.record("/events", i * 1e-3, {"t_s": i * 1e-3, "event": "e"}) for i in range(5000)
+    ]
+    elapsed = time.perf_counter() - t0
+    rec.close()
+    assert rec.stats.dropped == 1 + results.count(False)
+    assert rec.stats.written == results.count(True)
+    assert elapsed < 5.0  # (5000 queue puts: a bound only a blocking recorder would break)
+    assert rec.record("/nope", 0.0, {}) is False
+    assert len(read_log(tmp_path / "x.mcap").topic("/events")) == rec.stats.written
+    with pytest.raises(OSError, match="cannot write the log"):
+        FlightRecorder(tmp_path / "x.mcap" / "y.mcap").open()
+
+
+def test_a_logs_name_is_its_start_and_vehicle() -> None:
+    assert log_name("mavlink:udpin:0.0.0.0:14550", 0.0) == (
+        "19700101-000000_mavlink-udpin-0.0.0.0-14550.mcap"
+    )
+    assert log_name("sim://lab?model=velocity", 86400.0) == "19700102-000000_sim-lab.mcap"
+
+
+def test_recover_copies_a_complete_log_whole(
+    flight: tuple[Path, dict[str, Any]], tmp_path: Path
+) -> None:
+    f, _ = flight
+    r = recover(f, tmp_path / "copy.mcap")
+    assert r["was_complete"] is True
+    assert r["messages"] == len(read_log(f).raw) == len(read_log(tmp_path / "copy.mcap").raw)
