@@ -100,7 +100,7 @@ def test_fly_the_simulated_ardrone_with_a_script_into_the_walls() -> None:
     )
     assert code == 0
     kinds = _kinds(events)
-    assert kinds[:4] == ["warmed_up", "armed", "takeoff", "airborne"]
+    assert kinds[:5] == ["recording", "warmed_up", "armed", "takeoff", "airborne"]
     assert s["collided"] is False and s["true_min_clearance_m"] > 0
     assert s["overridden_share"] > 0.2  # it tried to fly into the walls
     assert s["failsafes"] == []
