@@ -334,6 +334,50 @@ def _logs_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _logs_plot(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from logs.plot import plot
+    from logs.reader import LogError
+
+    out = args.output or str(Path(args.file).with_suffix("")) + f"-{args.kind}.png"
+    try:
+        print(plot(args.file, out, args.kind))
+    except LogError as exc:
+        print(f"groundstation logs plot: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _logs_replay(args: argparse.Namespace) -> int:
+    from logs.reader import LogError
+    from logs.replay import replay
+
+    changes = {}
+    for item in args.set:
+        key, eq, value = item.partition("=")
+        if not eq or not key:
+            print(f"groundstation logs replay: --set {item!r} is not KEY=VALUE", file=sys.stderr)
+            return 2
+        changes[key] = value
+    try:
+        r = replay(args.file, args.tau, changes)
+    except LogError as exc:
+        print(f"groundstation logs replay: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(r))
+    else:
+        print(
+            f"{r['file']}: {r['ticks']} ticks replayed (tau {r['tau_s']} s, changed "
+            f"{r['changed'] or 'nothing'}): {r['identical']} identical, {r['differing']} "
+            f"differ, largest difference {r['largest_difference']} of an input's range"
+        )
+        for k, n in r["status_changes"].items():  # type: ignore[attr-defined]
+            print(f"  {k}: {n}")
+    return 0
+
+
 def _logs_recover(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -839,6 +883,25 @@ def build_parser() -> argparse.ArgumentParser:
     le.add_argument("--channel", action="append", default=None, help="a topic (repeatable)")
     le.add_argument("-o", "--output", default=None, help="folder (default: FILE without .mcap)")
     le.set_defaults(func=_logs_export)
+    lp = lg_sub.add_parser("plot", help="figures of the flight (matplotlib)")
+    lp.add_argument("file")
+    lp.add_argument("-o", "--output", default=None, help="PNG (default: FILE-KIND.png)")
+    lp.add_argument(
+        "--kind", choices=("overview", "inputs", "position", "clearance"), default="overview"
+    )
+    lp.set_defaults(func=_logs_plot)
+    lrp = lg_sub.add_parser("replay", help="the log's ticks through the filter, changed or not")
+    lrp.add_argument("file")
+    lrp.add_argument("--tau", type=_positive, default=None, help="another horizon, seconds")
+    lrp.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="another filter setting (avoidance.FilterConfig's fields)",
+    )
+    lrp.add_argument("--json", action="store_true")
+    lrp.set_defaults(func=_logs_replay)
     lr = lg_sub.add_parser("recover", help="rebuild a truncated log into a complete one")
     lr.add_argument("file")
     lr.add_argument("-o", "--output", default=None, help="default: FILE.recovered.mcap")

@@ -344,11 +344,14 @@ class Flight:
             cfg.duration_s if cfg.duration_s is not None else (20.0 if scripted else None)
         )
         if cfg.log is not None:
-            from logs.recorder import FlightRecorder, log_name
+            from logs.recorder import FlightRecorder, filter_table, log_name
 
             self.recorder = FlightRecorder(
                 Path(cfg.log) / log_name(cfg.vehicle_uri),
-                metadata={"config": _config_table(cfg, input_uri, self.world.name)},
+                metadata={
+                    "config": _config_table(cfg, input_uri, self.world.name),
+                    "filter": filter_table(self.flt),
+                },
                 world_name=self.world.name,
                 world_triangles=self.world.triangles,
             )

@@ -294,6 +294,23 @@ class FlightRecorder:
             self._file = None
 
 
+def filter_table(flt: Any) -> dict[str, str]:
+    """The filter a flight flew with, as the log's `filter` metadata: its model (name,
+    parameters, input bounds) and its configuration, all JSON; what `logs.replay` rebuilds
+    it from."""
+    import dataclasses
+
+    model = flt.model
+    params = getattr(model, "params", None)
+    return {
+        "model": model.name,
+        "params": json.dumps(dataclasses.asdict(params) if params is not None else {}),
+        "u_min": json.dumps(_jsonable(model.u_min)),
+        "u_max": json.dumps(_jsonable(model.u_max)),
+        "config": json.dumps(_jsonable(dataclasses.asdict(flt.config))),
+    }
+
+
 def log_name(vehicle: str, started_unix_s: float | None = None) -> str:
     """The file name of a flight's log: its start time (UTC) and its vehicle."""
     t = time.gmtime(started_unix_s if started_unix_s is not None else time.time())

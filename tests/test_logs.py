@@ -246,3 +246,37 @@ def test_recover_copies_a_complete_log_whole(
     r = recover(f, tmp_path / "copy.mcap")
     assert r["was_complete"] is True
     assert r["messages"] == len(read_log(f).raw) == len(read_log(tmp_path / "copy.mcap").raw)
+
+
+def test_replay_with_the_same_parameters_gives_the_same_decisions(
+    flight: tuple[Path, dict[str, Any]],
+) -> None:
+    from logs.replay import replay
+
+    f, s = flight
+    same = replay(str(f))
+    assert same["ticks"] == s["ticks"]  # every tick had its filter called
+    assert same["identical"] == same["ticks"] and same["differing"] == 0
+    longer = replay(str(f), tau_s=2.5)
+    assert longer["differing"] > 0 and longer["largest_difference"] > 0.01
+    assert any(k.startswith("free -> ") for k in longer["status_changes"])  # type: ignore[attr-defined]
+    cli = _gs("logs", "replay", str(f), "--set", "margin_m=0.3", "--json", cwd=f.parent)
+    assert cli.returncode == 0, cli.stderr
+    assert json.loads(cli.stdout)["changed"] == {"margin_m": "0.3"}
+    bad = _gs("logs", "replay", str(f), "--set", "tau=2", cwd=f.parent)
+    assert bad.returncode == 2 and "--set tau: not a filter setting" in bad.stderr
+
+
+@pytest.mark.parametrize("kind", ["overview", "inputs", "position", "clearance"])
+def test_plots_are_pngs_with_something_drawn(
+    flight: tuple[Path, dict[str, Any]], tmp_path: Path, kind: str
+) -> None:
+    import matplotlib.image
+
+    f, _ = flight
+    out = tmp_path / f"{kind}.png"
+    r = _gs("logs", "plot", str(f), "--kind", kind, "-o", str(out), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    img = matplotlib.image.imread(out)
+    assert img.shape[0] > 200 and img.shape[1] > 500
+    assert float(img[..., :3].std()) > 0.05  # not blank

@@ -1,0 +1,131 @@
+"""Replaying a log through the filter: the recorded states and operator inputs, tick by tick
+in order, through the filter the flight flew with (rebuilt from the log's `filter` metadata
+and its world), or with parameters changed; the report says how the decisions differ. With
+nothing changed the decisions are the recorded ones: the regression check for a change to
+the core.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from typing import Any
+
+import numpy as np
+
+from avoidance import ArDroneModel, ArDroneParams, FilterConfig, SafetyFilter, VelocityModel, World
+from avoidance.models import VehicleModel, VelocityParams
+from logs.reader import LogContents, LogError, read_log
+
+
+def _model(log: LogContents) -> VehicleModel:
+    meta = log.metadata.get("filter")
+    if meta is None:
+        raise LogError(f"{log.path}: no filter metadata (a log from an older version?)")
+    params = json.loads(meta["params"])
+    name = meta["model"]
+    if name.startswith("ardrone"):
+        return ArDroneModel(ArDroneParams(**params))
+    if name.startswith("velocity"):
+        return VelocityModel(VelocityParams(**params))
+    raise LogError(f"{log.path}: cannot rebuild the model {name!r}")
+
+
+def _world(log: LogContents) -> World:
+    data = log.attachments.get("world.json")
+    if data is None:
+        raise LogError(f"{log.path}: the world is not in the log")
+    w = json.loads(data)
+    return World(np.asarray(w["triangles"], dtype=float), name=w.get("name", "log"))
+
+
+def _value(text: str) -> Any:
+    low = text.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def filter_from_log(
+    log: LogContents, tau_s: float | None = None, changes: dict[str, str] | None = None
+) -> SafetyFilter:
+    """The flight's filter, with tau_s and `changes` (FilterConfig field: value as text)
+    applied; LogError naming an unknown field or a bad value."""
+    meta = log.metadata.get("filter")
+    if meta is None:
+        raise LogError(f"{log.path}: no filter metadata (a log from an older version?)")
+    config = json.loads(meta["config"])
+    known = {f.name for f in dataclasses.fields(FilterConfig)}
+    for key, text in (changes or {}).items():
+        if key not in known:
+            raise LogError(f"--set {key}: not a filter setting; known: {', '.join(sorted(known))}")
+        config[key] = _value(text)
+    if tau_s is not None:
+        config["tau_s"] = tau_s
+    try:
+        cfg = FilterConfig(**config)
+    except (TypeError, ValueError) as exc:
+        raise LogError(f"the changed filter settings are not valid: {exc}") from None
+    return SafetyFilter(_model(log), _world(log), cfg)
+
+
+def replay(
+    path: str, tau_s: float | None = None, changes: dict[str, str] | None = None
+) -> dict[str, object]:
+    """Every tick whose filter was called, replayed in order; the differences reported."""
+    log = read_log(path)
+    flt = filter_from_log(log, tau_s, changes)
+    states = {round(m["t_s"], 9): m for m in log.topic("/state")}
+    ticks = [m for m in log.topic("/decision") if m.get("status") not in (None, "error")]
+    if not ticks:
+        raise LogError(f"{path}: no tick of the log had its filter called")
+    span = flt.model.u_max - flt.model.u_min
+    same = 0
+    differ: list[dict[str, object]] = []
+    largest = 0.0
+    status_changes: dict[str, int] = {}
+    flt.reset()
+    for d in ticks:
+        st = states.get(round(d["t_s"], 9))
+        if st is None:
+            continue
+        x = np.asarray(st["x"], dtype=float)
+        u = np.asarray(d["u_operator"], dtype=float)
+        got = flt(x, u, float(d.get("heading_rad") or 0.0))
+        want = None if d.get("u_safe") is None else np.asarray(d["u_safe"], dtype=float)
+        delta = math.inf if want is None else float(np.max(np.abs(got.u_safe - want) / span))
+        if delta <= 1e-9 and got.status.value == d["status"]:
+            same += 1
+            continue
+        largest = max(largest, delta if math.isfinite(delta) else 1.0)
+        key = f"{d['status']} -> {got.status.value}"
+        status_changes[key] = status_changes.get(key, 0) + 1
+        if len(differ) < 20:
+            differ.append(
+                {
+                    "t_s": round(d["t_s"], 3),
+                    "recorded": d["status"],
+                    "replayed": got.status.value,
+                    "delta": round(delta, 6),
+                }
+            )
+    n = same + sum(status_changes.values())
+    return {
+        "file": str(path),
+        "tau_s": flt.config.tau_s,
+        "changed": dict(changes or {}),
+        "ticks": n,
+        "identical": same,
+        "differing": n - same,
+        "largest_difference": round(largest, 6),
+        "status_changes": status_changes,
+        "first_differences": differ,
+    }
