@@ -46,12 +46,16 @@ from drivers.gamepad.mapping import GamepadMapping, MappingError, mapping_from_d
 from drivers.pose import PoseSource
 from drivers.sim.driver import SimDriver
 from drivers.types import PoseSample, Telemetry
-from estimation import StateAssembler
+from estimation import StateAssembler, quaternion_from
 from groundstation.sticks import LoiterMapping, Sticks, TiltMapping
+from logs.foxglove import frame_transform, vehicle_scene
 
 FloatArray = np.ndarray
 
 
+# the 3D scene (the vehicle and its predicted paths) is recorded every this many ticks (10 Hz
+# at 50 Hz): every tick would be 150 kB a second of log
+SCENE_EVERY = 5
 # the loop wakes this early on asyncio's timer and sleeps the rest precisely (blocking)
 PRECISE_WAKE_S = 0.0015
 
@@ -775,6 +779,23 @@ class Flight:
             },
         )
         if e is not None:
+            if self.model.n_x == 12:
+                q = quaternion_from(e.x[6:9], e.yaw_rad)
+            else:
+                q = np.array([0.0, 0.0, math.sin(e.yaw_rad / 2), math.cos(e.yaw_rad / 2)])
+            rec.record("/tf", t, frame_transform(t, e.x[:3], q))
+            if self.ticks % SCENE_EVERY == 1:
+                rec.record(
+                    "/scene",
+                    t,
+                    vehicle_scene(
+                        t,
+                        e.x[:3],
+                        self.flt.config.radius_m,
+                        None if decision is None else decision.nominal_path,
+                        None if decision is None else decision.safe_path,
+                    ),
+                )
             rec.record(
                 "/state",
                 t,

@@ -26,6 +26,9 @@ from typing import Any
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from logs.foxglove import SCHEMAS as FOXGLOVE_SCHEMAS
+from logs.foxglove import world_scene
+
 PROFILE = "groundstation"
 LIBRARY = "groundstation logs.recorder"
 
@@ -150,6 +153,9 @@ SCHEMAS: dict[str, tuple[str, dict[str, object]]] = {
 }
 
 
+SCHEMAS.update(FOXGLOVE_SCHEMAS)
+
+
 class RecorderError(OSError):
     """The log cannot be written where it was asked (the message names the path)."""
 
@@ -231,6 +237,8 @@ class FlightRecorder:
                 "triangles": np.round(self.world_triangles, 6).tolist(),
             }
             w.add_attachment(0, 0, "world.json", "application/json", json.dumps(world).encode())
+            scene = json.dumps(world_scene(0.0, self.world_triangles)).encode()
+            w.add_message(self._channels["/scene"], 0, scene, 0)
         w.flush()  # type: ignore[no-untyped-call]
         self._writer = w
         self._thread = threading.Thread(target=self._run, name="mcap writer", daemon=True)

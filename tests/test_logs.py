@@ -280,3 +280,43 @@ def test_plots_are_pngs_with_something_drawn(
     img = matplotlib.image.imread(out)
     assert img.shape[0] > 200 and img.shape[1] > 500
     assert float(img[..., :3].std()) > 0.05  # not blank
+
+
+def test_the_3d_scene_and_frames_foxglove_draws(flight: tuple[Path, dict[str, Any]]) -> None:
+    f, s = flight
+    log = read_log(f)
+    schemas = {c.topic: log.schemas[c.schema_id].name for c in log.channels.values()}
+    assert schemas["/scene"] == "foxglove.SceneUpdate"
+    assert schemas["/tf"] == "foxglove.FrameTransform"
+    scenes = log.topic("/scene")
+    world = json.loads(log.attachments["world.json"])
+    (tri_list,) = scenes[0]["entities"][0]["triangles"]
+    assert scenes[0]["entities"][0]["id"] == "world"
+    assert len(tri_list["points"]) == 3 * len(world["triangles"])
+    vehicle = [e for sc in scenes[1:] for e in sc["entities"]]
+    assert vehicle and all(e["id"] == "vehicle" and e["frame_id"] == "world" for e in vehicle)
+    with_paths = [e for e in vehicle if len(e["lines"]) == 2]
+    assert with_paths, "no tick recorded its nominal and safe paths"
+    e = with_paths[-1]
+    assert len(e["lines"][0]["points"]) == len(e["lines"][1]["points"]) > 10
+    assert len(e["spheres"]) == 3  # the vehicle and the two beacons
+    assert abs(len(scenes) - 1 - s["ticks"] / 5) <= 2  # at 10 Hz
+    tfs = log.topic("/tf")
+    assert len(tfs) == s["ticks"]
+    q = tfs[-1]["rotation"]
+    assert abs(q["x"] ** 2 + q["y"] ** 2 + q["z"] ** 2 + q["w"] ** 2 - 1.0) < 1e-6
+
+
+def test_the_foxglove_layout_shows_only_topics_a_log_has() -> None:
+    import re
+
+    layout = json.loads((REPO / "logs" / "foxglove-layout.json").read_text())
+    text = json.dumps(layout["configById"])
+    topics = set(re.findall(r'"(/[a-z]+)[.\[]', text)) | set(
+        layout["configById"]["3D!flight"]["topics"]
+    )
+    topics |= {layout["configById"]["RawMessages!events"]["topicPath"]}
+    assert topics and topics <= set(SCHEMAS), topics - set(SCHEMAS)
+    for path in re.findall(r'"value": "(/[a-z]+)\.([a-z_]+)', text):
+        topic, field = path
+        assert field in SCHEMAS[topic][1]["properties"], path  # type: ignore[operator]
