@@ -43,7 +43,11 @@ def _scenario(args: argparse.Namespace) -> int:
             from groundstation.plots import plot_scenario
 
             plot_scenario(sr, args.plot)
-    except (WorldFileError, ValueError, RuntimeError) as exc:
+        if args.log:
+            from groundstation.scenarios import write_log
+
+            write_log(sr, args.log, args.name)
+    except (WorldFileError, ValueError, RuntimeError, OSError) as exc:
         print(f"groundstation scenario: {exc}", file=sys.stderr)
         return 2
     print(json.dumps(sr.report) if args.json else format_report(sr.report))
@@ -691,6 +695,7 @@ def build_parser() -> argparse.ArgumentParser:
     scen.add_argument("--record", default=None, help="write the operator's input here (CSV)")
     scen.add_argument("--start", type=_xyz, default=None, help="start X,Y,Z (m)")
     scen.add_argument("--plot", default=None, help="write a figure here (.png; needs matplotlib)")
+    scen.add_argument("--log", default=None, metavar="FILE", help="write the flight as an MCAP log")
     scen.add_argument(
         "--world",
         help="a shipped world's name, a .toml world file or an "

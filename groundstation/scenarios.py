@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -181,6 +182,7 @@ class ScenarioRun:
     model: VehicleModel
     clearance_m: float
     world: World
+    filter: Any = None  # the filter flown (its model and configuration go into a log)
 
 
 def run_scenario(
@@ -306,7 +308,7 @@ def fly_scenario(
         "warmup_s": warm.seconds if warm is not None else None,
         "warmup_cold": warm.cold if warm is not None else None,
     }
-    return ScenarioRun(report, run, model, rho, flt.world)
+    return ScenarioRun(report, run, model, rho, flt.world, flt)
 
 
 UNCLEARED = ("infeasible", "unresolved", "nonfinite", "error")
@@ -325,3 +327,82 @@ def format_report(r: dict[str, object]) -> str:
         f"({r['smoothness']['jumps_over_half']} jumps over half), "  # type: ignore[index]
         f"{r['duration_s']} s flown at {r['realtime_factor']:.0f}x real time"
     )
+
+
+def write_log(sr: ScenarioRun, path: str | Path, name: str) -> Path:
+    """The scenario's flight as an MCAP log, the same channels `groundstation fly` records
+    (its ticks are simulated time: written after the flight). The scenarios never yaw: the
+    heading is 0."""
+    from logs.foxglove import frame_transform, vehicle_scene
+    from logs.recorder import FlightRecorder, filter_table
+
+    r = sr.run
+    flt = sr.filter
+    rec = FlightRecorder(
+        path,
+        metadata={
+            "config": {"vehicle": f"scenario {name}", "world": sr.world.name},
+            **({"filter": filter_table(flt)} if flt is not None else {}),
+        },
+        world_name=sr.world.name,
+        world_triangles=sr.world.triangles,
+        queue_max=10_000_000,  # written after the flight: nothing may be dropped
+    )
+    rec.open()
+    radius = sr.clearance_m
+    span = np.asarray(sr.model.u_max) - np.asarray(sr.model.u_min)
+    seen = r.x_seen if r.x_seen is not None else r.x[:-1]
+    for i, status in enumerate(r.status):
+        t = float(r.t[i])
+        u_op, u_sent = r.u_operator[i], r.u_safe[i]
+        over = float(np.max(np.abs(u_sent - u_op) / span))
+        filtered = status in ("free", "constrained", "infeasible", "unresolved", "nonfinite")
+        rec.record(
+            "/operator",
+            t,
+            {"t_s": t, "u": u_op, "sticks": None, "yaw_rate_rad_s": 0.0, "input_age_s": 0.0},
+        )
+        rec.record(
+            "/command",
+            t,
+            {
+                "t_s": t,
+                "action": "send",
+                "u": u_sent,
+                "reason": r.reasons[i] if r.reasons else status,
+                "override": over,
+                "avoidance": status != "off",
+            },
+        )
+        rec.record(
+            "/decision",
+            t,
+            {
+                "t_s": t,
+                "status": status if filtered else None,
+                "u_operator": u_op,
+                "u_safe": u_sent if filtered else None,
+                "n_constraints": None,
+                "filter_ms": 0.0,
+                "heading_rad": 0.0,
+            },
+        )
+        rec.record(
+            "/state",
+            t,
+            {
+                "t_s": t,
+                "x": seen[i],
+                "yaw_rad": 0.0,
+                "position_sd_m": [0.0, 0.0, 0.0],
+                "position_age_s": 0.0,
+                "velocity_age_s": 0.0,
+                "clearance_m": float(r.clearance[i]),
+            },
+        )
+        rec.record("/tf", t, frame_transform(t, r.x[i, :3], None))
+        if i % 5 == 0:
+            rec.record("/scene", t, vehicle_scene(t, r.x[i, :3], radius, None, None))
+    rec.record("/summary", float(r.t[-1]), {"finished": "scenario", **sr.report})
+    rec.close()
+    return rec.path

@@ -84,7 +84,10 @@ def replay(
     log = read_log(path)
     flt = filter_from_log(log, tau_s, changes)
     states = {round(m["t_s"], 9): m for m in log.topic("/state")}
-    ticks = [m for m in log.topic("/decision") if m.get("status") not in (None, "error")]
+    from avoidance import FilterStatus
+
+    called = {st.value for st in FilterStatus}
+    ticks = [m for m in log.topic("/decision") if m.get("status") in called]
     if not ticks:
         raise LogError(f"{path}: no tick of the log had its filter called")
     span = flt.model.u_max - flt.model.u_min

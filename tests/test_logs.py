@@ -320,3 +320,20 @@ def test_the_foxglove_layout_shows_only_topics_a_log_has() -> None:
     for path in re.findall(r'"value": "(/[a-z]+)\.([a-z_]+)', text):
         topic, field = path
         assert field in SCHEMAS[topic][1]["properties"], path  # type: ignore[operator]
+
+
+def test_a_scenario_writes_a_log_that_replays_to_the_same_decisions(tmp_path: Path) -> None:
+    """`groundstation scenario wall --seed 1 --log FILE` (noise, latency, dropouts, gusts,
+    a mismatched plant): its log replayed through the same filter decides every tick as the
+    flight did."""
+    from logs.replay import replay
+
+    f = tmp_path / "wall.mcap"
+    r = _gs("scenario", "wall", "--seed", "1", "--log", str(f), "--json", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    i = info(f)
+    assert i["complete"] and i["collided"] == report["collided"]
+    assert i["min_clearance_m"] == pytest.approx(report["min_clearance_m"], abs=1e-3)
+    same = replay(str(f))
+    assert same["ticks"] > 400 and same["differing"] == 0
