@@ -562,3 +562,72 @@ def test_a_lost_link_is_reported_and_the_vehicle_is_not_flown_blind() -> None:
     assert _failsafes(events)[:2] == ["pose_stale", "pose_stale_land"]
     assert s["finished"].startswith("failsafe: stale position")
     assert proc.returncode == 0
+
+
+def test_a_tcp_link_that_drops_is_dialled_again() -> None:
+    """SITL killed and started again on the same port: the link is reported lost, then
+    restored (the driver dials again each second)."""
+    port = _tcp_port()
+    args = [
+        sys.executable,
+        "-m",
+        "groundstation",
+        "sitl",
+        "--listen",
+        f"tcp:127.0.0.1:{port}",
+        "--ready-s",
+        "0.5",
+    ]
+
+    def start() -> subprocess.Popen[str]:
+        p = subprocess.Popen(
+            args, cwd=RUN_DIR, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        assert p.stdout is not None and p.stdout.readline()
+        return p
+
+    sitl = start()
+    try:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "groundstation",
+                "fly",
+                "--vehicle",
+                f"mavlink:tcp:127.0.0.1:{port}",
+                "--input",
+                "script://hover",
+                "--duration",
+                "12",
+                "--zenoh",
+                "off",
+                "--json",
+                "--config",
+                str(_config(pose_stale_s=0.5, pose_land_s=30.0)),
+            ],
+            cwd=RUN_DIR,
+            env=ENV,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert proc.stdout is not None
+        kinds = []
+        for line in proc.stdout:
+            e = json.loads(line)
+            kinds.append(e.get("event"))
+            if e.get("event") == "airborne":
+                sitl.kill()
+                sitl.communicate(timeout=30)
+            if e.get("event") == "link_lost":
+                sitl = start()
+            if e.get("event") == "link_restored" or "summary" in e:
+                break
+        proc.terminate()
+        proc.communicate(timeout=60)
+    finally:
+        if sitl.poll() is None:
+            sitl.kill()
+        sitl.communicate(timeout=30)
+    assert "link_lost" in kinds and "link_restored" in kinds, kinds

@@ -17,12 +17,16 @@ import termios
 import tty
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from drivers.errors import DriverError, UriError
 
 # (bytes, peer) -> whether they held valid MAVLink; peer identifies a stream. A UDP listener
 # answers the last peer that sent valid MAVLink, so junk from elsewhere cannot steal the link.
 OnData = Callable[[bytes, object], bool]
+
+
+REDIAL_S = 1.0  # a dropped TCP link is dialled again this often
 
 
 @dataclass(frozen=True)
@@ -97,6 +101,9 @@ class Link:
         self._writers: set[asyncio.StreamWriter] = set()
         self._tasks: set[asyncio.Task[None]] = set()
         self._fd: int | None = None
+        self._client = False  # a TCP client: it dials again when the link drops
+        self._closing = False
+        self.reconnects = 0
 
     async def open(self, *, listen_tcp: bool = False) -> None:
         loop = asyncio.get_running_loop()
@@ -120,6 +127,7 @@ class Link:
                 self.local_port = int(self._server.sockets[0].getsockname()[1])
             else:
                 reader, writer = await asyncio.open_connection(e.host, e.port)
+                self._client = True
                 self._adopt(reader, writer)
         except OSError as exc:
             raise DriverError(f"{e.kind}:{e.host}:{e.port}: {exc.strerror or exc}") from exc
@@ -169,6 +177,27 @@ class Link:
         finally:
             self._writers.discard(writer)
             writer.close()
+            if self._client and not self._closing:
+                # a TCP link to a vehicle that went away: dial again each second until it
+                # answers (the vehicle's own failsafe flies it meanwhile)
+                self._spawn(self._redial(), "mavlink-tcp-redial")
+
+    def _spawn(self, coro: Any, name: str) -> None:
+        task = asyncio.create_task(coro, name=name)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _redial(self) -> None:
+        e = self.endpoint
+        while not self._closing:
+            await asyncio.sleep(REDIAL_S)
+            try:
+                reader, writer = await asyncio.open_connection(e.host, e.port)
+            except OSError:
+                continue
+            self.reconnects += 1
+            self._adopt(reader, writer)
+            return
 
     def send(self, data: bytes) -> None:
         if self._fd is not None:
@@ -190,6 +219,7 @@ class Link:
                 w.write(data)
 
     async def close(self) -> None:
+        self._closing = True
         for t in list(self._tasks):
             t.cancel()
         for t in list(self._tasks):
