@@ -7,63 +7,33 @@ landing)."""
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import subprocess
-import sys
 import tempfile
 import time
 import uuid
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from tests.conftest import REPO
+from tests.processes import gs_process, popen_gs, run_gs, wait_for_event
 
-ENV = {**os.environ, "PYTHONPATH": str(REPO)}
 # the flights run in a folder of their own: their logs (flight-logs/) land there
 RUN_DIR = Path(tempfile.mkdtemp(prefix="gs-fly-"))
 
 
 def _fly(*args: str, timeout: float = 120) -> tuple[int, list[dict[str, Any]], dict[str, Any]]:
     """Run `groundstation fly ARGS --json`: (exit status, events, summary)."""
-    r = subprocess.run(
-        [sys.executable, "-m", "groundstation", "fly", *args, "--json"],
-        cwd=RUN_DIR,
-        env=ENV,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    r = run_gs("fly", *args, "--json", cwd=RUN_DIR, timeout=timeout)
     lines = [json.loads(x) for x in r.stdout.strip().splitlines() if x.startswith("{")]
     assert lines and "summary" in lines[-1], (r.returncode, r.stdout[-2000:], r.stderr[-3000:])
     return r.returncode, lines[:-1], lines[-1]["summary"]
 
 
-@contextmanager
-def _process(*args: str) -> Iterator[tuple[subprocess.Popen[str], dict[str, Any]]]:
-    """A `groundstation ...` process that prints a ready line first; SIGTERM at the end."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "groundstation", *args],
-        cwd=RUN_DIR,
-        env=ENV,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert proc.stdout is not None
-        line = proc.stdout.readline()
-        assert line, proc.stderr.read() if proc.stderr else "no ready line"
-        yield proc, json.loads(line)
-    finally:
-        if proc.poll() is None:
-            proc.terminate()
-        proc.communicate(timeout=30)
+def _process(*args: str) -> Any:
+    return gs_process(*args, cwd=RUN_DIR)
 
 
 def _kinds(events: list[dict[str, Any]]) -> list[str]:
@@ -226,36 +196,24 @@ def test_a_stale_pose_hovers_then_lands() -> None:
     the longer bound."""
     port = _udp_port()
     with _process("emulate", "pose", "--to", f"udp://127.0.0.1:{port}") as (sender, _):
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "groundstation",
-                "fly",
-                "--vehicle",
-                "sim://lab",
-                "--pose",
-                f"udp://127.0.0.1:{port}",
-                "--input",
-                "script://hover",
-                "--duration",
-                "30",
-                "--zenoh",
-                "off",
-                "--json",
-                "--config",
-                str(_config(pose_stale_s=0.2, pose_land_s=1.0)),
-            ],
+        proc = popen_gs(
+            "fly",
+            "--vehicle",
+            "sim://lab",
+            "--pose",
+            f"udp://127.0.0.1:{port}",
+            "--input",
+            "script://hover",
+            "--duration",
+            "30",
+            "--zenoh",
+            "off",
+            "--json",
+            "--config",
+            str(_config(pose_stale_s=0.2, pose_land_s=1.0)),
             cwd=RUN_DIR,
-            env=ENV,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
         )
-        assert proc.stdout is not None
-        for line in proc.stdout:  # wait until it flies, then cut the pose
-            if json.loads(line).get("event") == "airborne":
-                break
+        wait_for_event(proc, "airborne")
         time.sleep(1.0)
         sender.terminate()
         out, err = proc.communicate(timeout=60)
@@ -266,32 +224,20 @@ def test_a_stale_pose_hovers_then_lands() -> None:
 
 
 def test_sigterm_lands_and_exits_130() -> None:
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "groundstation",
-            "fly",
-            "--vehicle",
-            "sim://lab",
-            "--input",
-            "script://circle",
-            "--duration",
-            "60",
-            "--zenoh",
-            "off",
-            "--json",
-        ],
+    proc = popen_gs(
+        "fly",
+        "--vehicle",
+        "sim://lab",
+        "--input",
+        "script://circle",
+        "--duration",
+        "60",
+        "--zenoh",
+        "off",
+        "--json",
         cwd=RUN_DIR,
-        env=ENV,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
     )
-    assert proc.stdout is not None
-    for line in proc.stdout:
-        if json.loads(line).get("event") == "airborne":
-            break
+    wait_for_event(proc, "airborne")
     time.sleep(1.0)
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=60)
@@ -383,27 +329,19 @@ def test_a_filter_error_hovers_never_the_raw_input(monkeypatch: pytest.MonkeyPat
 
 def test_not_ready_to_arm_says_what_it_waits_for() -> None:
     port = _udp_port()
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "groundstation",
-            "fly",
-            "--vehicle",
-            "sim://lab",
-            "--pose",
-            f"udp://127.0.0.1:{port}",
-            "--input",
-            "script://hover",
-            "--zenoh",
-            "off",
-            "--config",
-            str(_config(arm_timeout_s=1.0)),
-        ],
+    r = run_gs(
+        "fly",
+        "--vehicle",
+        "sim://lab",
+        "--pose",
+        f"udp://127.0.0.1:{port}",
+        "--input",
+        "script://hover",
+        "--zenoh",
+        "off",
+        "--config",
+        str(_config(arm_timeout_s=1.0)),
         cwd=RUN_DIR,
-        env=ENV,
-        capture_output=True,
-        text=True,
         timeout=60,
     )
     assert r.returncode == 2
@@ -425,14 +363,7 @@ def test_not_ready_to_arm_says_what_it_waits_for() -> None:
 def test_a_bad_config_names_the_file_and_the_key(tmp_path: Path, text: str, message: str) -> None:
     f = tmp_path / "flight.toml"
     f.write_text(text)
-    r = subprocess.run(
-        [sys.executable, "-m", "groundstation", "fly", "--config", str(f)],
-        cwd=RUN_DIR,
-        env=ENV,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    r = run_gs("fly", "--config", str(f), cwd=RUN_DIR, timeout=60)
     assert r.returncode == 2
     assert str(f) in r.stderr and message in r.stderr
 
@@ -455,24 +386,7 @@ def test_the_config_file_flies_and_flags_override_it(tmp_path: Path) -> None:
 
 def test_watch_shows_a_flight_from_another_process() -> None:
     prefix = f"gs/test{uuid.uuid4().hex[:6]}"
-    watcher = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "groundstation",
-            "watch",
-            "--key",
-            prefix,
-            "--duration",
-            "25",
-            "--json",
-        ],
-        cwd=RUN_DIR,
-        env=ENV,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    watcher = popen_gs("watch", "--key", prefix, "--duration", "25", "--json", cwd=RUN_DIR)
     try:
         code, _events, _s = _fly(
             "--vehicle",
@@ -501,53 +415,25 @@ def test_a_lost_link_is_reported_and_the_vehicle_is_not_flown_blind() -> None:
     """The SITL vehicle killed mid-flight: the link is reported lost, its pose goes stale, the
     loop hovers and then lands (unconfirmed: nobody answers), and the flight ends."""
     port = _tcp_port()
-    sitl = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "groundstation",
-            "sitl",
-            "--listen",
-            f"tcp:127.0.0.1:{port}",
-            "--ready-s",
-            "0.5",
-        ],
-        cwd=RUN_DIR,
-        env=ENV,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    sitl = popen_gs("sitl", "--listen", f"tcp:127.0.0.1:{port}", "--ready-s", "0.5", cwd=RUN_DIR)
     try:
         assert sitl.stdout is not None and sitl.stdout.readline()
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "groundstation",
-                "fly",
-                "--vehicle",
-                f"mavlink:tcp:127.0.0.1:{port}",
-                "--input",
-                "script://circle",
-                "--duration",
-                "40",
-                "--zenoh",
-                "off",
-                "--json",
-                "--config",
-                str(_config(pose_stale_s=0.3, pose_land_s=1.0)),
-            ],
+        proc = popen_gs(
+            "fly",
+            "--vehicle",
+            f"mavlink:tcp:127.0.0.1:{port}",
+            "--input",
+            "script://circle",
+            "--duration",
+            "40",
+            "--zenoh",
+            "off",
+            "--json",
+            "--config",
+            str(_config(pose_stale_s=0.3, pose_land_s=1.0)),
             cwd=RUN_DIR,
-            env=ENV,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
         )
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            if json.loads(line).get("event") == "airborne":
-                break
+        wait_for_event(proc, "airborne")
         time.sleep(1.0)
         sitl.kill()
         out, err = proc.communicate(timeout=90)
@@ -568,49 +454,29 @@ def test_a_tcp_link_that_drops_is_dialled_again() -> None:
     """SITL killed and started again on the same port: the link is reported lost, then
     restored (the driver dials again each second)."""
     port = _tcp_port()
-    args = [
-        sys.executable,
-        "-m",
-        "groundstation",
-        "sitl",
-        "--listen",
-        f"tcp:127.0.0.1:{port}",
-        "--ready-s",
-        "0.5",
-    ]
+    args = ["sitl", "--listen", f"tcp:127.0.0.1:{port}", "--ready-s", "0.5"]
 
     def start() -> subprocess.Popen[str]:
-        p = subprocess.Popen(
-            args, cwd=RUN_DIR, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-        )
+        p = popen_gs(*args, cwd=RUN_DIR)
         assert p.stdout is not None and p.stdout.readline()
         return p
 
     sitl = start()
     try:
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "groundstation",
-                "fly",
-                "--vehicle",
-                f"mavlink:tcp:127.0.0.1:{port}",
-                "--input",
-                "script://hover",
-                "--duration",
-                "12",
-                "--zenoh",
-                "off",
-                "--json",
-                "--config",
-                str(_config(pose_stale_s=0.5, pose_land_s=30.0)),
-            ],
+        proc = popen_gs(
+            "fly",
+            "--vehicle",
+            f"mavlink:tcp:127.0.0.1:{port}",
+            "--input",
+            "script://hover",
+            "--duration",
+            "12",
+            "--zenoh",
+            "off",
+            "--json",
+            "--config",
+            str(_config(pose_stale_s=0.5, pose_land_s=30.0)),
             cwd=RUN_DIR,
-            env=ENV,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
         )
         assert proc.stdout is not None
         kinds = []

@@ -9,10 +9,8 @@ from __future__ import annotations
 import asyncio
 import io
 import json
-import os
 import socket
 import subprocess
-import sys
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -20,38 +18,19 @@ from contextlib import contextmanager
 import pytest
 
 from tests.conftest import REPO
+from tests.processes import gs_process, run_gs
 
 
 def _gs(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    return subprocess.run(
-        [sys.executable, "-m", "groundstation", *args],
-        cwd=REPO,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    return run_gs(*args, cwd=REPO, timeout=timeout)
 
 
 @contextmanager
 def _emulator(*args: str) -> Iterator[dict[str, object]]:
-    """Start `groundstation emulate ...`, yield its ready line, stop it with SIGTERM."""
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "groundstation", "emulate", *args],
-        cwd=REPO,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert proc.stdout is not None
-        line = proc.stdout.readline()
-        assert line, proc.stderr.read() if proc.stderr else "no ready line"
-        yield json.loads(line)
-    finally:
+    """Start `groundstation emulate ...`, yield its ready line, stop it with SIGTERM; its
+    summary line must say which emulator it was."""
+    with gs_process("emulate", *args, cwd=REPO) as (proc, ready):
+        yield ready
         proc.terminate()
         out, err = proc.communicate(timeout=20)
         assert proc.returncode == 0, err

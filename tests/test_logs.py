@@ -7,10 +7,8 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -21,19 +19,11 @@ from mcap.reader import make_reader
 from logs.reader import LogError, info, read_log, recover
 from logs.recorder import SCHEMAS, FlightRecorder, log_name
 from tests.conftest import REPO
-
-ENV = {**os.environ, "PYTHONPATH": str(REPO)}
+from tests.processes import popen_gs, run_gs, wait_for_event
 
 
 def _gs(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "groundstation", *args],
-        cwd=cwd,
-        env=ENV,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    return run_gs(*args, cwd=cwd, timeout=timeout)
 
 
 @pytest.fixture(scope="module")
@@ -131,37 +121,22 @@ def test_logs_export_writes_csv_tables(flight: tuple[Path, dict[str, Any]], tmp_
 
 
 def test_a_flight_killed_with_sigkill_is_recovered_to_its_last_second(tmp_path: Path) -> None:
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "groundstation",
-            "fly",
-            "--vehicle",
-            "sim://lab",
-            "--input",
-            "script://circle",
-            "--duration",
-            "60",
-            "--zenoh",
-            "off",
-            "--json",
-            "--log",
-            str(tmp_path),
-        ],
+    proc = popen_gs(
+        "fly",
+        "--vehicle",
+        "sim://lab",
+        "--input",
+        "script://circle",
+        "--duration",
+        "60",
+        "--zenoh",
+        "off",
+        "--json",
+        "--log",
+        str(tmp_path),
         cwd=tmp_path,
-        env=ENV,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
     )
-    assert proc.stdout is not None
-    airborne_t = None
-    for line in proc.stdout:
-        e = json.loads(line)
-        if e.get("event") == "airborne":
-            airborne_t = float(e["t_s"])
-            break
+    airborne_t = float(wait_for_event(proc, "airborne")["t_s"])
     assert airborne_t is not None
     time.sleep(3.0)
     killed_t = airborne_t + 3.0  # (the flight's clock, near enough: it started with the line)
