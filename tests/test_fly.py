@@ -245,6 +245,12 @@ def test_sigterm_lands_and_exits_130() -> None:
     s = json.loads(out.strip().splitlines()[-1])["summary"]
     assert s["finished"] == "interrupted" and s["collided"] is False
     assert 0.5 < s["flight_s"] < 10
+    # the log closed cleanly: complete, the summary its last word
+    from logs.reader import read_log
+
+    log = read_log(s["log"])
+    assert log.complete and log.topic("/summary")[-1]["finished"] == "interrupted"
+    assert [e["event"] for e in log.topic("/events")][-1] in ("airborne", "input_connected")
 
 
 def test_avoidance_off_needs_the_held_chord_and_is_reported() -> None:
