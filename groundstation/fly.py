@@ -351,7 +351,7 @@ class Flight:
             from logs.recorder import FlightRecorder, filter_table, log_name
 
             self.recorder = FlightRecorder(
-                Path(cfg.log).resolve() / log_name(cfg.vehicle_uri),
+                Path(cfg.log) / log_name(cfg.vehicle_uri),
                 metadata={
                     "config": _config_table(cfg, input_uri, self.world.name),
                     "filter": filter_table(self.flt),

@@ -216,6 +216,7 @@ class FlightRecorder:
         """Create the file and start the writer thread (before the flight: this touches the
         disk)."""
         try:
+            self.path = self.path.resolve()  # (a summary names it from anywhere)
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = open(self.path, "wb")
         except OSError as exc:
