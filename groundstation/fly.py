@@ -633,6 +633,9 @@ class Flight:
         if e is not None:
             x = e.x
             heading = e.yaw_rad
+            if e.attitude_age_s is None:  # a pose without attitude: the vehicle's own heading
+                tel = self.driver.telemetry
+                heading = tel.yaw_rad if tel is not None and tel.yaw_rad is not None else 0.0
             pos_age = e.position_age_s
             # a velocity estimated from the positions alone is as fresh as they are
             vel_age = e.velocity_age_s if e.velocity_age_s is not None else pos_age
