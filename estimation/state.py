@@ -153,6 +153,10 @@ class StateAssembler:
         self._outliers = 0
         self._first_rate = True
 
+    def add(self, t_s: float, position: object = None, velocity: object = None) -> bool:
+        """A position and/or a velocity measured at the same instant, fused as one."""
+        return self.kinematic.add(t_s, position=position, velocity=velocity)
+
     def add_position(self, t_s: float, position: object) -> bool:
         return self.kinematic.add(t_s, position=position)
 

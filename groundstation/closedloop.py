@@ -223,7 +223,7 @@ def run_closed_loop(
         heading = seen.yaw_rad
         if est is not None:
             if seen.t_s != fused_t:
-                est.kinematic.add(seen.t_s, seen.x[0:3], seen.x[3:6])
+                est.add(seen.t_s, seen.x[0:3], seen.x[3:6])
                 if est.n_x == 12:
                     est.add_attitude(seen.t_s, quaternion_from(seen.x[6:9], seen.yaw_rad))
                 fused_t = seen.t_s

@@ -679,22 +679,23 @@ class Flight:
             self.override_sum += override
         self.input.feedback(override)
         self._failsafe_events(cmd.reason, cmd.action, now)
-        self.last = {
-            "t_s": round(now - self.t0, 3),
-            "operator": [round(float(v), 3) for v in u_op],
-            "sent": [round(float(v), 3) for v in cmd.u] if cmd.action is Action.SEND else None,
-            "action": cmd.action.value,
-            "reason": cmd.reason,
-            "status": status,
-            "position_m": None if x is None else [round(float(v), 3) for v in x[:3]],
-            "velocity_m_s": None if x is None else [round(float(v), 3) for v in x[3:6]],
-            "clearance_m": None if x is None else round(clearance, 3),
-            "pose_age_ms": None if pos_age is None else round(1e3 * pos_age, 1),
-            "input_age_ms": None if input_age is None else round(1e3 * input_age, 1),
-            "filter_ms": round(1e3 * filter_s, 3),
-            "avoidance": self.avoidance,
-        }
-        self._publish("tick", self.last)
+        if self._tty or self._zenoh is not None:  # (only the display and the bus read it)
+            self.last = {
+                "t_s": round(now - self.t0, 3),
+                "operator": [round(float(v), 3) for v in u_op],
+                "sent": [round(float(v), 3) for v in cmd.u] if cmd.action is Action.SEND else None,
+                "action": cmd.action.value,
+                "reason": cmd.reason,
+                "status": status,
+                "position_m": None if x is None else [round(float(v), 3) for v in x[:3]],
+                "velocity_m_s": None if x is None else [round(float(v), 3) for v in x[3:6]],
+                "clearance_m": None if x is None else round(clearance, 3),
+                "pose_age_ms": None if pos_age is None else round(1e3 * pos_age, 1),
+                "input_age_ms": None if input_age is None else round(1e3 * input_age, 1),
+                "filter_ms": round(1e3 * filter_s, 3),
+                "avoidance": self.avoidance,
+            }
+            self._publish("tick", self.last)
         if self.recorder is not None:
             self._record_tick(
                 now,
