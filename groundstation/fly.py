@@ -282,7 +282,6 @@ class Flight:
         self._failsafe: str | None = None
         self._link_lost = False
         self._newest_pose: PoseSample | None = None
-        self._telemetry_t: float | None = None
         self.sim_min_clearance: float | None = None
         self._input_t: float | None = None
         self.recorder: Any = None
@@ -428,7 +427,6 @@ class Flight:
         """The vehicle's own state: its position, velocity and attitude when it is the pose
         source (the same frame); otherwise nothing of it is fused (an AR.Drone's heading zero,
         and so its world velocity, is its own, not the mocap room's)."""
-        self._telemetry_t = tel.t_s
         if self.recorder is not None:
             self.recorder.record(
                 "/telemetry",

@@ -18,7 +18,6 @@ allocates more than the packet can hold (a count larger than the bytes left is `
 from __future__ import annotations
 
 import enum
-import math
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -779,7 +778,3 @@ def encode_frame(frame: Frame, v: Version) -> bytes:
     out.append(_I32.pack(0))
     return _packet(MessageId.FRAMEOFDATA, b"".join(out))
 
-
-def quaternion_is_unit(q: Sequence[float], tol: float = 1e-3) -> bool:
-    n = math.sqrt(sum(float(c) * float(c) for c in q))
-    return math.isfinite(n) and abs(n - 1.0) <= tol
