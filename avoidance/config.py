@@ -84,6 +84,18 @@ class FilterConfig:
     and solve once more linearized there; the nearer clear answer is kept (issue 12 point 3:
     an answer linearized at a saturated input can reverse where the nearest clear input goes
     on more slowly). 0: off (the thesis);
+    smooth_step: how far the filter's correction (the sent input less the operator's) may move
+    from one call to the next, as a fraction of each input's range: a cleared answer that
+    moves it further is replaced by the correction moved this far (or twice this far) toward
+    it, if that input's path is clear too; otherwise the answer stands (issue 17: noise on the
+    state moved the nearest clear input across half its range and back in one tick, where an
+    input between the two was as safe). Only while the operator holds the sticks (their input
+    moved less than this of each range since the last call): an input the
+    operator moved is answered at once by the nearest clear input, and a FREE one is then the
+    operator's own. The avoidance's own change is what is limited, as ArduPilot's
+    AVOID_ACCEL_MAX limits its own. Never
+    from inside the clearance (a path that starts inside is not seen entering it), never a
+    brake (an infeasible answer); 0: off (the thesis);
     warm_start: when the operator's path is not clear, linearize the first halfspace at the
     last call's answer (if it was CONSTRAINED) rather than at the operator's input; that
     answer is on the boundary already, so one solve usually lands on it again (sliding along
@@ -113,6 +125,7 @@ class FilterConfig:
     max_horizon_s: float = 6.0
     refine_steps: int = 0
     scaled_start_steps: int = 5
+    smooth_step: float = 0.1
     warm_start: bool = True
     weight: FloatArray | None = field(default=None, compare=False)
 
@@ -149,6 +162,10 @@ class FilterConfig:
                 "filter config: max_horizon_s must be a finite number >= tau_s, "
                 f"got {self.max_horizon_s!r}"
             )
+        if not (math.isfinite(self.smooth_step) and self.smooth_step >= 0):
+            raise InvalidInputError(
+                f"filter config: smooth_step must be >= 0, got {self.smooth_step!r}"
+            )
         if self.refine_steps < 0:
             raise InvalidInputError("filter config: refine_steps must be >= 0")
         if self.scaled_start_steps < 0:
@@ -179,6 +196,7 @@ class FilterConfig:
             "stop_margin_s": None,
             "refine_steps": 0,
             "scaled_start_steps": 0,
+            "smooth_step": 0.0,
             "warm_start": False,
         }
         base.update(overrides)

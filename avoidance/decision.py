@@ -56,7 +56,9 @@ class Decision:
     constraints: every halfspace used; times (K+1,); nominal_path, safe_path (K+1, 3): the
     predicted positions for the operator's input and for u_safe, world frame (p(t, 0) and
     p(t, du), Fig. 4.5); iterations: solves made; max_violation_m: the largest violation left
-    (0 unless INFEASIBLE).
+    (0 unless INFEASIBLE); searched: the answer came from a search on real paths rather than
+    the halfspaces' solve; smoothed: the correction was eased toward the last call's
+    (FilterConfig.smooth_step), and u_safe is that eased input, its path clear.
     """
 
     u_operator: FloatArray
@@ -71,6 +73,7 @@ class Decision:
     iterations: int
     max_violation_m: float
     searched: bool = False
+    smoothed: bool = False
 
     @property
     def delta_u(self) -> FloatArray:

@@ -100,6 +100,11 @@ class SafetyFilter:
         # a linear model's halfspaces are exact: nothing to refine
         self._linear = isinstance(model, LinearModel)
         self._warm: FloatArray | None = None
+        # the last call's correction (its answer less the operator's input): smooth_step
+        # (lists: a few numbers each, compared every call)
+        self._last_delta: list[float] | None = None
+        self._last_u0: list[float] | None = None  # and the operator's input it corrected
+        self._smooth = (self.config.smooth_step * (model.u_max - model.u_min)).tolist()
         self._box_rows = box_constraints(model.u_min, model.u_max)[0]
         self._hover = np.minimum(np.maximum(model.hover_input(), model.u_min), model.u_max)
         self._times, _, _ = model.predict_path(
@@ -147,6 +152,8 @@ class SafetyFilter:
     def reset(self) -> None:
         """Forget the last answer (the warm start): call it when the flight starts anew."""
         self._warm = None
+        self._last_delta = None
+        self._last_u0 = None
 
     # ---- prediction in the world frame ----------------------------------------------------
 
@@ -366,6 +373,23 @@ class SafetyFilter:
         if not (all_finite(u_safe) and all_finite(safe)):
             return self._not_finite(u_op, clipped, constraints, nominal, safe, iterations)
         self._warm = u_safe if status == FilterStatus.CONSTRAINED else None
+        smoothed = False
+        if (
+            cfg.smooth_step
+            and status.cleared
+            and not inside
+            and self._last_delta is not None
+            and self._operator_held(u0)
+        ):
+            eased = self._eased(xh, p0, rot, level, u0, u_safe, rho)
+            if eased is not None:
+                u_safe, safe = eased
+                smoothed = True
+                if u_safe.tolist() != u_op_list:
+                    status = FilterStatus.CONSTRAINED
+        u0_list = u0.tolist()
+        self._last_delta = [a - b for a, b in zip(u_safe.tolist(), u0_list, strict=True)]
+        self._last_u0 = u0_list
         return Decision(
             u_operator=u_op,
             u_safe=u_safe,
@@ -379,7 +403,50 @@ class SafetyFilter:
             iterations=iterations,
             max_violation_m=violation,
             searched=searched,
+            smoothed=smoothed,
         )
+
+    def _operator_held(self, u0: FloatArray) -> bool:
+        """Whether the operator's input moved less than a smoothing step of each range since
+        the last call: only then is the avoidance's own change eased; an input the operator
+        moved is answered at once, by the nearest clear input."""
+        if self._last_u0 is None:
+            return False
+        return all(
+            abs(a - b) <= s
+            for a, b, s in zip(u0.tolist(), self._last_u0, self._smooth, strict=True)
+        )
+
+    def _eased(
+        self,
+        xh: FloatArray,
+        p0: FloatArray,
+        rot: FloatArray,
+        level: bool,
+        u0: FloatArray,
+        u_safe: FloatArray,
+        rho: float,
+    ) -> tuple[FloatArray, FloatArray] | None:
+        """smooth_step: the cleared answer u_safe with its correction moved at most one (or
+        two) steps from the last call's, as (input, path) if that input's path is clear; None
+        when the correction moved less than a step, or no eased input is clear (u_safe is
+        then sent)."""
+        last = self._last_delta
+        assert last is not None
+        move = [a - b - c for a, b, c in zip(u_safe.tolist(), u0.tolist(), last, strict=True)]
+        if all(abs(m) <= s for m, s in zip(move, self._smooth, strict=True)):
+            return None  # the answer itself is within a step
+        step = np.array(self._smooth)
+        lo, hi = self.model.u_min, self.model.u_max
+        for k in (1.0, 2.0):
+            if k > 1.0 and all(abs(m) <= k * s for m, s in zip(move, self._smooth, strict=True)):
+                return None  # within two steps: the answer itself
+            v = u0 + np.array(last) + np.clip(move, -k * step, k * step)
+            v = np.minimum(np.maximum(v, lo), hi)
+            path = self._predict_h(xh, p0, rot, v, level).positions
+            if all_finite(path) and self._path_clear(path, rho):
+                return v, path
+        return None
 
     def _scaled_start(
         self,
@@ -539,6 +606,7 @@ class SafetyFilter:
     ) -> Decision:
         """The decision when a path or a sensitivity was not finite: NONFINITE, hover input."""
         self._warm = None
+        self._last_delta = None
         u_hover = self.model.hover_input()
         return Decision(
             u_operator=u_op,

@@ -59,8 +59,10 @@ def test_compiled_loop_takes_the_python_loops_steps(model_name: str, config_name
     assert fast.compiled and not ref.compiled
     changed = 0
     for x, u, psi in _states(model_name, world, 120, seed=7):
-        # the same warm start for both: the reference's last answer
+        # the same warm start and last correction (smooth_step) for both: the reference's
         fast._warm = None if ref._warm is None else ref._warm.copy()
+        fast._last_delta = None if ref._last_delta is None else ref._last_delta.copy()
+        fast._last_u0 = None if ref._last_u0 is None else ref._last_u0.copy()
         a, b = fast(x, u, psi), ref(x, u, psi)
         assert a.status is b.status
         assert a.iterations == b.iterations

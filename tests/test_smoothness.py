@@ -3,9 +3,16 @@ campaign report carries it."""
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
 import pytest
 
+from avoidance import FilterConfig, FilterStatus, SafetyFilter, VelocityModel, World
+from avoidance.errors import InvalidInputError
+from avoidance.world import room
+from groundstation import campaign
 from groundstation.closedloop import smoothness
 from groundstation.scenarios import fly_scenario
 
@@ -29,11 +36,96 @@ def test_a_jump_counts_unless_the_operator_asked_for_it() -> None:
     assert smoothness(sent, op, LO, HI).max_step == pytest.approx(0.6)
 
 
-def test_scenario_reports_carry_it_and_show_the_chatter_under_noise() -> None:
-    calm = fly_scenario("edge").report["smoothness"]
-    noisy = fly_scenario("edge", seed=3).report["smoothness"]
+def _room_filter(**cfg: float) -> SafetyFilter:
+    # a 20 x 20 m room (walls at +-10 m), clearance 2 m, the velocity vehicle facing +y
+    world = World(room([-10.0, -10.0, 0.0], [10.0, 10.0, 10.0]))
+    return SafetyFilter(VelocityModel(), world, FilterConfig(tau_s=1.25, margin_m=1.7, **cfg))
+
+
+def _clear(flt: SafetyFilter, path: np.ndarray) -> bool:
+    return flt.world.first_contact(path, flt.config.clearance_m - 1e-6) is None
+
+
+FULL_AHEAD = np.array([2.0, 0.0, 0.0])  # full stick at the wall at y = 10 (yaw pi/2)
+NEAR = np.array([0.0, 6.6, 5.0, 0.0, 1.5, 0.0])  # 1.4 m short of its clearance, at 1.5 m/s
+
+
+def test_a_correction_eases_off_by_at_most_two_steps_a_tick_with_its_path_clear() -> None:
+    # the wall's correction, then the vehicle 1.5 m farther back: the nearest clear input is
+    # far more of the operator's; the correction shrinks toward it step by step, each clear
+    flt = _room_filter()
+    span = flt.model.u_max - flt.model.u_min
+    step = flt.config.smooth_step * span
+    first = flt(NEAR, FULL_AHEAD, math.pi / 2)
+    back = NEAR + np.array([0.0, -1.5, 0.0, 0.0, -0.5, 0.0])
+    target = _room_filter(smooth_step=0.0)(back, FULL_AHEAD, math.pi / 2)
+    last = first.u_safe - FULL_AHEAD
+    sent = [first.u_safe]
+    for _ in range(20):
+        d = flt(back, FULL_AHEAD, math.pi / 2)
+        assert d.status.cleared and _clear(flt, d.safe_path)
+        corr = d.u_safe - FULL_AHEAD
+        assert np.all(np.abs(corr - last) <= 2 * step + 1e-12)
+        last = corr
+        sent.append(d.u_safe)
+    moves = np.abs(np.diff(sent, axis=0)).max(axis=1)
+    assert moves[0] > 0.5 * step[0]  # it does ease off, not hold on
+    np.testing.assert_allclose(sent[-1], target.u_safe, atol=0.1 * step[0])  # and gets there
+
+
+def test_the_operators_own_jump_passes_at_once() -> None:
+    # pressed at the wall, then the operator pulls full back: that is sent on the same tick,
+    # not ramped (only the avoidance's change to the input is limited)
+    flt = _room_filter()
+    assert flt(NEAR, FULL_AHEAD, math.pi / 2).status is FilterStatus.CONSTRAINED
+    back = np.array([-2.0, 0.0, 0.0])
+    d = flt(NEAR, back, math.pi / 2)
+    assert d.u_safe.tolist() == back.tolist() and not d.changed
+
+
+def test_never_from_inside_the_clearance_and_off_in_the_thesis() -> None:
+    flt = _room_filter()
+    inside = np.array([0.0, 8.2, 5.0, 0.0, 0.0, 0.0])
+    flt(NEAR, FULL_AHEAD, math.pi / 2)
+    assert not flt(inside, FULL_AHEAD, math.pi / 2).smoothed
+    cfg = FilterConfig.thesis()
+    assert cfg.smooth_step == 0.0
+    with pytest.raises(InvalidInputError, match="smooth_step"):
+        FilterConfig(smooth_step=-0.1)
+    with pytest.raises(InvalidInputError, match="smooth_step"):
+        FilterConfig(smooth_step=float("nan"))
+
+
+def _totals(monkeypatch: pytest.MonkeyPatch | None, name: str) -> tuple[int, float, float]:
+    """(jumps over a quarter, the largest mean step, the smallest clearance) over seeds 1-3."""
+    reports = [fly_scenario(name, seed=seed).report for seed in (1, 2, 3)]
+    smooth = [r["smoothness"] for r in reports]
+    return (
+        sum(s["jumps_over_quarter"] for s in smooth),  # type: ignore[index]
+        max(s["mean_step"] for s in smooth),  # type: ignore[index]
+        min(float(r["min_clearance_m"]) for r in reports),  # type: ignore[arg-type]
+    )
+
+
+@pytest.mark.parametrize("name", ["wall", "edge"])
+def test_disturbed_scenarios_chatter_less_and_stay_clear(
+    monkeypatch: pytest.MonkeyPatch, name: str
+) -> None:
+    calm = fly_scenario(name).report["smoothness"]
     assert set(calm) == {"max_step", "mean_step", "jumps_over_half", "jumps_over_quarter"}  # type: ignore[arg-type]
     assert calm["jumps_over_half"] == 0  # type: ignore[index]
-    # the chatter of issue 17 (not fixed yet): the disturbed flight jumps, and moves more
-    assert noisy["jumps_over_half"] > 0  # type: ignore[index]
-    assert noisy["mean_step"] > 2 * calm["mean_step"]  # type: ignore[index]
+    eased = _totals(None, name)
+    real_make_filter = campaign.make_filter
+
+    def unsmoothed(kind: str, model: object, world: object, tau_s: float | None = None) -> object:
+        flt = real_make_filter(kind, model, world, tau_s)  # type: ignore[arg-type]
+        cfg = dataclasses.replace(flt.config, smooth_step=0.0)  # type: ignore[union-attr]
+        return SafetyFilter(flt.model, flt.world, cfg)  # type: ignore[union-attr]
+
+    monkeypatch.setattr(campaign, "make_filter", unsmoothed)
+    before = _totals(monkeypatch, name)
+    # issue 17: the same seeds (campaign disturbances, the newest pose sample) jump less often
+    # and move less per tick, and touch nothing
+    assert eased[0] < 0.6 * before[0], (eased, before)
+    assert eased[1] < before[1], (eased, before)
+    assert eased[2] > 0.0 and before[2] > 0.0
