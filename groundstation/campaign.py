@@ -17,6 +17,8 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -35,6 +37,9 @@ from avoidance.stopslide import StopSlideFilter
 from drivers.sim import SimConfig
 from estimation import EstimatorConfig
 from groundstation.closedloop import Filter, run_closed_loop
+
+if TYPE_CHECKING:
+    from groundstation.scenarios import ScenarioRun
 
 FloatArray = np.ndarray
 Operator = Callable[[float, FloatArray], FloatArray]
@@ -264,6 +269,37 @@ def fly_one(
     (avoidance.policy); speed_m_s, mismatch: see make_vehicle; gust_max_m_s2: see
     draw_disturbances; estimate: the filter is fed the state estimator's estimate
     (estimator_for) rather than the newest pose sample."""
+    return fly_flight(
+        world_spec,
+        filter_kind,
+        seed,
+        duration_s,
+        vehicle,
+        tau_s,
+        on_uncleared,
+        speed_m_s,
+        mismatch,
+        gust_max_m_s2,
+        estimate,
+    )[0]
+
+
+def fly_flight(
+    world_spec: str,
+    filter_kind: str,
+    seed: int,
+    duration_s: float = 10.0,
+    vehicle: str = "ardrone",
+    tau_s: float | None = None,
+    on_uncleared: str = "brake",
+    speed_m_s: float | None = None,
+    mismatch: float = MISMATCH,
+    gust_max_m_s2: float = GUST_MAX_M_S2,
+    estimate: bool = False,
+) -> tuple[RunResult, ScenarioRun]:
+    """fly_one's result and the flight itself (its arrays, model, filter and world: what a
+    log is written from)."""
+    from groundstation.scenarios import ScenarioRun
     from groundstation.worlds import load_world
 
     world = _world_cache(world_spec, load_world)
@@ -294,7 +330,7 @@ def fly_one(
     override = float(np.mean(np.sqrt(np.einsum("ij,jk,ik->i", du, w, du))))
     uncleared = sum(s in ("infeasible", "unresolved", "nonfinite", "error") for s in run.status)
     pos_err, vel_err = run.state_error()
-    return RunResult(
+    result = RunResult(
         seed,
         policy,
         run.collided,
@@ -308,6 +344,61 @@ def fly_one(
         position_error_m=pos_err,
         velocity_error_m_s=vel_err,
     )
+    flown = ScenarioRun(
+        {
+            **dataclasses.asdict(result),
+            "world": world_spec,
+            "filter": filter_kind,
+            "vehicle": vehicle,
+            "tau_s": tau_s if tau_s is not None else default_tau(filter_kind, model),
+            "on_uncleared": on_uncleared,
+            "estimate": estimate,
+            "disturbances": dataclasses.asdict(dist),
+        },
+        run,
+        model,
+        config.clearance_m,
+        world,
+        flt if isinstance(flt, SafetyFilter) else None,
+    )
+    return result, flown
+
+
+MAX_LOGS = 20  # a campaign's --log-dir keeps at most this many collided runs per case
+
+
+def write_logs(
+    work: list[Work], results: list[RunResult], log_dir: str | Path, max_logs: int = MAX_LOGS
+) -> list[str]:
+    """Fly again (in this process, exactly: each run is its seed's) the runs of a campaign
+    that collided, the deepest first and at most max_logs of them, and the one that came
+    nearest, and write each as an MCAP log in log_dir (groundstation.scenarios.write_log: the
+    same channels as `groundstation fly`). The paths written, in that order."""
+    from groundstation.scenarios import write_log
+
+    if not results:
+        return []
+    order = sorted(range(len(results)), key=lambda i: results[i].min_clearance_m)
+    keep = [i for i in order if results[i].collided][:max_logs]
+    if order[0] not in keep:
+        keep.insert(0, order[0])
+    out = Path(log_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for rank, i in enumerate(keep):
+        w = work[i]
+        result, flown = fly_flight(*w)
+        if result != results[i]:  # the flight is its seed's: anything else is a bug
+            raise RuntimeError(f"campaign run {w[2]} flew differently the second time")
+        world, kind, seed, vehicle, tau = w[0], w[1], w[2], w[4], flown.report["tau_s"]
+        assert isinstance(tau, float)
+        what = "collided" if result.collided else "nearest"
+        name = f"{Path(world).stem}-{vehicle}-{kind}-tau{tau:g}-seed{seed}-{what}.mcap"
+        if rank == 0 and result.collided:
+            name = name.replace("-collided.mcap", "-collided-nearest.mcap")
+        path = write_log(flown, out / name, f"{world} seed {seed}", "campaign")
+        paths.append(str(path))
+    return paths
 
 
 def estimator_for(sim: SimConfig) -> EstimatorConfig:
@@ -349,19 +440,24 @@ def run_campaign(
     mismatch: float = MISMATCH,
     gust_max_m_s2: float = GUST_MAX_M_S2,
     estimate: bool = False,
+    log_dir: str | Path | None = None,
 ) -> dict[str, object]:
     """runs flights with seeds derived from seed; the report of the README (tau_s None: each
     filter's default horizon, default_tau; on_uncleared: see fly_one; speed_m_s, mismatch:
     see make_vehicle; gust_max_m_s2: see draw_disturbances; estimate: see fly_one). cluster:
     None flies on `jobs` local processes; "auto" or "ray://HOST:PORT" on Ray
-    (groundstation.cluster): the same flights, the same report."""
+    (groundstation.cluster): the same flights, the same report. log_dir: write the logs of
+    the runs that collided and of the nearest one there (write_logs; the report's "logs")."""
     case = Case(filter_kind, tau_s, speed_m_s, mismatch, gust_max_m_s2, estimate)
     work = campaign_work(world_spec, runs, seed, case, vehicle, duration_s, on_uncleared)
     t0 = time.perf_counter()
     results = execute(work, jobs, progress, cluster)
-    return report(
+    r = report(
         world_spec, seed, case, vehicle, on_uncleared, results, time.perf_counter() - t0, cluster
     )
+    if log_dir is not None:
+        r["logs"] = write_logs(work, results, log_dir)
+    return r
 
 
 @dataclass(frozen=True)
@@ -563,10 +659,12 @@ def run_sweep(
     on_uncleared: str = "brake",
     cluster: str | None = None,
     estimate: bool = False,
+    log_dir: str | Path | None = None,
 ) -> dict[str, object]:
     """Every combination of the axes (tau, speed, mismatch, gust; one not swept keeps the
     campaign's value) flown on the same `runs` seeds, all in one pool (or one Ray session):
-    the report of each case, in the order of the combinations."""
+    the report of each case, in the order of the combinations; log_dir: each case's logs
+    (run_campaign)."""
     keys = [k for k in SWEEP_KEYS if k in axes]
     cases = []
     for combo in itertools.product(*(axes[k] for k in keys)):
@@ -590,7 +688,8 @@ def run_sweep(
     reports = []
     for i, c in enumerate(cases):
         part = flat[i * runs : (i + 1) * runs]
-        reports.append(
-            report(world_spec, seed, c, vehicle, on_uncleared, part, wall / len(cases), cluster)
-        )
+        r = report(world_spec, seed, c, vehicle, on_uncleared, part, wall / len(cases), cluster)
+        if log_dir is not None:
+            r["logs"] = write_logs(works[i], part, log_dir)
+        reports.append(r)
     return {"axes": {k: axes[k] for k in keys}, "runs": runs, "wall_s": wall, "cases": reports}

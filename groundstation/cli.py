@@ -104,6 +104,7 @@ def _sweep(args: argparse.Namespace, progress: Callable[[int, int], None]) -> in
         on_uncleared=args.on_uncleared,
         cluster=args.cluster,
         estimate=args.estimate,
+        log_dir=args.log_dir,
     )
     if args.json:
         print(json.dumps({"sweep": r}))
@@ -120,6 +121,9 @@ def _sweep(args: argparse.Namespace, progress: Callable[[int, int], None]) -> in
             f"{c['p1_min_clearance_m']:>+7.3f} {c['mean_override']:>8.3f} "
             f"{100 * c['uncleared_tick_fraction']:>8.2f}%"
         )
+    logs = [path for c in r["cases"] for path in c.get("logs", [])]  # type: ignore[attr-defined]
+    if logs:
+        print(f"{len(logs)} logs in {args.log_dir}")
     return 0
 
 
@@ -141,6 +145,7 @@ def _campaigns(
             on_uncleared=args.on_uncleared,
             cluster=args.cluster,
             estimate=args.estimate,
+            log_dir=args.log_dir,
         )
         for kind in kinds
     ]
@@ -192,6 +197,8 @@ def _campaign(args: argparse.Namespace) -> int:
         print(_campaign_line(r))
         if r["collided_seeds"]:
             print("  collided seeds:", " ".join(map(str, r["collided_seeds"])))  # type: ignore[call-overload]
+        for path in r.get("logs", []):  # type: ignore[attr-defined]
+            print("  log:", path)
     return 0
 
 
@@ -280,6 +287,8 @@ def _fly(args: argparse.Namespace) -> int:
             changes["zenoh"] = None if args.zenoh == "off" else args.zenoh
         if args.log is not None:
             changes["log"] = None if args.log == "off" else args.log
+        if args.live is not None:
+            changes["live"] = None if args.live == "off" else args.live
         cfg = dataclasses.replace(cfg, json=args.json, **changes)  # type: ignore[arg-type]
     except FlyConfigError as exc:
         print(f"groundstation fly: {exc}", file=sys.stderr)
@@ -761,6 +770,13 @@ def build_parser() -> argparse.ArgumentParser:
         "the pose samples fused and predicted to the tick) instead of the newest noisy, late "
         "pose sample",
     )
+    camp.add_argument(
+        "--log-dir",
+        default=None,
+        metavar="DIR",
+        help="write an MCAP log of every run that collided (the deepest 20 of each case) and of "
+        "the one that came nearest, into DIR (flown again in this process after the campaign)",
+    )
     camp.add_argument("--json", action="store_true", help="print one JSON object")
     camp.add_argument("--quiet", action="store_true", help="no progress bar")
     camp.set_defaults(func=_campaign)
@@ -872,6 +888,15 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="DIR",
         help="the folder of the flight's MCAP log (flight-logs/), or 'off'",
+    )
+    fl.add_argument(
+        "--live",
+        nargs="?",
+        const="127.0.0.1:8765",
+        default=None,
+        metavar="[HOST:]PORT",
+        help="serve the log's channels live to Foxglove (its WebSocket protocol) on HOST:PORT "
+        "(default 127.0.0.1:8765; 0: any free port), or 'off'",
     )
     fl.add_argument("--json", action="store_true", help="events and the summary as JSON lines")
     fl.set_defaults(func=_fly)

@@ -84,6 +84,7 @@ class FlyConfig:
     input_land_s: float = 3.0
     zenoh: str | None = "gs/vehicle"  # the key prefix published; None: nothing published
     log: str | None = "flight-logs"  # the folder of the flight's MCAP log; None: not recorded
+    live: str | None = None  # [HOST:]PORT of a Foxglove WebSocket server (logs.live); None: off
     json: bool = False
     mapping: GamepadMapping = field(default_factory=GamepadMapping)
     # the [vehicle] table: a velocity vehicle's profile (speed, climb, accel, time_constant,
@@ -135,6 +136,13 @@ class FlyConfig:
 
         if self.filter not in FILTERS or self.filter == "stop-slide":
             raise FlyConfigError(f"filter must be best, thesis or none, got {self.filter!r}")
+        if self.live is not None:
+            from logs.live import parse_address
+
+            try:
+                parse_address(str(self.live))
+            except ValueError as exc:
+                raise FlyConfigError(f"live: {exc}") from None
 
 
 _TOML_KEYS = {f.name for f in fields(FlyConfig)} - {"mapping", "json", "profile"}
@@ -162,7 +170,8 @@ def load_config(path: str | Path, base: FlyConfig | None = None) -> FlyConfig:
             raise FlyConfigError(
                 f"{p}: unknown key fly.{key}; known: {', '.join(sorted(_TOML_KEYS))}"
             )
-        values[key] = None if key in ("zenoh", "log") and value in ("off", False) else value
+        off = key in ("zenoh", "log", "live") and value in ("off", False)
+        values[key] = None if off else str(value) if key == "live" else value
     from avoidance.models import PROFILE_KEYS
 
     vehicle = doc.get("vehicle", {})
@@ -346,20 +355,27 @@ class Flight:
         self.duration_s = (
             cfg.duration_s if cfg.duration_s is not None else (20.0 if scripted else None)
         )
-        if cfg.log is not None:
+        if cfg.log is not None or cfg.live is not None:
+            from logs.live import LiveServer, parse_address
             from logs.recorder import FlightRecorder, filter_table, log_name
 
+            live = LiveServer(*parse_address(cfg.live)) if cfg.live is not None else None
             self.recorder = FlightRecorder(
-                Path(cfg.log) / log_name(cfg.vehicle_uri),
+                Path(cfg.log) / log_name(cfg.vehicle_uri) if cfg.log is not None else None,
                 metadata={
                     "config": _config_table(cfg, input_uri, self.world.name),
                     "filter": filter_table(self.flt),
                 },
                 world_name=self.world.name,
                 world_triangles=self.world.triangles,
+                live=live,
             )
-            await asyncio.to_thread(self.recorder.open)  # the file made before the flight
-            self.event("recording", loop.time(), path=str(self.recorder.path))
+            # the file made and the port bound before the flight
+            await asyncio.to_thread(self.recorder.open)
+            if self.recorder.path is not None:
+                self.event("recording", loop.time(), path=str(self.recorder.path))
+            if live is not None:
+                self.event("live", loop.time(), url=live.url)
         warm = await asyncio.to_thread(warm_up, self.flt)  # before anything flies
         self.warmup_s = warm.seconds
         self.event(
@@ -1014,8 +1030,10 @@ async def fly(cfg: FlyConfig, out: TextIO | None = None) -> tuple[int, dict[str,
         rec = flight.recorder
         if rec is not None:
             if summary is not None:
-                summary["log"] = str(rec.path)
+                summary["log"] = str(rec.path) if rec.path is not None else None
                 summary["log_dropped"] = rec.stats.dropped
+                if rec.live is not None:
+                    summary["live"] = rec.live.url
                 rec.record("/summary", loop.time() - flight.t0, summary)
             await asyncio.to_thread(rec.close)  # the file finished, even after an error
     if flight.interrupted:
@@ -1046,6 +1064,12 @@ def format_summary(s: dict[str, Any]) -> str:
             for e in s["failsafes"]
         ),
     ]
+    if s.get("log"):
+        lines.append(
+            f"log: {s['log']}" + (f" ({s['log_dropped']} dropped)" if s.get("log_dropped") else "")
+        )
+    if s.get("live"):
+        lines.append(f"served live on {s['live']}")
     return "\n".join(lines)
 
 

@@ -329,9 +329,10 @@ def format_report(r: dict[str, object]) -> str:
     )
 
 
-def write_log(sr: ScenarioRun, path: str | Path, name: str) -> Path:
+def write_log(sr: ScenarioRun, path: str | Path, name: str, what: str = "scenario") -> Path:
     """The scenario's flight as an MCAP log, the same channels `groundstation fly` records
-    (its ticks are simulated time: written after the flight). The scenarios never yaw: the
+    (its ticks are simulated time: written after the flight); what and name say what flew it
+    (the log's vehicle: "scenario wall", "campaign lab seed 7"). The scenarios never yaw: the
     heading is 0."""
     from logs.foxglove import frame_transform, vehicle_scene
     from logs.recorder import FlightRecorder, filter_table
@@ -341,7 +342,7 @@ def write_log(sr: ScenarioRun, path: str | Path, name: str) -> Path:
     rec = FlightRecorder(
         path,
         metadata={
-            "config": {"vehicle": f"scenario {name}", "world": sr.world.name},
+            "config": {"vehicle": f"{what} {name}", "world": sr.world.name},
             **({"filter": filter_table(flt)} if flt is not None else {}),
         },
         world_name=sr.world.name,
@@ -403,6 +404,7 @@ def write_log(sr: ScenarioRun, path: str | Path, name: str) -> Path:
         rec.record("/tf", t, frame_transform(t, r.x[i, :3], None))
         if i % 5 == 0:
             rec.record("/scene", t, vehicle_scene(t, r.x[i, :3], radius, None, None))
-    rec.record("/summary", float(r.t[-1]), {"finished": "scenario", **sr.report})
+    rec.record("/summary", float(r.t[-1]), {"finished": what, **sr.report})
     rec.close()
+    assert rec.path is not None
     return rec.path

@@ -185,21 +185,27 @@ def _jsonable(v: Any) -> Any:
 
 
 class FlightRecorder:
-    """Writes `path` (its folder is made). metadata: name -> {str: str} tables written at the
-    start (the configuration, the vehicle); world_triangles (N, 3, 3): the world, as an
-    attachment `world.json`."""
+    """Writes `path` (its folder is made; None: no file). metadata: name -> {str: str} tables
+    written at the start (the configuration, the vehicle); world_triangles (N, 3, 3): the
+    world, as an attachment `world.json`. live: a logs.live.LiveServer that the writer thread
+    also sends every message to (`fly --live`), stamped with the wall clock; it is started by
+    open() and stopped by close()."""
 
     def __init__(
         self,
-        path: str | Path,
+        path: str | Path | None,
         *,
         metadata: dict[str, dict[str, str]] | None = None,
         world_name: str = "",
         world_triangles: np.ndarray | None = None,
         flush_every_s: float = 1.0,
         queue_max: int = 20000,
+        live: Any = None,
     ) -> None:
-        self.path = Path(path)
+        self.path = Path(path) if path is not None else None
+        self.live = live
+        self._started_ns = 0
+        self._scene = b""
         self.metadata = metadata or {}
         self.world_name = world_name
         self.world_triangles = world_triangles
@@ -213,8 +219,23 @@ class FlightRecorder:
         self.error: str | None = None
 
     def open(self) -> None:
-        """Create the file and start the writer thread (before the flight: this touches the
-        disk)."""
+        """Create the file, start the live server and the writer thread (before the flight:
+        this touches the disk and binds a port)."""
+        wall = time.time()
+        self._started_ns = round(wall * 1e9)
+        if self.world_triangles is not None:
+            self._scene = json.dumps(world_scene(0.0, self.world_triangles)).encode()
+        if self.path is not None:
+            self._open_file(wall)
+        if self.live is not None:
+            self.live.start(SCHEMAS)
+            if self._scene:
+                self.live.publish("/scene", self._started_ns, self._scene)
+        self._thread = threading.Thread(target=self._run, name="mcap writer", daemon=True)
+        self._thread.start()
+
+    def _open_file(self, wall: float) -> None:
+        assert self.path is not None
         try:
             self.path = self.path.resolve()  # (a summary names it from anywhere)
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -228,7 +249,6 @@ class FlightRecorder:
         for topic, (name, schema) in SCHEMAS.items():
             sid = w.register_schema(name, "jsonschema", json.dumps(schema).encode())
             self._channels[topic] = w.register_channel(topic, "json", sid)
-        wall = time.time()
         w.add_metadata("flight", {"started_unix_s": f"{wall:.3f}", "world": self.world_name})
         for name, table in self.metadata.items():
             w.add_metadata(name, {k: str(v) for k, v in table.items()})
@@ -238,16 +258,13 @@ class FlightRecorder:
                 "triangles": np.round(self.world_triangles, 6).tolist(),
             }
             w.add_attachment(0, 0, "world.json", "application/json", json.dumps(world).encode())
-            scene = json.dumps(world_scene(0.0, self.world_triangles)).encode()
-            w.add_message(self._channels["/scene"], 0, scene, 0)
+            w.add_message(self._channels["/scene"], 0, self._scene, 0)
         w.flush()  # type: ignore[no-untyped-call]
         self._writer = w
-        self._thread = threading.Thread(target=self._run, name="mcap writer", daemon=True)
-        self._thread.start()
 
     def record(self, topic: str, t_s: float, payload: dict[str, Any]) -> bool:
         """Queue a message (from the loop: never blocks); False when it was dropped."""
-        if self._thread is None or topic not in self._channels:
+        if self._thread is None or topic not in SCHEMAS:
             self.stats.dropped += 1
             return False
         try:
@@ -259,8 +276,8 @@ class FlightRecorder:
         return True
 
     def _run(self) -> None:
-        assert self._writer is not None
         w = self._writer
+        live = self.live
         next_flush = time.monotonic() + self.flush_every_s
         while True:
             timeout = max(0.0, next_flush - time.monotonic())
@@ -275,14 +292,20 @@ class FlightRecorder:
                 try:
                     data = json.dumps(_jsonable(payload)).encode()
                     ns = max(0, round(t_s * 1e9))
-                    w.add_message(self._channels[topic], ns, data, ns)
+                    if w is not None:
+                        w.add_message(self._channels[topic], ns, data, ns)
+                    if live is not None:
+                        live.publish(topic, self._started_ns + ns, data)
                     self.stats.written += 1
                 except (OSError, ValueError, TypeError) as exc:
                     self.stats.write_errors += 1
                     self.error = f"{type(exc).__name__}: {exc}"
             if time.monotonic() >= next_flush:
                 try:
-                    w.flush()  # type: ignore[no-untyped-call]  # the chunk closed and on disk: a SIGKILL loses at most this
+                    if w is not None:  # the chunk closed and on disk: a SIGKILL loses at most this
+                        w.flush()  # type: ignore[no-untyped-call]
+                    if live is not None and self._scene:  # for a viewer that connected since
+                        live.publish("/scene", time.time_ns(), self._scene)
                     self.stats.flushes += 1
                 except OSError as exc:
                     self.stats.write_errors += 1
@@ -301,6 +324,8 @@ class FlightRecorder:
         if self._file is not None:
             self._file.close()
             self._file = None
+        if self.live is not None:
+            self.live.stop()
 
 
 def filter_table(flt: Any) -> dict[str, str]:

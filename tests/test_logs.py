@@ -9,6 +9,7 @@ import csv
 import json
 import signal
 import subprocess
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -312,3 +313,123 @@ def test_a_scenario_writes_a_log_that_replays_to_the_same_decisions(tmp_path: Pa
     assert i["min_clearance_m"] == pytest.approx(report["min_clearance_m"], abs=1e-3)
     same = replay(str(f))
     assert same["ticks"] > 400 and same["differing"] == 0
+
+
+def test_a_campaign_keeps_the_logs_of_its_collisions_and_of_its_nearest_run(
+    tmp_path: Path,
+) -> None:
+    """`groundstation campaign --log-dir DIR`: every run that collided (here with no filter,
+    every run) and the one that came nearest get a log; each holds the run the report
+    describes (its seed's clearance, collided or not), and the filtered run's log replays to
+    the same decisions."""
+    from logs.replay import replay
+
+    out = tmp_path / "runs"
+    r = _gs(
+        "campaign",
+        "--vehicle",
+        "velocity",
+        "--filter",
+        "all",
+        "--runs",
+        "4",
+        "--seed",
+        "3",
+        "--jobs",
+        "2",
+        "--log-dir",
+        str(out),
+        "--json",
+        "--quiet",
+        cwd=tmp_path,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    reports = json.loads(r.stdout)["filters"]
+    none, best = reports["none"], reports["best"]
+    assert none["collisions"] == 4 and len(none["logs"]) == 4
+    assert best["collisions"] == 0 and len(best["logs"]) == 1  # its nearest run only
+    nearest = info(best["logs"][0])
+    assert nearest["complete"] and nearest["collided"] is False
+    assert str(best["worst_seed"]) in best["logs"][0]
+    assert nearest["min_clearance_m"] == pytest.approx(best["worst_min_clearance_m"], abs=1e-4)
+    deepest = info(none["logs"][0])  # the deepest collision first
+    assert deepest["collided"] is True
+    assert deepest["min_clearance_m"] == pytest.approx(none["worst_min_clearance_m"], abs=1e-4)
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        Path(p).name for rep in reports.values() for p in rep["logs"]
+    )
+    same = replay(best["logs"][0])
+    assert same["ticks"] == 500 and same["differing"] == 0
+
+
+def test_fly_live_serves_the_logs_channels_to_a_foxglove_websocket_client() -> None:
+    """`groundstation fly --live 0`: a client of the Foxglove WebSocket protocol (the
+    `websockets` library, subprotocol foxglove.sdk.v1) sees every channel of the log
+    advertised with its schema, subscribes, and receives the flight's commands and the
+    world's scene as they happen, stamped with the wall clock."""
+    import struct
+
+    from websockets.sync.client import connect
+
+    with tempfile.TemporaryDirectory() as folder:
+        proc = popen_gs(
+            "fly",
+            "--input",
+            "script://forward",
+            "--duration",
+            "6",
+            "--live",
+            "0",
+            "--zenoh",
+            "off",
+            "--log",
+            folder,
+            "--json",
+            cwd=Path(folder),
+        )
+        try:
+            url = wait_for_event(proc, "live")["url"]
+            assert url.startswith("ws://127.0.0.1:")
+            got: dict[str, list[tuple[int, dict[str, Any]]]] = {"/command": [], "/scene": []}
+            with connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:
+                channels: dict[int, dict[str, Any]] = {}
+                deadline = time.monotonic() + 10
+                while set(SCHEMAS) - {c["topic"] for c in channels.values()}:
+                    assert time.monotonic() < deadline, channels
+                    msg = ws.recv(timeout=5)
+                    if isinstance(msg, str) and json.loads(msg)["op"] == "advertise":
+                        for c in json.loads(msg)["channels"]:
+                            channels[c["id"]] = c
+                by_topic = {c["topic"]: c for c in channels.values()}
+                for topic, (name, schema) in SCHEMAS.items():
+                    c = by_topic[topic]
+                    assert c["encoding"] == "json" and c["schemaName"] == name
+                    assert json.loads(c["schema"]) == schema
+                subs = [
+                    {"id": i, "channelId": by_topic[t]["id"]} for i, t in enumerate(got, start=1)
+                ]
+                ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                topic_of = {s["id"]: t for s, t in zip(subs, got, strict=True)}
+                end = time.monotonic() + 20  # the take-off first, then the ticks
+                while len(got["/command"]) < 100 and time.monotonic() < end:
+                    msg = ws.recv(timeout=5)
+                    if isinstance(msg, bytes) and msg[0] == 1:  # a message data frame
+                        sub, stamp = struct.unpack_from("<IQ", msg, 1)
+                        got[topic_of[sub]].append((stamp, json.loads(msg[13:])))
+            out, err = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+        assert proc.returncode == 0, err
+        summary = json.loads(out.strip().splitlines()[-1])["summary"]
+        assert summary["live"] == url and summary["log"]
+    commands = got["/command"]
+    assert len(commands) == 100  # 2 s of the flight's 50 Hz ticks
+    assert all(m["action"] in ("send", "hover") for _, m in commands)
+    stamps = [s for s, _ in commands]
+    assert stamps == sorted(stamps) and abs(stamps[-1] / 1e9 - time.time()) < 30
+    scenes = [m for _, m in got["/scene"]]
+    # the world is sent again every second for a viewer that joins late: its triangles too
+    assert any(e["id"] == "world" for m in scenes for e in m["entities"]), scenes[:1]
