@@ -777,4 +777,3 @@ def encode_frame(frame: Frame, v: Version) -> bytes:
         out.append(_I16.pack(frame.params or 0))
     out.append(_I32.pack(0))
     return _packet(MessageId.FRAMEOFDATA, b"".join(out))
-
