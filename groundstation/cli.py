@@ -279,6 +279,7 @@ def _fly(args: argparse.Namespace) -> int:
             "tau_s": args.tau,
             "filter": args.filter,
             "rate_hz": args.rate,
+            "tick": args.tick,
             "duration_s": args.duration,
             "takeoff": args.takeoff,
         }
@@ -865,6 +866,13 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--tau", type=_positive, default=None, help="horizon, seconds")
     fl.add_argument("--filter", default=None, choices=("best", "thesis", "none"))
     fl.add_argument("--rate", type=_positive, default=None, help="control rate, Hz (50)")
+    fl.add_argument(
+        "--tick",
+        choices=("clock", "pose"),
+        default=None,
+        help="clock (default): tick on a fixed schedule; pose: tick as each pose arrives "
+        "near the schedule (the least added latency; a period late on the clock if none comes)",
+    )
     fl.add_argument(
         "--duration",
         type=_positive,

@@ -75,6 +75,10 @@ class FlyConfig:
     tau_s: float | None = None
     filter: str = "best"
     rate_hz: float = 50.0
+    # clock: tick on a fixed schedule; pose: tick on the first pose that arrives from half a
+    # pose interval before each scheduled tick (the newest pose used at once: the added
+    # latency is the tick's own work), or on the schedule a period late if none comes
+    tick: str = "clock"
     duration_s: float | None = None  # None: 20 s for a script, until landed for a gamepad
     takeoff: str = "auto"  # auto (when ready) or button (the pad's take-off button)
     arm_timeout_s: float = 10.0
@@ -128,6 +132,8 @@ class FlyConfig:
                 or not (math.isfinite(v) and v > 0)
             ):
                 raise FlyConfigError(f"{name} must be a number > 0, got {v!r}")
+        if self.tick not in ("clock", "pose"):
+            raise FlyConfigError(f"tick must be clock or pose, got {self.tick!r}")
         if self.takeoff not in ("auto", "button"):
             raise FlyConfigError(f"takeoff must be auto or button, got {self.takeoff!r}")
         if self.pose_land_s < self.pose_stale_s or self.input_land_s < self.input_stale_s:
@@ -276,6 +282,7 @@ class Flight:
         self.ticks = 0
         self.actions: dict[str, int] = {"send": 0, "hover": 0, "land": 0}
         self.skipped = 0
+        self.pose_ticks = 0  # --tick pose: ticks a pose's arrival started (the rest: the clock)
         self.overridden = 0
         self.override_sum = 0.0
         self.jitter_ms: list[float] = []
@@ -291,6 +298,8 @@ class Flight:
         self._failsafe: str | None = None
         self._link_lost = False
         self._newest_pose: PoseSample | None = None
+        self._pose_event = asyncio.Event()  # set on each pose (--tick pose waits for it)
+        self._pose_interval = 0.0  # the poses' mean interval (s), their arrivals smoothed
         self.sim_min_clearance: float | None = None
         self._input_t: float | None = None
         self.recorder: Any = None
@@ -432,9 +441,19 @@ class Flight:
                 },
             )
 
+    def _pose_arrived(self, s: PoseSample) -> None:
+        last = self._newest_pose
+        if last is not None and 0.0 < s.t_s - last.t_s < 1.0:
+            dt = s.t_s - last.t_s
+            self._pose_interval = (
+                dt if self._pose_interval == 0.0 else (0.9 * self._pose_interval + 0.1 * dt)
+            )
+        self._newest_pose = s
+        self._pose_event.set()
+
     def _on_pose(self, s: PoseSample) -> None:
         self._record_pose(s)
-        self._newest_pose = s
+        self._pose_arrived(s)
         self.assembler.add_position(s.capture_t_s, s.position_m)
         if s.attitude_xyzw is not None:
             self.assembler.add_attitude(s.capture_t_s, s.attitude_xyzw)
@@ -460,8 +479,10 @@ class Flight:
             return
         if tel.position_m is not None:
             t_p = tel.position_t_s if tel.position_t_s is not None else tel.t_s
-            self._newest_pose = PoseSample(
-                tel.t_s, t_p, np.asarray(tel.position_m, float), tel.attitude_xyzw, "vehicle"
+            self._pose_arrived(
+                PoseSample(
+                    tel.t_s, t_p, np.asarray(tel.position_m, float), tel.attitude_xyzw, "vehicle"
+                )
             )
             self.assembler.add_position(t_p, tel.position_m)
         if tel.velocity_m_s is not None:
@@ -586,32 +607,63 @@ class Flight:
         far = max(1.0, 2.0 * self.flt.config.clearance_m)
         radius = self.flt.config.radius_m
         span = self.model.u_max - self.model.u_min
+        last_tick = -math.inf
         while not self.stop.is_set():
             t_next += period
-            delay = t_next - loop.time()
-            if delay > PRECISE_WAKE_S:
-                await asyncio.sleep(delay - PRECISE_WAKE_S)
-            rest = t_next - loop.time()
-            if 0.0 < rest <= PRECISE_WAKE_S:
-                # asyncio's timers wake up to a millisecond late (epoll counts milliseconds):
-                # the last stretch is one precise sleep, at most PRECISE_WAKE_S of the loop
-                time.sleep(rest)  # noqa: ASYNC251 (deliberate, bounded)
-            now = loop.time()
+            on_pose = False
+            if self.cfg.tick == "pose":
+                on_pose = await self._wait_for_pose(t_next, period, last_tick)
+            else:
+                delay = t_next - loop.time()
+                if delay > PRECISE_WAKE_S:
+                    await asyncio.sleep(delay - PRECISE_WAKE_S)
+                rest = t_next - loop.time()
+                if 0.0 < rest <= PRECISE_WAKE_S:
+                    # asyncio's timers wake up to a millisecond late (epoll counts
+                    # milliseconds): the last stretch is one precise sleep, at most
+                    # PRECISE_WAKE_S of the loop
+                    time.sleep(rest)  # noqa: ASYNC251 (deliberate, bounded)
+            now = last_tick = loop.time()
             late = now - t_next
             if late >= period:  # a stall: keep the schedule, skip what was missed, no burst
                 missed = int(late // period)
                 self.skipped += missed
                 t_next += missed * period
                 late = now - t_next
-            self.jitter_ms.append(1e3 * max(0.0, late))
+            # (a pose-synchronous tick may come up to half a pose interval early)
+            self.jitter_ms.append(
+                1e3 * abs(late) if self.cfg.tick == "pose" else 1e3 * max(0.0, late)
+            )
             if self.duration_s is not None and now - start >= self.duration_s:
                 break
             self.t_last_tick = now
+            self.pose_ticks += on_pose
             done = await self._tick(now, period, far, radius, span)
             if done:
                 break
         self.finished_reason = "interrupted" if self.interrupted else self.finished_reason
         self._freeze_true_clearance()
+
+    async def _wait_for_pose(self, t_next: float, period: float, last_tick: float) -> bool:
+        """--tick pose: return True when a pose arrives (after the last tick) from half a
+        pose interval before t_next on (at most half a period early), or False at t_next +
+        period if none has: the tick then runs on the clock, its pose older (the policy's
+        failsafes judge it)."""
+        loop = asyncio.get_running_loop()
+        while True:
+            lead = min(0.5 * self._pose_interval, 0.5 * period)
+            newest = self._newest_pose
+            if newest is not None and newest.t_s > last_tick and newest.t_s >= t_next - lead:
+                return True
+            remaining = t_next + period - loop.time()
+            if remaining <= 0.0:
+                return False
+            self._pose_event.clear()
+            try:
+                async with asyncio.timeout(remaining):
+                    await self._pose_event.wait()
+            except TimeoutError:
+                return False
 
     def _freeze_true_clearance(self) -> None:
         """The simulator's smallest clearance of the flight proper, before any landing."""
@@ -949,6 +1001,8 @@ class Flight:
             "world": self.world.name,
             "tau_s": self.flt.config.tau_s,
             "rate_hz": self.cfg.rate_hz,
+            "tick": self.cfg.tick,
+            "pose_ticks": self.pose_ticks,
             "finished": self.finished_reason,
             "warmup_s": round(self.warmup_s, 3),
             # the control loop's span: airborne to the last tick (a landing after it not

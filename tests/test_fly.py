@@ -123,6 +123,47 @@ def test_fly_the_ardrone_emulator_with_natnet_and_a_virtual_pad() -> None:
     _accounted(s)
 
 
+def test_ticks_on_the_mocaps_poses_keep_the_rate() -> None:
+    """--tick pose with the AR.Drone emulator's NatNet at 120 Hz: nearly every tick is
+    started by a pose's arrival, and the ticks still come at the control rate (50 Hz), none
+    skipped, none missing."""
+    with _process(
+        "emulate",
+        "ardrone",
+        "--at-port",
+        "0",
+        "--navdata-port",
+        "0",
+        "--natnet",
+        "0",
+        "--world",
+        "lab",
+    ) as (emu, ready):
+        vehicle = (
+            f"ardrone://127.0.0.1?at_port={ready['at_port']}"
+            f"&navdata_port={ready['navdata_port']}&local_navdata_port=0"
+        )
+        code, _events, s = _fly(
+            "--vehicle",
+            vehicle,
+            "--pose",
+            ready["natnet_uri"],
+            "--input",
+            "script://forward",
+            "--duration",
+            "6",
+            "--tick",
+            "pose",
+            "--zenoh",
+            "off",
+        )
+        emu.terminate()
+        emu.communicate(timeout=30)
+    assert code == 0 and s["tick"] == "pose" and s["failsafes"] == []
+    assert s["pose_ticks"] >= 0.95 * s["ticks"], s
+    _accounted(s)
+
+
 @pytest.mark.parametrize("transport", ["tcp", "udp"])
 def test_fly_the_mavlink_sitl_vehicle(transport: str) -> None:
     if transport == "tcp":
@@ -191,9 +232,10 @@ def _config(**fly: object) -> Path:
     return f
 
 
-def test_a_stale_pose_hovers_then_lands() -> None:
+@pytest.mark.parametrize("tick", ["clock", "pose"])
+def test_a_stale_pose_hovers_then_lands(tick: str) -> None:
     """The pose from a UDP stream that stops (its sender killed): hover at once, land after
-    the longer bound."""
+    the longer bound; with ticks on the poses' arrival too (the loop goes on on the clock)."""
     port = _udp_port()
     with _process("emulate", "pose", "--to", f"udp://127.0.0.1:{port}") as (sender, _):
         proc = popen_gs(
@@ -208,6 +250,8 @@ def test_a_stale_pose_hovers_then_lands() -> None:
             "30",
             "--zenoh",
             "off",
+            "--tick",
+            tick,
             "--json",
             "--config",
             str(_config(pose_stale_s=0.2, pose_land_s=1.0)),
@@ -221,6 +265,9 @@ def test_a_stale_pose_hovers_then_lands() -> None:
     events, s = lines[:-1], lines[-1]["summary"]
     assert _failsafes(events)[:2] == ["pose_stale", "pose_stale_land"], err
     assert s["finished"].startswith("failsafe: stale position")
+    assert s["tick"] == tick
+    if tick == "pose":  # the stream's poses started the ticks until it stopped
+        assert 0 < s["pose_ticks"] < s["ticks"]
 
 
 def test_sigterm_lands_and_exits_130() -> None:
