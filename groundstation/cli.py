@@ -38,6 +38,7 @@ def _scenario(args: argparse.Namespace) -> int:
             replay=args.replay,
             start=args.start,
             record=args.record,
+            estimate=args.estimate,
         )
         if args.plot:
             from groundstation.plots import plot_scenario
@@ -700,6 +701,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="fly with a plant off by up to 30 %% and the campaign's noise, latency, dropouts "
         "and gusts, drawn from this seed (default: the exact model, no disturbances)",
+    )
+    scen.add_argument(
+        "--estimate",
+        action="store_true",
+        help="feed the filter the state estimator's estimate (as `fly` and `campaign "
+        "--estimate` do) instead of the newest pose sample",
     )
     scen.add_argument("--replay", default=None, help="the replay scenario's input (CSV)")
     scen.add_argument("--record", default=None, help="write the operator's input here (CSV)")

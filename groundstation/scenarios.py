@@ -207,10 +207,14 @@ def fly_scenario(
     replay: str | Path | None = None,
     start: tuple[float, float, float] | None = None,
     record: str | Path | None = None,
+    estimate: bool = False,
 ) -> ScenarioRun:
     """Fly one scenario and report it (see the README for each key); `world` replaces the
-    scenario's own lab (the start must then be in its free space)."""
-    from groundstation.campaign import draw_disturbances, make_filter, make_vehicle
+    scenario's own lab (the start must then be in its free space); estimate: the filter is
+    fed the state estimator's estimate (groundstation.campaign.estimator_for) rather than the
+    newest pose sample."""
+    from drivers.sim import SimConfig
+    from groundstation.campaign import draw_disturbances, estimator_for, make_filter, make_vehicle
 
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
@@ -261,6 +265,7 @@ def fly_scenario(
             filter_on=filter_kind != "none",
             sim=dist,
             rng=gen,
+            estimator=estimator_for(dist or SimConfig()) if estimate else None,
         )
 
     warm = warm_up(flt, plant) if isinstance(flt, SafetyFilter) else None
@@ -286,6 +291,7 @@ def fly_scenario(
         "filter": filter_kind,
         "tau_s": config.tau_s,
         "seed": seed,
+        "estimate": estimate,
         "radius_m": config.radius_m,
         "collided": bool(run.collided),
         "min_clearance_m": run.min_clearance_m,

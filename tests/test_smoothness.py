@@ -129,3 +129,16 @@ def test_disturbed_scenarios_chatter_less_and_stay_clear(
     assert eased[0] < 0.6 * before[0], (eased, before)
     assert eased[1] < before[1], (eased, before)
     assert eased[2] > 0.0 and before[2] > 0.0
+
+
+def test_fed_the_estimate_the_disturbed_edge_never_jumps_over_half() -> None:
+    # `groundstation scenario edge --seed N --estimate`: the state estimator's estimate (what
+    # `fly` feeds the filter) instead of the noisy, late pose sample: half the mean step, and
+    # no tick over half a range on these seeds (README, Measured: Smoothness)
+    raw = [fly_scenario("edge", seed=s).report for s in (1, 2, 3)]
+    est = [fly_scenario("edge", seed=s, estimate=True).report for s in (1, 2, 3)]
+    assert all(r["estimate"] for r in est) and not any(r["estimate"] for r in raw)
+    assert sum(r["smoothness"]["jumps_over_half"] for r in est) == 0  # type: ignore[index]
+    for a, b in zip(raw, est, strict=True):
+        assert b["smoothness"]["mean_step"] < 0.7 * a["smoothness"]["mean_step"]  # type: ignore[index]
+        assert not b["collided"]
