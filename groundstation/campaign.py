@@ -18,7 +18,7 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -250,38 +250,11 @@ def _inside(world: World, p: FloatArray) -> bool:
     return in_free_space(world, p)
 
 
-def fly_one(
-    world_spec: str,
-    filter_kind: str,
-    seed: int,
-    duration_s: float = 10.0,
-    vehicle: str = "ardrone",
-    tau_s: float | None = None,
-    on_uncleared: str = "brake",
-    speed_m_s: float | None = None,
-    mismatch: float = MISMATCH,
-    gust_max_m_s2: float = GUST_MAX_M_S2,
-    estimate: bool = False,
-) -> RunResult:
+def fly_one(*args: Any, **kwargs: Any) -> RunResult:
     """One randomized adversarial flight, fully determined by its seed (the same start,
-    policy, plant and disturbances for every filter); tau_s None: the filter's default;
-    on_uncleared: the command policy's choice for decisions it cannot send as cleared
-    (avoidance.policy); speed_m_s, mismatch: see make_vehicle; gust_max_m_s2: see
-    draw_disturbances; estimate: the filter is fed the state estimator's estimate
-    (estimator_for) rather than the newest pose sample."""
-    return fly_flight(
-        world_spec,
-        filter_kind,
-        seed,
-        duration_s,
-        vehicle,
-        tau_s,
-        on_uncleared,
-        speed_m_s,
-        mismatch,
-        gust_max_m_s2,
-        estimate,
-    )[0]
+    policy, plant and disturbances for every filter): fly_flight's arguments, its result
+    without the flight's arrays (what a campaign's workers send back)."""
+    return fly_flight(*args, **kwargs)[0]
 
 
 def fly_flight(
@@ -297,8 +270,12 @@ def fly_flight(
     gust_max_m_s2: float = GUST_MAX_M_S2,
     estimate: bool = False,
 ) -> tuple[RunResult, ScenarioRun]:
-    """fly_one's result and the flight itself (its arrays, model, filter and world: what a
-    log is written from)."""
+    """One adversarial flight of a campaign and the flight itself (its arrays, model,
+    filter and world: what a log is written from). tau_s None: the filter's default;
+    on_uncleared: the command policy's choice for decisions it cannot send as cleared
+    (avoidance.policy); speed_m_s, mismatch: see make_vehicle; gust_max_m_s2: see
+    draw_disturbances; estimate: the filter is fed the state estimator's estimate
+    (estimator_for) rather than the newest pose sample."""
     from groundstation.scenarios import ScenarioRun
     from groundstation.worlds import load_world
 

@@ -13,6 +13,8 @@ import subprocess
 import tempfile
 import time
 import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -78,10 +80,10 @@ def test_fly_the_simulated_ardrone_with_a_script_into_the_walls() -> None:
     _accounted(s)
 
 
-def test_fly_the_ardrone_emulator_with_natnet_and_a_virtual_pad() -> None:
-    """The thesis's setup, emulated: the AR.Drone on its UDP ports, its pose from OptiTrack
-    (the NatNet emulator inside the AR.Drone emulator), the operator an SDL virtual pad held
-    at full forward stick. The emulator's own record says the drone never touched a wall."""
+@contextmanager
+def _ardrone_emulator() -> Iterator[tuple[subprocess.Popen[str], str, dict[str, Any]]]:
+    """The AR.Drone emulator in the lab with its NatNet (120 Hz): (process, vehicle URI,
+    its ready line, which names the NatNet URI)."""
     with _process(
         "emulate",
         "ardrone",
@@ -94,10 +96,19 @@ def test_fly_the_ardrone_emulator_with_natnet_and_a_virtual_pad() -> None:
         "--world",
         "lab",
     ) as (emu, ready):
-        vehicle = (
+        yield (
+            emu,
             f"ardrone://127.0.0.1?at_port={ready['at_port']}"
-            f"&navdata_port={ready['navdata_port']}&local_navdata_port=0"
+            f"&navdata_port={ready['navdata_port']}&local_navdata_port=0",
+            ready,
         )
+
+
+def test_fly_the_ardrone_emulator_with_natnet_and_a_virtual_pad() -> None:
+    """The thesis's setup, emulated: the AR.Drone on its UDP ports, its pose from OptiTrack
+    (the NatNet emulator inside the AR.Drone emulator), the operator an SDL virtual pad held
+    at full forward stick. The emulator's own record says the drone never touched a wall."""
+    with _ardrone_emulator() as (emu, vehicle, ready):
         code, _events, s = _fly(
             "--vehicle",
             vehicle,
@@ -127,22 +138,7 @@ def test_ticks_on_the_mocaps_poses_keep_the_rate() -> None:
     """--tick pose with the AR.Drone emulator's NatNet at 120 Hz: nearly every tick is
     started by a pose's arrival, and the ticks still come at the control rate (50 Hz), none
     skipped, none missing."""
-    with _process(
-        "emulate",
-        "ardrone",
-        "--at-port",
-        "0",
-        "--navdata-port",
-        "0",
-        "--natnet",
-        "0",
-        "--world",
-        "lab",
-    ) as (emu, ready):
-        vehicle = (
-            f"ardrone://127.0.0.1?at_port={ready['at_port']}"
-            f"&navdata_port={ready['navdata_port']}&local_navdata_port=0"
-        )
+    with _ardrone_emulator() as (emu, vehicle, ready):
         code, _events, s = _fly(
             "--vehicle",
             vehicle,
