@@ -403,6 +403,8 @@ def test_not_ready_to_arm_says_what_it_waits_for() -> None:
         ("[fly]\nrate = 50\n", "unknown key fly.rate"),
         ("[fly]\nrate_hz = 0\n", "rate_hz must be a number > 0"),
         ("[fly]\ntakeoff = 'now'\n", "takeoff must be auto or button"),
+        ("[fly]\ntick = 'often'\n", "fly.tick must be clock or pose"),
+        ("[fly]\nlive = 'here'\n", "fly.live: --live 'here': give [HOST:]PORT"),
         ("[flight]\n", "unknown table [flight]"),
         ("[gamepad]\nland = 'q'\n", "gamepad.land 'q' is not a button"),
         ("[vehicle]\ntop_speed = 3\n", "unknown key vehicle.top_speed"),
