@@ -261,7 +261,8 @@ class SafetyFilter:
         u_lo, u_hi = model.u_min, model.u_max
         u0 = np.minimum(np.maximum(u_op, u_lo), u_hi)
         u_op_list = u_op.tolist()  # (a few numbers: list comparisons beat array reductions)
-        clipped = u0.tolist() != u_op_list
+        u0_list = u0.tolist()
+        clipped = u0_list != u_op_list
         rho = cfg.clearance_m
 
         self._horizon_for(xa)
@@ -271,7 +272,7 @@ class SafetyFilter:
         warm = self._warm if cfg.warm_start else None
         if warm is not None:
             warm = np.minimum(np.maximum(warm, u_lo), u_hi)
-            if warm.tolist() == u0.tolist():
+            if warm.tolist() == u0_list:
                 warm = None
         iterate = self._iterate_compiled if self._loop is not None else self._iterate
         # the overlapped planes' first halfspaces are linearized at the last answer, or at
@@ -379,15 +380,14 @@ class SafetyFilter:
             and status.cleared
             and not inside
             and self._last_delta is not None
-            and self._operator_held(u0)
+            and self._operator_held(u0_list)
         ):
-            eased = self._eased(xh, p0, rot, level, u0, u_safe, rho)
+            eased = self._eased(xh, p0, rot, level, u0, u0_list, u_safe, rho)
             if eased is not None:
                 u_safe, safe = eased
                 smoothed = True
                 if u_safe.tolist() != u_op_list:
                     status = FilterStatus.CONSTRAINED
-        u0_list = u0.tolist()
         self._last_delta = [a - b for a, b in zip(u_safe.tolist(), u0_list, strict=True)]
         self._last_u0 = u0_list
         return Decision(
@@ -406,16 +406,13 @@ class SafetyFilter:
             smoothed=smoothed,
         )
 
-    def _operator_held(self, u0: FloatArray) -> bool:
+    def _operator_held(self, u0: list[float]) -> bool:
         """Whether the operator's input moved less than a smoothing step of each range since
         the last call: only then is the avoidance's own change eased; an input the operator
         moved is answered at once, by the nearest clear input."""
         if self._last_u0 is None:
             return False
-        return all(
-            abs(a - b) <= s
-            for a, b, s in zip(u0.tolist(), self._last_u0, self._smooth, strict=True)
-        )
+        return all(abs(a - b) <= s for a, b, s in zip(u0, self._last_u0, self._smooth, strict=True))
 
     def _eased(
         self,
@@ -424,6 +421,7 @@ class SafetyFilter:
         rot: FloatArray,
         level: bool,
         u0: FloatArray,
+        u0_list: list[float],
         u_safe: FloatArray,
         rho: float,
     ) -> tuple[FloatArray, FloatArray] | None:
@@ -433,7 +431,7 @@ class SafetyFilter:
         then sent)."""
         last = self._last_delta
         assert last is not None
-        move = [a - b - c for a, b, c in zip(u_safe.tolist(), u0.tolist(), last, strict=True)]
+        move = [a - b - c for a, b, c in zip(u_safe.tolist(), u0_list, last, strict=True)]
         if all(abs(m) <= s for m, s in zip(move, self._smooth, strict=True)):
             return None  # the answer itself is within a step
         step = np.array(self._smooth)
