@@ -99,12 +99,19 @@ def quaternion_from(r: FloatArray, yaw_rad: float) -> FloatArray:
 
 
 def heading_relative(q_xyzw: FloatArray) -> tuple[float, FloatArray]:
+    """(yaw, r) with q = Rz(yaw) exp(r) and r_z = 0 (see _heading_relative)."""
+    yaw, r = _heading_relative(*(float(c) for c in q_xyzw))
+    return yaw, np.array(r)
+
+
+def _heading_relative(
+    x: float, y: float, z: float, w: float
+) -> tuple[float, tuple[float, float, float]]:
     """(yaw, r) with q = Rz(yaw) exp(r) and r_z = 0: the heading, and the attitude relative
     to the frame turned by it as a rotation vector (the AR.Drone model's r and the
     simulator's split of its attitude). Found from the heading of the body's x axis by a
     Newton step (r_z changes by about -1 per radian of yaw), then secant steps. Plain
     arithmetic: it runs at every pose."""
-    x, y, z, w = (float(c) for c in q_xyzw)
     fx, fy = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z)
     if math.hypot(fx, fy) < 1e-6:  # pointing straight up or down: take the y axis
         lx, ly = 2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z)
@@ -127,7 +134,7 @@ def heading_relative(q_xyzw: FloatArray) -> tuple[float, FloatArray]:
         prev = (yaw, r[2])
         yaw += step
         r = rel(yaw)
-    return math.remainder(yaw, math.tau), np.array(r)
+    return math.remainder(yaw, math.tau), r
 
 
 class StateAssembler:
@@ -147,8 +154,8 @@ class StateAssembler:
         self.counts: Counter[str] = self.kinematic.counts
         self._att_t: float | None = None
         self._yaw = 0.0
-        self._r = np.zeros(3)
-        self._w = np.zeros(3)
+        self._r = (0.0, 0.0, 0.0)
+        self._w = (0.0, 0.0, 0.0)
         self._yaw_rate = 0.0
         self._outliers = 0
         self._first_rate = True
@@ -166,17 +173,17 @@ class StateAssembler:
     def add_attitude(self, t_s: float, q_xyzw: object) -> bool:
         """An attitude measured at t_s; whether it was used."""
         try:
-            q = np.asarray(q_xyzw, dtype=float)
+            if type(q_xyzw) is np.ndarray and q_xyzw.shape == (4,):
+                qx, qy, qz, qw = (float(c) for c in q_xyzw.tolist())
+            else:
+                qx, qy, qz, qw = (float(c) for c in np.asarray(q_xyzw, dtype=float).reshape(4))
         except (TypeError, ValueError):
-            q = np.full(4, np.nan)
-        if q.shape != (4,) or not np.isfinite(q).all() or not math.isfinite(t_s):
+            qx = qy = qz = qw = math.nan
+        n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        if not (math.isfinite(n) and math.isfinite(t_s)) or abs(n - 1.0) > 0.05:
             self.counts["attitude_nonfinite"] += 1
             return False
-        n = float(np.linalg.norm(q))
-        if abs(n - 1.0) > 0.05:
-            self.counts["attitude_nonfinite"] += 1
-            return False
-        yaw, r = heading_relative(q / n)
+        yaw, r = _heading_relative(qx / n, qy / n, qz / n, qw / n)
         if self._att_t is None:
             self._att_t, self._yaw, self._r = t_s, yaw, r
             self.counts["attitude_fused"] += 1
@@ -187,8 +194,8 @@ class StateAssembler:
             return False
         cfg = self.attitude_config
         dyaw = math.remainder(yaw - self._yaw, math.tau)
-        dr = r - self._r
-        turn = math.sqrt(dyaw * dyaw + float(dr @ dr)) / dt
+        dr = (r[0] - self._r[0], r[1] - self._r[1], r[2] - self._r[2])
+        turn = math.sqrt(dyaw * dyaw + dr[0] * dr[0] + dr[1] * dr[1] + dr[2] * dr[2]) / dt
         if turn > cfg.max_rate_rad_s and self._outliers + 1 < cfg.reset_after:
             self._outliers += 1
             self.counts["attitude_gated"] += 1
@@ -198,14 +205,19 @@ class StateAssembler:
             self._first_rate = True
         self._outliers = 0
         if self._first_rate and turn <= cfg.max_rate_rad_s:
-            self._w, self._yaw_rate = dr / dt, dyaw / dt
+            self._w, self._yaw_rate = (dr[0] / dt, dr[1] / dt, dr[2] / dt), dyaw / dt
             self._first_rate = False
         elif turn <= cfg.max_rate_rad_s:
             a = dt / (dt + cfg.rate_smoothing_s)
-            self._w = (1 - a) * self._w + a * (dr / dt)
+            b, w0 = a / dt, self._w
+            self._w = (
+                (1 - a) * w0[0] + b * dr[0],
+                (1 - a) * w0[1] + b * dr[1],
+                (1 - a) * w0[2] + b * dr[2],
+            )
             self._yaw_rate = (1 - a) * self._yaw_rate + a * (dyaw / dt)
         else:  # a reset: the new attitude, no rate yet
-            self._w = np.zeros(3)
+            self._w = (0.0, 0.0, 0.0)
             self._yaw_rate = 0.0
         self._att_t, self._yaw, self._r = t_s, yaw, r
         self.counts["attitude_fused"] += 1
@@ -227,10 +239,11 @@ class StateAssembler:
         if self.n_x == 12:
             if self._att_t is None:
                 return None
-            r = self._r + self._w * ahead
-            x = np.concatenate([e.position, e.velocity, r, self._w])
+            r, w_ = self._r, self._w
+            r_ahead = (r[0] + w_[0] * ahead, r[1] + w_[1] * ahead, r[2] + w_[2] * ahead)
+            x = np.array([*e.position.tolist(), *e.velocity.tolist(), *r_ahead, *w_])
         else:
-            x = np.concatenate([e.position, e.velocity])
+            x = np.array([*e.position.tolist(), *e.velocity.tolist()])
         return StateEstimate(
             now_s, x, yaw, e.covariance, e.position_age_s, e.velocity_age_s, att_age
         )

@@ -51,6 +51,59 @@ def test_noisy_late_samples_are_fused_and_predicted_to_now() -> None:
     assert est.counts["fused"] == 1500 and est.counts["gated"] == 0
 
 
+@pytest.mark.parametrize("kind", ["position", "velocity", "both", "mixed"])
+def test_the_estimate_is_the_nine_state_kalman_filters(kind: str) -> None:
+    """The estimator runs one axis's 3 x 3 covariance and plain floats (the axes share their
+    model and noise); it must give what the textbook 9-state filter gives: filterpy's
+    KalmanFilter on (p, v, a) x 3 axes, the same transition, white-jerk noise and
+    measurements (in order, none gated), at irregular intervals."""
+    from filterpy.common import Q_continuous_white_noise
+    from filterpy.kalman import KalmanFilter
+
+    cfg = EstimatorConfig()
+    rng = np.random.default_rng(11)
+    est = KinematicEstimator(cfg)
+    i3 = np.eye(3)
+    kf = KalmanFilter(dim_x=9, dim_z=3)
+    p0, v0 = _truth(0.0)
+    assert est.add(0.0, p0, v0)
+    kf.x = np.concatenate([p0, v0, np.zeros(3)])
+    kf.P = np.kron(np.diag([cfg.position_noise_m**2, cfg.velocity_noise_m_s**2, 25.0]), i3)
+    h_p = np.hstack([i3, np.zeros((3, 6))])
+    h_v = np.hstack([np.zeros((3, 3)), i3, np.zeros((3, 3))])
+    t = 0.0
+    for i in range(400):
+        dt = float(rng.uniform(0.004, 0.05))
+        t += dt
+        f1 = np.array([[1.0, dt, dt * dt / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+        kf.predict(F=np.kron(f1, i3), Q=np.kron(Q_continuous_white_noise(3, dt, cfg.jerk_psd), i3))
+        p, v = _truth(t)
+        zp, zv = p + rng.normal(0, 0.01, 3), v + rng.normal(0, 0.1, 3)
+        what = kind if kind != "mixed" else ("position", "velocity", "both")[i % 3]
+        if what in ("position", "both"):
+            kf.update(zp, R=cfg.position_noise_m**2 * i3, H=h_p)
+        if what in ("velocity", "both"):
+            kf.update(zv, R=cfg.velocity_noise_m_s**2 * i3, H=h_v)
+        measured = {
+            "position": {"position": zp},
+            "velocity": {"velocity": zv},
+            "both": {"position": zp, "velocity": zv},
+        }[what]
+        assert est.add(t, **measured)
+        e = est.estimate(t)
+        assert e is not None
+        np.testing.assert_allclose(e.position, kf.x[0:3], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(e.velocity, kf.x[3:6], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(e.acceleration, kf.x[6:9], rtol=0, atol=1e-8)
+        np.testing.assert_allclose(e.covariance, kf.P[0:6, 0:6], rtol=1e-9, atol=1e-15)
+    # and predicted ahead of the last measurement, as the 9-state filter's prediction
+    e = est.estimate(t + 0.1)
+    assert e is not None
+    f1 = np.array([[1.0, 0.1, 0.005], [0.0, 1.0, 0.1], [0.0, 0.0, 1.0]])
+    ahead = np.kron(f1, i3) @ kf.x
+    np.testing.assert_allclose(e.position, ahead[0:3], rtol=0, atol=1e-9)
+
+
 def test_the_estimate_reports_its_covariance_and_ages() -> None:
     est = KinematicEstimator()
     assert est.estimate(0.0) is None  # nothing yet
