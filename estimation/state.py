@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -169,6 +170,29 @@ class StateAssembler:
 
     def add_velocity(self, t_s: float, velocity: object) -> bool:
         return self.kinematic.add(t_s, velocity=velocity)
+
+    def add_telemetry(self, tel: Any) -> None:
+        """A vehicle's own state report (drivers.types.Telemetry, read by its fields): its
+        position and velocity (one fusion when they show the same instant, as a mocap
+        system's or a simulator's sample does), stamped with the times they show (else the
+        report's), and its attitude (or, without one, its heading alone). The one way
+        `groundstation fly` and the campaign's closed loop feed a vehicle's reports in."""
+        t = tel.t_s
+        pos, vel = tel.position_m, tel.velocity_m_s
+        t_p = tel.position_t_s if tel.position_t_s is not None else t
+        t_v = tel.velocity_t_s if tel.velocity_t_s is not None else t
+        if pos is not None and vel is not None and t_p == t_v:
+            self.kinematic.add(t_p, position=pos, velocity=vel)
+        else:
+            if pos is not None:
+                self.kinematic.add(t_p, position=pos)
+            if vel is not None:
+                self.kinematic.add(t_v, velocity=vel)
+        if tel.attitude_xyzw is not None:
+            self.add_attitude(t_p if pos is not None else t, tel.attitude_xyzw)
+        elif tel.yaw_rad is not None:
+            half = 0.5 * tel.yaw_rad
+            self.add_attitude(t, (0.0, 0.0, math.sin(half), math.cos(half)))
 
     def add_attitude(self, t_s: float, q_xyzw: object) -> bool:
         """An attitude measured at t_s; whether it was used."""

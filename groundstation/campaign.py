@@ -36,7 +36,7 @@ from avoidance.policy import PolicyConfig
 from avoidance.stopslide import StopSlideFilter
 from drivers.sim import SimConfig
 from estimation import EstimatorConfig
-from groundstation.closedloop import Filter, run_closed_loop
+from groundstation.closedloop import ClosedLoopRun, Filter, run_closed_loop
 
 if TYPE_CHECKING:
     from groundstation.scenarios import ScenarioRun
@@ -268,14 +268,18 @@ def fly_flight(
     speed_m_s: float | None = None,
     mismatch: float = MISMATCH,
     gust_max_m_s2: float = GUST_MAX_M_S2,
-    estimate: bool = False,
+    estimate: bool = True,
+    loop: str = "closed",
 ) -> tuple[RunResult, ScenarioRun]:
     """One adversarial flight of a campaign and the flight itself (its arrays, model,
     filter and world: what a log is written from). tau_s None: the filter's default;
     on_uncleared: the command policy's choice for decisions it cannot send as cleared
     (avoidance.policy); speed_m_s, mismatch: see make_vehicle; gust_max_m_s2: see
     draw_disturbances; estimate: the filter is fed the state estimator's estimate
-    (estimator_for) rather than the newest pose sample."""
+    (estimator_for), as `fly` feeds it (False: the newest pose sample itself). loop: "closed" flies
+    groundstation.closedloop; "fly" flies `groundstation fly`'s own loop
+    (groundstation.fly.Flight over the sim:// driver, in simulated time, with the estimate:
+    the same flight, tick for tick, as "closed" with estimate; tests/test_one_simulator.py)."""
     from groundstation.scenarios import ScenarioRun
     from groundstation.worlds import load_world
 
@@ -289,19 +293,29 @@ def fly_flight(
     x0 = np.zeros(model.n_x)
     x0[:3] = _free_start(world, rng, config.clearance_m + 0.2)
     dist = draw_disturbances(rng, gust_max_m_s2)
-    run = run_closed_loop(
-        flt,
-        x0,
-        operator,
-        duration_s,
-        control_dt_s=CONTROL_DT_S,
-        plant=plant,
-        filter_on=filter_kind != "none",
-        sim=dist,
-        rng=rng,
-        policy=PolicyConfig(on_uncleared=on_uncleared),
-        estimator=estimator_for(dist) if estimate else None,
-    )
+    policy_cfg = flight_policy(on_uncleared)
+    if loop == "fly":
+        if not estimate or not isinstance(flt, SafetyFilter):
+            raise ValueError("loop fly: `fly` flies the estimate, with a SafetyFilter")
+        run = fly_through_fly(
+            flt, world, x0, operator, duration_s, plant, dist, rng, policy_cfg, filter_kind
+        )
+    elif loop == "closed":
+        run = run_closed_loop(
+            flt,
+            x0,
+            operator,
+            duration_s,
+            control_dt_s=CONTROL_DT_S,
+            plant=plant,
+            filter_on=filter_kind != "none",
+            sim=dist,
+            rng=rng,
+            policy=policy_cfg,
+            estimator=estimator_for(dist) if estimate else None,
+        )
+    else:
+        raise ValueError(f"loop must be closed or fly, got {loop!r}")
     du = run.u_safe - np.clip(run.u_operator, model.u_min, model.u_max)
     w = model.default_weight()
     override = float(np.mean(np.sqrt(np.einsum("ij,jk,ik->i", du, w, du))))
@@ -339,6 +353,78 @@ def fly_flight(
         flt if isinstance(flt, SafetyFilter) else None,
     )
     return result, flown
+
+
+def flight_policy(on_uncleared: str = "brake") -> PolicyConfig:
+    """The command policy of a campaign's flights: `groundstation fly`'s own bounds (a pose
+    or an input stale after 0.3 s, land after 3 s) and the choice for uncleared decisions."""
+    from groundstation.fly import FlyConfig, policy_config
+
+    return policy_config(FlyConfig(), on_uncleared)
+
+
+def fly_through_fly(
+    flt: SafetyFilter,
+    world: World,
+    x0: FloatArray,
+    operator: Operator,
+    duration_s: float,
+    plant: VehicleModel,
+    dist: SimConfig,
+    rng: np.random.Generator,
+    policy: PolicyConfig,
+    filter_kind: str,
+) -> ClosedLoopRun:
+    """A campaign's flight flown by `groundstation fly`'s loop (groundstation.fly.Flight) over
+    the sim:// driver in simulated time (groundstation.virtualtime): the vehicle starts in
+    the air at x0 with the campaign's plant, disturbances and generator, and the operator
+    is the campaign's; the result is what run_closed_loop returns."""
+    import io
+
+    from drivers.sim import SimVehicle
+    from drivers.sim.driver import SimDriver
+    from groundstation import virtualtime
+    from groundstation.closedloop import sim_kind
+    from groundstation.fly import Flight, FlyConfig, Injected
+
+    vehicle = SimVehicle(plant, x0, config=dist, rng=rng)
+    driver = SimDriver(
+        vehicle,
+        sim_kind(plant),  # type: ignore[arg-type]
+        rate_hz=1.0 / CONTROL_DT_S,
+        command_timeout_s=max(0.5, 5 * CONTROL_DT_S),
+        airborne=True,
+    )
+    cfg = FlyConfig(
+        vehicle="sim://" + world.name,
+        filter=filter_kind,
+        rate_hz=1.0 / CONTROL_DT_S,
+        duration_s=duration_s,
+        zenoh=None,
+        log=None,
+        json=True,
+    )
+    flight = Flight(
+        cfg,
+        io.StringIO(),
+        Injected(driver, world, flt, policy, operator, estimator_for(dist)),
+    )
+    virtualtime.run(flight.run())
+    tr = flight.trace
+    assert tr is not None and tr.final is not None
+    far = max(1.0, 2.0 * flt.config.clearance_m)
+    xs = np.array([*tr.x, tr.final])
+    clearance = np.array([world.distance(x[:3], far) for x in xs]) - flt.config.radius_m
+    return ClosedLoopRun(
+        np.arange(len(xs)) * CONTROL_DT_S,
+        xs,
+        np.array(tr.u_operator),
+        np.array(tr.u_sent),
+        tuple(tr.status),
+        clearance,
+        tuple(tr.reasons),
+        np.array(tr.x_seen),
+    )
 
 
 MAX_LOGS = 20  # a campaign's --log-dir keeps at most this many collided runs per case
@@ -394,7 +480,8 @@ def _world_cache(spec: str, load: Callable[[str], World]) -> World:
     return _WORLDS[spec]
 
 
-Work = tuple[str, str, int, float, str, float | None, str, float | None, float, float, bool]
+Work = tuple[str, str, int, float, str, float | None, str, float | None, float, float, bool, str]
+LOOPS = ("closed", "fly")
 
 
 def _fly_args(args: Work) -> RunResult:
@@ -416,16 +503,18 @@ def run_campaign(
     speed_m_s: float | None = None,
     mismatch: float = MISMATCH,
     gust_max_m_s2: float = GUST_MAX_M_S2,
-    estimate: bool = False,
+    estimate: bool = True,
     log_dir: str | Path | None = None,
+    loop: str = "closed",
 ) -> dict[str, object]:
     """runs flights with seeds derived from seed; the report of the README (tau_s None: each
     filter's default horizon, default_tau; on_uncleared: see fly_one; speed_m_s, mismatch:
-    see make_vehicle; gust_max_m_s2: see draw_disturbances; estimate: see fly_one). cluster:
+    see make_vehicle; gust_max_m_s2: see draw_disturbances; estimate, loop: see fly_flight).
+    cluster:
     None flies on `jobs` local processes; "auto" or "ray://HOST:PORT" on Ray
     (groundstation.cluster): the same flights, the same report. log_dir: write the logs of
     the runs that collided and of the nearest one there (write_logs; the report's "logs")."""
-    case = Case(filter_kind, tau_s, speed_m_s, mismatch, gust_max_m_s2, estimate)
+    case = Case(filter_kind, tau_s, speed_m_s, mismatch, gust_max_m_s2, estimate, loop)
     work = campaign_work(world_spec, runs, seed, case, vehicle, duration_s, on_uncleared)
     t0 = time.perf_counter()
     results = execute(work, jobs, progress, cluster)
@@ -441,14 +530,16 @@ def run_campaign(
 class Case:
     """What a campaign varies: the filter, its horizon (None: its default), the top speed at
     full stick (None: the vehicle's default), the plant's mismatch, the gusts' bound, and
-    whether the filter is fed the state estimator's estimate or the newest pose sample."""
+    whether the filter is fed the state estimator's estimate or the newest pose sample, and
+    the loop that flies each run (fly_flight's loop: the closed loop, or `fly`'s own)."""
 
     filter_kind: str = "best"
     tau_s: float | None = None
     speed_m_s: float | None = None
     mismatch: float = MISMATCH
     gust_max_m_s2: float = GUST_MAX_M_S2
-    estimate: bool = False
+    estimate: bool = True
+    loop: str = "closed"
 
 
 def campaign_work(
@@ -474,6 +565,13 @@ def campaign_work(
     PolicyConfig(on_uncleared=on_uncleared)
     if not (math.isfinite(case.gust_max_m_s2) and case.gust_max_m_s2 >= 0):
         raise ValueError(f"gust must be a finite number of m/s^2 >= 0, got {case.gust_max_m_s2}")
+    if case.loop not in LOOPS:
+        raise ValueError(f"loop must be closed or fly, got {case.loop!r}")
+    if case.loop == "fly" and (not case.estimate or case.filter_kind == "stop-slide"):
+        raise ValueError(
+            "--loop fly flies `groundstation fly`'s loop: the estimate (not --raw-pose), and "
+            "the best, thesis or no filter (fly has no stop-slide)"
+        )
     seeds = [int(s) for s in np.random.SeedSequence(seed).generate_state(runs, dtype=np.uint32)]
     return [
         (
@@ -488,6 +586,7 @@ def campaign_work(
             case.mismatch,
             case.gust_max_m_s2,
             case.estimate,
+            case.loop,
         )
         for s in seeds
     ]
@@ -545,6 +644,7 @@ def report(
         "mismatch": case.mismatch,
         "gust_max_m_s2": case.gust_max_m_s2,
         "estimate": case.estimate,
+        "loop": case.loop,
         "runs": len(results),
         "seed": seed,
         "collisions": int(sum(r.collided for r in results)),
@@ -635,8 +735,9 @@ def run_sweep(
     tau_s: float | None = None,
     on_uncleared: str = "brake",
     cluster: str | None = None,
-    estimate: bool = False,
+    estimate: bool = True,
     log_dir: str | Path | None = None,
+    loop: str = "closed",
 ) -> dict[str, object]:
     """Every combination of the axes (tau, speed, mismatch, gust; one not swept keeps the
     campaign's value) flown on the same `runs` seeds, all in one pool (or one Ray session):
@@ -654,6 +755,7 @@ def run_sweep(
                 v.get("mismatch", MISMATCH),
                 v.get("gust", GUST_MAX_M_S2),
                 estimate,
+                loop,
             )
         )
     works = [

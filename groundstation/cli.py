@@ -106,6 +106,7 @@ def _sweep(args: argparse.Namespace, progress: Callable[[int, int], None]) -> in
         cluster=args.cluster,
         estimate=args.estimate,
         log_dir=args.log_dir,
+        loop=args.loop,
     )
     if args.json:
         print(json.dumps({"sweep": r}))
@@ -147,6 +148,7 @@ def _campaigns(
             cluster=args.cluster,
             estimate=args.estimate,
             log_dir=args.log_dir,
+            loop=args.loop,
         )
         for kind in kinds
     ]
@@ -657,6 +659,25 @@ def _add_vehicle(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_estimate(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument(
+        "--raw-pose",
+        dest="estimate",
+        action="store_false",
+        help="feed the filter the newest pose sample itself (noisy, late) instead of the state "
+        "estimator's estimate, which `fly` flies (the default)",
+    )
+    group.add_argument(
+        "--estimate",
+        dest="estimate",
+        action="store_true",
+        help="feed the filter the state estimator's estimate (estimation.KinematicEstimator: "
+        "the pose samples fused and predicted to the tick), as `fly` does: the default",
+    )
+    parser.set_defaults(estimate=True)
+
+
 def _add_vehicle_and_tau(parser: argparse.ArgumentParser) -> None:
     """--vehicle and --tau, the same for scenario and campaign."""
     _add_vehicle(parser)
@@ -702,12 +723,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="fly with a plant off by up to 30 %% and the campaign's noise, latency, dropouts "
         "and gusts, drawn from this seed (default: the exact model, no disturbances)",
     )
-    scen.add_argument(
-        "--estimate",
-        action="store_true",
-        help="feed the filter the state estimator's estimate (as `fly` and `campaign "
-        "--estimate` do) instead of the newest pose sample",
-    )
+    _add_estimate(scen)
     scen.add_argument("--replay", default=None, help="the replay scenario's input (CSV)")
     scen.add_argument("--record", default=None, help="write the operator's input here (CSV)")
     scen.add_argument("--start", type=_xyz, default=None, help="start X,Y,Z (m)")
@@ -771,12 +787,14 @@ def build_parser() -> argparse.ArgumentParser:
         "at full stick) mismatch=F,... (the plant's gains off by up to +-F) gust=M_S2,... (the "
         "gusts' standard deviation drawn up to that); repeatable",
     )
+    _add_estimate(camp)
     camp.add_argument(
-        "--estimate",
-        action="store_true",
-        help="feed the filter the state estimator's estimate (estimation.KinematicEstimator: "
-        "the pose samples fused and predicted to the tick) instead of the newest noisy, late "
-        "pose sample",
+        "--loop",
+        choices=("closed", "fly"),
+        default="closed",
+        help="the loop that flies each run: closed (default: groundstation.closedloop) or fly "
+        "(`groundstation fly`'s own loop over sim://, in simulated time: the same flights, "
+        "the same report, about twice as slow)",
     )
     camp.add_argument(
         "--log-dir",

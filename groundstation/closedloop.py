@@ -13,7 +13,6 @@ the bench fly this loop.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -25,7 +24,7 @@ from avoidance.models import VehicleModel
 from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig
 from avoidance.world import World
 from drivers.sim import SimConfig, SimFlight, SimVehicle
-from estimation import EstimatorConfig, StateAssembler, quaternion_from
+from estimation import EstimatorConfig, StateAssembler
 
 FloatArray = np.ndarray
 Operator = Callable[[float, FloatArray], FloatArray]  # (t, state) -> operator input
@@ -207,7 +206,7 @@ def run_closed_loop(
     est = None
     if estimator is not None:
         est = StateAssembler(12 if model.n_x == 12 else 6, estimator)
-    fused_t = -math.inf
+    fused = None
     x_seen = np.empty((n, plant_model.n_x))
     for i in range(n):
         t = i * control_dt_s
@@ -221,20 +220,21 @@ def run_closed_loop(
         u = np.asarray(operator(t, seen.x), dtype=float)
         x_in = seen.x
         heading = seen.yaw_rad
+        health = Health(age, age)
         if est is not None:
-            if seen.t_s != fused_t:
-                est.add(seen.t_s, seen.x[0:3], seen.x[3:6])
-                if est.n_x == 12:
-                    est.add_attitude(seen.t_s, quaternion_from(seen.x[6:9], seen.yaw_rad))
-                fused_t = seen.t_s
+            if seen is not fused:  # a new sample: fused as `fly` fuses the sim driver's
+                est.add_telemetry(vehicle.sample_telemetry(seen, flight.t_s, seen.t_s))
+                fused = seen
             e = est.estimate(t)
             if e is not None:
                 x_in = seen.x.copy()
                 x_in[: est.n_x] = e.x
                 if e.attitude_age_s is not None:  # the heading predicted with the attitude
                     heading = e.yaw_rad
+                v_age = e.velocity_age_s
+                health = Health(e.position_age_s, e.position_age_s if v_age is None else v_age)
         x_seen[i] = x_in
-        tick = decide.tick(flt if filter_on else None, x_in, u, heading, Health(age, age), t)
+        tick = decide.tick(flt if filter_on else None, x_in, u, heading, health, t)
         cmd = tick.command
         if not filter_on:
             status.append("off")

@@ -46,7 +46,8 @@ from drivers.gamepad.mapping import GamepadMapping, MappingError, mapping_from_d
 from drivers.pose import PoseSource
 from drivers.sim.driver import SimDriver
 from drivers.types import PoseSample, Telemetry
-from estimation import StateAssembler, quaternion_from
+from estimation import EstimatorConfig, StateAssembler, quaternion_from
+from groundstation import virtualtime
 from groundstation.sticks import LoiterMapping, Sticks, TiltMapping
 from logs.foxglove import frame_transform, vehicle_scene
 
@@ -244,6 +245,34 @@ def stick_mapping(model: VehicleModel, driver: VehicleDriver, uri: str) -> Any:
     return LoiterMapping.for_profile(vehicle_profile(uri))
 
 
+def policy_config(cfg: FlyConfig, on_uncleared: str = "brake") -> PolicyConfig:
+    """The command policy's bounds of a flight (the campaign's flights take fly's defaults)."""
+    return PolicyConfig(
+        stale_s=cfg.pose_stale_s,
+        land_after_s=cfg.pose_land_s,
+        input_stale_s=cfg.input_stale_s,
+        input_land_after_s=cfg.input_land_s,
+        on_uncleared=on_uncleared,
+    )
+
+
+async def _sleep_until(loop: asyncio.AbstractEventLoop, when: float) -> None:
+    """Sleep until loop.time() is when (a timer at that instant, not now plus a delay)."""
+    if when <= loop.time():
+        return
+    fut: asyncio.Future[None] = loop.create_future()
+
+    def wake() -> None:
+        if not fut.done():
+            fut.set_result(None)
+
+    handle = loop.call_at(when, wake)
+    try:
+        await fut
+    finally:
+        handle.cancel()
+
+
 def _pad_connected() -> bool:
     try:
         from drivers.gamepad.sdl import controllers, load_sdl, release_sdl
@@ -268,10 +297,65 @@ def _percentiles(values: list[float]) -> dict[str, float | None]:
     }
 
 
+@dataclass
+class Injected:
+    """What a caller that flies `fly`'s loop in-process gives it instead of what the
+    configuration names (groundstation.campaign.fly_flight(..., loop="fly")): the vehicle's
+    driver, the world, the filter (its model may differ from the plant's), the command
+    policy's configuration, and the operator: a function of the time since take-off and the
+    newest pose sample's state (a SimDriver's) giving the input itself, in place of an input
+    source and the stick mapping."""
+
+    driver: VehicleDriver
+    world: Any
+    flt: SafetyFilter
+    policy: PolicyConfig
+    operator: Any = None  # Callable[[float, FloatArray], FloatArray] | None
+    estimator: EstimatorConfig | None = None  # None: the estimator's defaults
+
+
+@dataclass
+class FlightTrace:
+    """A simulated flight, tick by tick (see Flight.trace): t (s since take-off), the true
+    state before the tick's command, the operator's input, the input the vehicle was given,
+    the decision's status and the policy's reason (as the closed loop names them), and the
+    state the filter was given; final: the true state at the end."""
+
+    t: list[float] = field(default_factory=list)
+    x: list[FloatArray] = field(default_factory=list)
+    u_operator: list[FloatArray] = field(default_factory=list)
+    u_sent: list[FloatArray] = field(default_factory=list)
+    status: list[str] = field(default_factory=list)
+    reasons: list[str] = field(default_factory=list)
+    x_seen: list[FloatArray] = field(default_factory=list)
+    final: FloatArray | None = None
+
+
+class _FunctionInput:
+    """The input source of an injected operator: always fresh, no buttons, no rumble."""
+
+    def __init__(self) -> None:
+        self.latest = None
+
+    async def open(self) -> None:
+        return None
+
+    async def close(self) -> None:
+        return None
+
+    def events(self) -> list[Any]:
+        return []
+
+    def feedback(self, _override: float) -> None:
+        return None
+
+
 class Flight:
     """One flight, from open to close. `run()` returns the summary."""
 
-    def __init__(self, cfg: FlyConfig, out: TextIO | None = None) -> None:
+    def __init__(
+        self, cfg: FlyConfig, out: TextIO | None = None, injected: Injected | None = None
+    ) -> None:
         self.cfg = cfg
         self.out = out or sys.stdout
         self.events: list[dict[str, object]] = []
@@ -301,6 +385,11 @@ class Flight:
         self._pose_event = asyncio.Event()  # set on each pose (--tick pose waits for it)
         self._pose_interval = 0.0  # the poses' mean interval (s), their arrivals smoothed
         self.sim_min_clearance: float | None = None
+        self._fused_telemetry: Telemetry | None = None
+        self.injected = injected
+        # a simulated flight flown in-process (injected with a SimDriver): each tick's truth,
+        # inputs, decision and the state the filter was given (campaign.fly_flight(loop="fly"))
+        self.trace: FlightTrace | None = None
         self._input_t: float | None = None
         self.recorder: Any = None
 
@@ -349,16 +438,25 @@ class Flight:
             if cfg.vehicle.startswith("sim://"):
                 head = cfg.vehicle[len("sim://") :].split("?")[0]
                 world_spec = head or "lab"
-        self.world = load_world(world_spec)  # built before the loop flies
-        self.driver = open_vehicle(cfg.vehicle_uri)
-        self.model = model_for(self.driver, cfg.vehicle_uri)
-        filter_kind = "best" if cfg.filter == "none" else cfg.filter
-        flt = make_filter(filter_kind, self.model, self.world, cfg.tau_s)
-        assert isinstance(flt, SafetyFilter)
-        self.flt = flt
+        inj = self.injected
+        if inj is not None:
+            self.world, self.driver, self.flt = inj.world, inj.driver, inj.flt
+            self.model = self.flt.model
+        else:
+            self.world = load_world(world_spec)  # built before the loop flies
+            self.driver = open_vehicle(cfg.vehicle_uri)
+            self.model = model_for(self.driver, cfg.vehicle_uri)
+            filter_kind = "best" if cfg.filter == "none" else cfg.filter
+            flt = make_filter(filter_kind, self.model, self.world, cfg.tau_s)
+            assert isinstance(flt, SafetyFilter)
+            self.flt = flt
         self.avoidance = cfg.filter != "none"
+        if isinstance(self.driver, SimDriver) and inj is not None:
+            self.trace = FlightTrace()
         self.sticks = stick_mapping(self.model, self.driver, cfg.vehicle_uri)
         input_uri = cfg.input or ("gamepad://0" if _pad_connected() else "script://wander")
+        if inj is not None and inj.operator is not None:
+            input_uri = "function://"
         self.input_uri = input_uri
         scripted = input_uri.startswith(("script:", "virtual:"))
         self.duration_s = (
@@ -398,17 +496,17 @@ class Flight:
             self.model.u_min,
             self.model.u_max,
             self.model.hover_input(),
-            PolicyConfig(
-                stale_s=cfg.pose_stale_s,
-                land_after_s=cfg.pose_land_s,
-                input_stale_s=cfg.input_stale_s,
-                input_land_after_s=cfg.input_land_s,
-            ),
+            inj.policy if inj is not None else policy_config(cfg),
         )
-        self.input = operator_input(input_uri, cfg.mapping)
+        self.operator = inj.operator if inj is not None else None
+        self.input: Any = _FunctionInput()
+        if self.operator is None:
+            self.input = operator_input(input_uri, cfg.mapping)
         self.own_pose = cfg.pose is None or cfg.pose.startswith("vehicle:")
         self.pose: PoseSource | None = None if self.own_pose else open_pose(cfg.pose or "")
-        self.assembler = StateAssembler(12 if self.model.n_x == 12 else 6)
+        self.assembler = StateAssembler(
+            12 if self.model.n_x == 12 else 6, inj.estimator if inj is not None else None
+        )
         if self.pose is not None:
             self.pose.listeners.append(self._on_pose)
         opened: list[Any] = []
@@ -484,17 +582,15 @@ class Flight:
                     tel.t_s, t_p, np.asarray(tel.position_m, float), tel.attitude_xyzw, "vehicle"
                 )
             )
-            self.assembler.add_position(t_p, tel.position_m)
-        if tel.velocity_m_s is not None:
-            t_v = tel.velocity_t_s if tel.velocity_t_s is not None else tel.t_s
-            self.assembler.add_velocity(t_v, tel.velocity_m_s)
-        if tel.attitude_xyzw is not None:
-            self.assembler.add_attitude(
-                tel.position_t_s if tel.position_t_s is not None else tel.t_s, tel.attitude_xyzw
-            )
-        elif tel.yaw_rad is not None:
-            yaw = tel.yaw_rad
-            self.assembler.add_attitude(tel.t_s, [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)])
+        self.assembler.add_telemetry(tel)  # (as the campaign's closed loop fuses its samples)
+
+    def _fuse_newest_telemetry(self) -> None:
+        """The driver's newest report, fused now if the feed task has not yet: a tick uses
+        everything that has arrived, not what the feed task happened to run for."""
+        tel = self.driver.telemetry
+        if tel is not None and tel is not self._fused_telemetry:
+            self._fused_telemetry = tel
+            self._on_telemetry(tel)
 
     async def _close(self, opened: list[Any]) -> None:
         """Hover, land, close everything (also after an error or a cancellation)."""
@@ -547,7 +643,9 @@ class Flight:
             if self._link_lost:
                 self._link_lost = False
                 self.event("link_restored", loop.time())
-            self._on_telemetry(tel)
+            if tel is not self._fused_telemetry:  # (a tick may have fused it already)
+                self._fused_telemetry = tel
+                self._on_telemetry(tel)
 
     def _ready(self, now: float) -> str | None:
         """What arming still waits for; None when ready."""
@@ -555,7 +653,7 @@ class Flight:
         if e is None or e.position_age_s > self.cfg.pose_stale_s:
             src = self.pose.describe_drops() if self.pose is not None else "vehicle telemetry"
             return f"a fresh pose ({self.cfg.pose or 'vehicle://'}: {src})"
-        if self.input.latest is None:
+        if self.operator is None and self.input.latest is None:
             return f"a working input ({self.input_uri})"
         return None
 
@@ -563,6 +661,7 @@ class Flight:
         loop = asyncio.get_running_loop()
         deadline = loop.time() + self.cfg.arm_timeout_s
         waiting = None
+        self._fuse_newest_telemetry()  # (what the driver had when it opened)
         while (waiting := self._ready(loop.time())) is not None:
             if self.stop.is_set():
                 return False
@@ -599,20 +698,25 @@ class Flight:
         return True
 
     async def _control(self) -> None:
+        """Tick at start + k * period, from take-off on (k from 0): the schedule does not
+        drift with the loop's rounding, and after a stall it skips the ticks it missed."""
         loop = asyncio.get_running_loop()
+        virtual = virtualtime.is_virtual(loop)
         period = 1.0 / self.cfg.rate_hz
         start = loop.time()
         self.t_airborne = start
-        t_next = start
+        k = 0
         far = max(1.0, 2.0 * self.flt.config.clearance_m)
         radius = self.flt.config.radius_m
         span = self.model.u_max - self.model.u_min
         last_tick = -math.inf
         while not self.stop.is_set():
-            t_next += period
+            t_next = start + k * period
             on_pose = False
-            if self.cfg.tick == "pose":
+            if self.cfg.tick == "pose" and k > 0:
                 on_pose = await self._wait_for_pose(t_next, period, last_tick)
+            elif virtual:
+                await _sleep_until(loop, t_next)  # exactly then: the campaign's instants
             else:
                 delay = t_next - loop.time()
                 if delay > PRECISE_WAKE_S:
@@ -628,8 +732,10 @@ class Flight:
             if late >= period:  # a stall: keep the schedule, skip what was missed, no burst
                 missed = int(late // period)
                 self.skipped += missed
-                t_next += missed * period
+                k += missed
+                t_next = start + k * period
                 late = now - t_next
+            k += 1
             # (a pose-synchronous tick may come up to half a pose interval early)
             self.jitter_ms.append(
                 1e3 * abs(late) if self.cfg.tick == "pose" else 1e3 * max(0.0, late)
@@ -641,6 +747,9 @@ class Flight:
             done = await self._tick(now, period, far, radius, span)
             if done:
                 break
+        if self.trace is not None and isinstance(self.driver, SimDriver):
+            _ = self.driver.telemetry  # (brought up to now)
+            self.trace.final = self.driver.vehicle.state
         self.finished_reason = "interrupted" if self.interrupted else self.finished_reason
         self._freeze_true_clearance()
 
@@ -678,19 +787,32 @@ class Flight:
         for ev in self.input.events():
             if await self._button(ev.kind, now):
                 return True
+        if self.own_pose:
+            self._fuse_newest_telemetry()
+        trace = self.trace
+        sim = self.driver if isinstance(self.driver, SimDriver) else None
+        if trace is not None and sim is not None:
+            trace.t.append(now - self.t_airborne)
+            trace.x.append(sim.vehicle.state)  # (the driver was brought up to now)
         reading = self.input.latest
-        if reading is not None:
-            self._input_t = reading.t_s
-        # a pad that went away ages from its last reading, never "none", and is stale at
-        # once (hover now, land input_land_s after its last reading)
-        input_age = None if self._input_t is None else max(0.0, now - self._input_t)
-        if reading is None and input_age is not None:
-            input_age = max(input_age, self.cfg.input_stale_s + 1e-3)
-        if reading is not None:
-            sticks = Sticks(reading.roll, reading.pitch, reading.throttle, reading.yaw)
-            u_op, yaw_rate = self.sticks(sticks)
+        input_age: float | None
+        if self.operator is not None:  # an injected operator: its input itself, fresh
+            assert sim is not None and sim.flight.latest is not None
+            u_op = np.asarray(self.operator(now - self.t_airborne, sim.flight.latest.x), float)
+            yaw_rate, input_age = 0.0, 0.0
         else:
-            u_op, yaw_rate = np.full(self.model.n_u, np.nan), 0.0
+            if reading is not None:
+                self._input_t = reading.t_s
+            # a pad that went away ages from its last reading, never "none", and is stale at
+            # once (hover now, land input_land_s after its last reading)
+            input_age = None if self._input_t is None else max(0.0, now - self._input_t)
+            if reading is None and input_age is not None:
+                input_age = max(input_age, self.cfg.input_stale_s + 1e-3)
+            if reading is not None:
+                sticks = Sticks(reading.roll, reading.pitch, reading.throttle, reading.yaw)
+                u_op, yaw_rate = self.sticks(sticks)
+            else:
+                u_op, yaw_rate = np.full(self.model.n_u, np.nan), 0.0
         e = self.assembler.estimate(now)
         x = None
         heading = 0.0
@@ -709,20 +831,29 @@ class Flight:
             self.min_clearance = min(self.min_clearance, clearance)
         health = Health(pos_age, vel_age, input_age)
         t_f = time.perf_counter()
+        filtered = False
         try:
             tick = self.policy.tick(
                 self.flt if self.avoidance else None, x, u_op, heading, health, now
             )
             cmd = tick.command
             tick_decision = tick.decision
+            filtered = tick.filtered
             status = tick.decision.status.value if tick.decision is not None else None
         except Exception as exc:  # a bug must not fly the raw input: the safe policy
             cmd = self.policy(None, u_op, health, now, error=f"{type(exc).__name__}: {exc}")
             tick_decision = None
+            filtered = True
             status = "error"
         filter_s = time.perf_counter() - t_f
         self.filter_ms.append(1e3 * filter_s)
-        if self.avoidance and filter_s > period and cmd.action is Action.SEND:
+        # (in simulated time the vehicle waits for the answer: no call overruns there)
+        if (
+            self.avoidance
+            and filter_s > period
+            and cmd.action is Action.SEND
+            and not virtualtime.is_virtual()
+        ):
             # the answer is for a state a whole period old: not sent
             cmd = self.policy(None, u_op, health, now, error=f"overran {1e3 * filter_s:.1f} ms")
             self.event("filter_overrun", now, ms=round(1e3 * filter_s, 2))
@@ -731,6 +862,19 @@ class Flight:
             self.driver.send(cmd.u, yaw_rate if reading is not None else 0.0)
         elif cmd.action is Action.HOVER:
             self.driver.hover()
+        if trace is not None and sim is not None:
+            trace.u_operator.append(u_op)
+            trace.u_sent.append(sim.flight.last_input.copy())
+            if not self.avoidance:
+                trace.status.append("off")
+            else:
+                trace.status.append(status or ("error" if filtered else "stale"))
+            trace.reasons.append(
+                cmd.reason
+                if cmd.action is Action.SEND
+                else f"{'hover' if cmd.action is Action.HOVER else 'land'}: {cmd.reason}"
+            )
+            trace.x_seen.append(np.full(self.model.n_x, np.nan) if x is None else x)
         sent_at = asyncio.get_running_loop().time()
         self.processing_ms.append(1e3 * (sent_at - now))
         if self._newest_pose is not None:

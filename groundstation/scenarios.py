@@ -207,12 +207,12 @@ def fly_scenario(
     replay: str | Path | None = None,
     start: tuple[float, float, float] | None = None,
     record: str | Path | None = None,
-    estimate: bool = False,
+    estimate: bool = True,
 ) -> ScenarioRun:
     """Fly one scenario and report it (see the README for each key); `world` replaces the
     scenario's own lab (the start must then be in its free space); estimate: the filter is
-    fed the state estimator's estimate (groundstation.campaign.estimator_for) rather than the
-    newest pose sample."""
+    fed the state estimator's estimate (groundstation.campaign.estimator_for), as `fly` feeds
+    it (False: the newest pose sample itself)."""
     from drivers.sim import SimConfig
     from groundstation.campaign import draw_disturbances, estimator_for, make_filter, make_vehicle
 

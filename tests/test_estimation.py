@@ -225,9 +225,10 @@ def test_a_bad_configuration_names_its_field(field: str, value: float) -> None:
 
 def test_the_campaign_flown_on_the_estimate() -> None:
     # the campaign's own disturbances (noise, delay, dropouts, gusts, a plant off by 30 %): fed
-    # the estimate, the filter sees a state nearer the truth and sends a smoother command
-    raw = [fly_one("lab", "best", s) for s in (3, 4, 5, 6)]
-    est = [fly_one("lab", "best", s, estimate=True) for s in (3, 4, 5, 6)]
+    # the estimate (the default, as `fly` flies), the filter sees a state nearer the truth and
+    # sends a smoother command than fed the newest pose sample (--raw-pose)
+    raw = [fly_one("lab", "best", s, estimate=False) for s in (3, 4, 5, 6)]
+    est = [fly_one("lab", "best", s) for s in (3, 4, 5, 6)]
     assert not any(r.collided for r in raw + est)
     for r, e in zip(raw, est, strict=True):
         assert e.position_error_m < 0.6 * r.position_error_m
@@ -238,8 +239,8 @@ def test_the_campaign_flown_on_the_estimate() -> None:
 def test_the_campaign_report_says_what_the_filter_was_fed() -> None:
     from groundstation.campaign import run_campaign
 
-    raw = run_campaign("lab", 3, 7, jobs=1)
-    est = run_campaign("lab", 3, 7, jobs=1, estimate=True)
+    raw = run_campaign("lab", 3, 7, jobs=1, estimate=False)
+    est = run_campaign("lab", 3, 7, jobs=1)
     assert raw["estimate"] is False and est["estimate"] is True
     e_raw, e_est = raw["state_error_rms"], est["state_error_rms"]
     assert isinstance(e_raw, dict) and isinstance(e_est, dict)

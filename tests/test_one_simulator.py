@@ -3,8 +3,9 @@
 The same seeded flight is flown both ways, with every imperfection of the campaign on: by
 `groundstation.closedloop.run_closed_loop` (what the campaign and the scenarios measure), and
 by the assisted-flight loop over a `SimDriver` in an asyncio loop (what `sim://` flies), whose
-clock is simulated so that the comparison does not depend on this machine's speed. The
-trajectories must agree tick for tick.
+clock is simulated so that the comparison does not depend on this machine's speed; and a
+campaign's run by `groundstation fly`'s own loop (`campaign --loop fly`). The trajectories
+must agree tick for tick.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from drivers.sim.driver import SimDriver
 from drivers.types import Telemetry
 from groundstation import virtualtime
 from groundstation.assist import fly_assisted
+from groundstation.campaign import fly_flight
 from groundstation.closedloop import run_closed_loop
 from groundstation.worlds import load_world
 
@@ -135,3 +137,27 @@ def test_a_flight_depends_on_its_commands_not_on_how_often_it_is_looked_at(
     rng = np.random.default_rng(7)
     looks = np.sort(rng.uniform(0.0, 3.0, 40)) if pattern == "irregular" else np.arange(0, 3, 0.02)
     np.testing.assert_allclose(fly(looks), regular, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("vehicle", "seed"),
+    [("ardrone", 0), ("ardrone", 3), ("velocity", 1), ("velocity", 5)],
+)
+def test_groundstation_fly_flies_the_campaigns_flight(vehicle: str, seed: int) -> None:
+    """The campaign's run of a seed, flown by the campaign's closed loop and by
+    `groundstation fly`'s own loop (groundstation.fly.Flight over the sim:// driver, in
+    simulated time: `campaign --loop fly`): the same flight to the last bit, tick for tick
+    (the true state, what was sent, every decision), and the same result."""
+    closed, flown_closed = fly_flight("lab", "best", seed, vehicle=vehicle)
+    fly, flown_fly = fly_flight("lab", "best", seed, vehicle=vehicle, loop="fly")
+    a, b = flown_closed.run, flown_fly.run
+    # the flight did meet the walls, and was flown on the estimate, as `fly` flies
+    assert sum(s == "constrained" for s in a.status) > 50
+    assert flown_closed.report["estimate"] is True
+    assert len(a.t) == len(b.t) == 501
+    np.testing.assert_array_equal(b.x, a.x)
+    np.testing.assert_array_equal(b.x_seen, a.x_seen)
+    np.testing.assert_array_equal(b.u_operator, a.u_operator)
+    np.testing.assert_array_equal(b.u_safe, a.u_safe)
+    assert b.status == a.status and b.reasons == a.reasons
+    assert fly == closed

@@ -97,8 +97,9 @@ def test_never_from_inside_the_clearance_and_off_in_the_thesis() -> None:
 
 
 def _totals(monkeypatch: pytest.MonkeyPatch | None, name: str) -> tuple[int, float, float]:
-    """(jumps over a quarter, the largest mean step, the smallest clearance) over seeds 1-3."""
-    reports = [fly_scenario(name, seed=seed).report for seed in (1, 2, 3)]
+    """(jumps over a quarter, the largest mean step, the smallest clearance) over seeds 1-3,
+    the filter fed the newest pose sample (--raw-pose: the chatter at its worst)."""
+    reports = [fly_scenario(name, seed=seed, estimate=False).report for seed in (1, 2, 3)]
     smooth = [r["smoothness"] for r in reports]
     return (
         sum(s["jumps_over_quarter"] for s in smooth),  # type: ignore[index]
@@ -132,11 +133,11 @@ def test_disturbed_scenarios_chatter_less_and_stay_clear(
 
 
 def test_fed_the_estimate_the_disturbed_edge_never_jumps_over_half() -> None:
-    # `groundstation scenario edge --seed N --estimate`: the state estimator's estimate (what
-    # `fly` feeds the filter) instead of the noisy, late pose sample: half the mean step, and
+    # `groundstation scenario edge --seed N`: the state estimator's estimate (what `fly` feeds
+    # the filter; --raw-pose: the noisy, late pose sample instead): half the mean step, and
     # no tick over half a range on these seeds (README, Measured: Smoothness)
-    raw = [fly_scenario("edge", seed=s).report for s in (1, 2, 3)]
-    est = [fly_scenario("edge", seed=s, estimate=True).report for s in (1, 2, 3)]
+    raw = [fly_scenario("edge", seed=s, estimate=False).report for s in (1, 2, 3)]
+    est = [fly_scenario("edge", seed=s).report for s in (1, 2, 3)]  # (the default)
     assert all(r["estimate"] for r in est) and not any(r["estimate"] for r in raw)
     assert sum(r["smoothness"]["jumps_over_half"] for r in est) == 0  # type: ignore[index]
     for a, b in zip(raw, est, strict=True):

@@ -34,10 +34,10 @@ from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from drivers.errors import DriverError
 from drivers.types import FlightState, Telemetry, all_finite, rotate_z
+from estimation import quaternion_from
 
 FloatArray = np.ndarray
 GRAVITY_M_S2 = 9.81
@@ -356,10 +356,10 @@ class SimVehicle:
         return self._telemetry(received_s, shows_s, s.x, s.yaw_rad)
 
     def _telemetry(self, t: float, t_pose: float, x: FloatArray, yaw: float) -> Telemetry:
-        if len(x) >= 9:
-            rot = Rotation.from_euler("z", yaw) * Rotation.from_rotvec(x[6:9])
+        if len(x) >= 9:  # Rz(yaw) exp(r)
+            q = quaternion_from(x[6:9], yaw)
         else:
-            rot = Rotation.from_euler("z", yaw)
+            q = np.array([0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)])
         floor = self.config.floor_z_m
         if not self.motors_on:
             state = FlightState.LANDED if self.on_ground else FlightState.EMERGENCY
@@ -370,7 +370,7 @@ class SimVehicle:
             flight_state=state,
             position_m=x[0:3].copy(),
             velocity_m_s=x[3:6].copy(),
-            attitude_xyzw=rot.as_quat(),
+            attitude_xyzw=q,
             yaw_rad=yaw,
             altitude_m=float(x[2] - (floor or 0.0)),
             position_t_s=t_pose,

@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import math
 from collections.abc import Callable
 from typing import Literal
 
@@ -27,6 +28,11 @@ from drivers.sim.flight import SimFlight
 from drivers.types import FlightState, Telemetry
 
 FloatArray = np.ndarray
+
+
+def _done(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)
 
 
 class SimDriver(VehicleDriver):
@@ -114,12 +120,22 @@ class SimDriver(VehicleDriver):
         return dataclasses.replace(tel, flight_state=self.state, armed=self.vehicle.motors_on)
 
     async def _run(self) -> None:
+        loop = asyncio.get_running_loop()
+        start, k = loop.time(), 0
         while True:
             self._catch_up()
             if self.state != self._state_seen:
                 self._state_seen = self.state
                 self._changed.set()
-            await asyncio.sleep(self.period_s / self.speedup)
+            # the next wake at start + k periods (not now plus a period: that drifts by the
+            # loop's rounding, and in simulated time each wake is an instant of its own)
+            k = max(k + 1, math.floor((loop.time() - start) * self.speedup / self.period_s) + 1)
+            wake: asyncio.Future[None] = loop.create_future()
+            handle = loop.call_at(start + k * self.period_s / self.speedup, _done, wake)
+            try:
+                await wake
+            finally:
+                handle.cancel()
 
     async def _wait(self, done: Callable[[], bool], timeout_s: float) -> None:
         async with asyncio.timeout(timeout_s):
