@@ -308,6 +308,7 @@ def run_bench(quick: bool = False, seed: int = 0) -> dict[str, object]:
         / by_name["lab-ardrone"].median_s,
         "peers": peers,
         "scenarios": _scenario_speeds(),
+        "estimator": _estimator_speeds(300 if quick else 3000, rng),
         "mesh_build_s": build_s,
         "targets": {
             "lab-ardrone_p99_s": 1e-3,
@@ -319,6 +320,49 @@ def run_bench(quick: bool = False, seed: int = 0) -> dict[str, object]:
         },
         "quick": quick,
     }
+
+
+def _estimator_speeds(n: int, rng: np.random.Generator) -> dict[str, float]:
+    """Median seconds of one tick's state estimation, as the campaign and `fly` do it: a pose
+    sample fused (position and velocity; for the AR.Drone's 12 states its attitude too) and
+    the estimate predicted to the tick; and the same through filterpy's 9-state
+    KalmanFilter (the textbook form this estimator's per-axis filter replaces)."""
+    from filterpy.common import Q_continuous_white_noise
+    from filterpy.kalman import KalmanFilter
+
+    from estimation import StateAssembler, quaternion_from
+
+    dt = 0.02
+    ps = rng.normal(0.0, 0.01, (n, 3)) + np.linspace(0.0, 2.0, n)[:, None]
+    vs = rng.normal(0.0, 0.1, (n, 3))
+    out: dict[str, float] = {}
+    for n_x in (6, 12):
+        a = StateAssembler(n_x)
+        times = []
+        for i in range(n):
+            t0 = time.perf_counter()
+            a.add(i * dt, ps[i], vs[i])
+            if n_x == 12:
+                a.add_attitude(i * dt, quaternion_from(np.zeros(3), 0.1))
+            a.estimate(i * dt + 0.01)
+            times.append(time.perf_counter() - t0)
+        out[f"assembler_{n_x}_median_s"] = float(np.median(times))
+    i3 = np.eye(3)
+    kf = KalmanFilter(dim_x=9, dim_z=6)
+    kf.P *= 1.0
+    h = np.hstack([np.eye(6), np.zeros((6, 3))])
+    r = np.diag([1e-4] * 3 + [1e-2] * 3)
+    times = []
+    for i in range(n):
+        t0 = time.perf_counter()
+        f1 = np.array([[1.0, dt, dt * dt / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+        kf.predict(F=np.kron(f1, i3), Q=np.kron(Q_continuous_white_noise(3, dt, 3.0), i3))
+        kf.update(np.concatenate([ps[i], vs[i]]), R=r, H=h)
+        f2 = np.kron(np.array([[1.0, 0.01, 5e-5], [0.0, 1.0, 0.01], [0.0, 0.0, 1.0]]), i3)
+        _ = f2 @ kf.x, f2 @ kf.P @ f2.T
+        times.append(time.perf_counter() - t0)
+    out["filterpy_9_state_median_s"] = float(np.median(times))
+    return out
 
 
 def _scenario_speeds() -> dict[str, float]:
@@ -347,6 +391,11 @@ def format_table(result: dict[str, object]) -> str:
     speeds = result["scenarios"]
     lines.append(
         "scenarios (x real time): " + ", ".join(f"{k} {v:.0f}" for k, v in speeds.items())  # type: ignore[attr-defined]
+    )
+    est = result["estimator"]
+    lines.append(
+        "state estimation a tick (us): "
+        + ", ".join(f"{k.removesuffix('_median_s')} {v * 1e6:.1f}" for k, v in est.items())  # type: ignore[attr-defined]
     )
     peers = result["peers"]
     if peers:

@@ -424,6 +424,7 @@ def fly_through_fly(
         clearance,
         tuple(tr.reasons),
         np.array(tr.x_seen),
+        np.array(tr.heading_seen),
     )
 
 

@@ -52,7 +52,8 @@ class ClosedLoopRun:
     measured out to max(1 m, twice the clearance): a vehicle farther than that from everything
     reports that distance; reasons (T,): the policy's reason for each tick's command
     (policy.Command); x_seen (T - 1, n_x): the state the filter was given each tick (the
-    newest pose sample, or the estimate from it)."""
+    newest pose sample, or the estimate from it); heading_seen (T - 1,): the heading it was
+    given (rad)."""
 
     t: FloatArray
     x: FloatArray
@@ -62,6 +63,7 @@ class ClosedLoopRun:
     clearance: FloatArray
     reasons: tuple[str, ...] = ()
     x_seen: FloatArray | None = None
+    heading_seen: FloatArray | None = None
 
     def state_error(self) -> tuple[float, float]:
         """The RMS error of the position (m) and the velocity (m/s) the filter was given,
@@ -208,6 +210,7 @@ def run_closed_loop(
         est = StateAssembler(12 if model.n_x == 12 else 6, estimator)
     fused = None
     x_seen = np.empty((n, plant_model.n_x))
+    heading_seen = np.empty(n)
     for i in range(n):
         t = i * control_dt_s
         flight.advance_to(t)
@@ -234,6 +237,7 @@ def run_closed_loop(
                 v_age = e.velocity_age_s
                 health = Health(e.position_age_s, e.position_age_s if v_age is None else v_age)
         x_seen[i] = x_in
+        heading_seen[i] = heading
         tick = decide.tick(flt if filter_on else None, x_in, u, heading, health, t)
         cmd = tick.command
         if not filter_on:
@@ -268,4 +272,5 @@ def run_closed_loop(
         clear,
         tuple(reasons),
         x_seen,
+        heading_seen,
     )

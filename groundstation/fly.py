@@ -319,7 +319,7 @@ class FlightTrace:
     """A simulated flight, tick by tick (see Flight.trace): t (s since take-off), the true
     state before the tick's command, the operator's input, the input the vehicle was given,
     the decision's status and the policy's reason (as the closed loop names them), and the
-    state the filter was given; final: the true state at the end."""
+    state and the heading the filter was given; final: the true state at the end."""
 
     t: list[float] = field(default_factory=list)
     x: list[FloatArray] = field(default_factory=list)
@@ -328,6 +328,7 @@ class FlightTrace:
     status: list[str] = field(default_factory=list)
     reasons: list[str] = field(default_factory=list)
     x_seen: list[FloatArray] = field(default_factory=list)
+    heading_seen: list[float] = field(default_factory=list)
     final: FloatArray | None = None
 
 
@@ -875,6 +876,7 @@ class Flight:
                 else f"{'hover' if cmd.action is Action.HOVER else 'land'}: {cmd.reason}"
             )
             trace.x_seen.append(np.full(self.model.n_x, np.nan) if x is None else x)
+            trace.heading_seen.append(heading)
         sent_at = asyncio.get_running_loop().time()
         self.processing_ms.append(1e3 * (sent_at - now))
         if self._newest_pose is not None:

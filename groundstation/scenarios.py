@@ -338,8 +338,8 @@ def format_report(r: dict[str, object]) -> str:
 def write_log(sr: ScenarioRun, path: str | Path, name: str, what: str = "scenario") -> Path:
     """The scenario's flight as an MCAP log, the same channels `groundstation fly` records
     (its ticks are simulated time: written after the flight); what and name say what flew it
-    (the log's vehicle: "scenario wall", "campaign lab seed 7"). The scenarios never yaw: the
-    heading is 0."""
+    (the log's vehicle: "scenario wall", "campaign lab seed 7"). The heading is the one the
+    filter was given (the estimate's: the scenarios never yaw, so within rounding of 0)."""
     from logs.foxglove import frame_transform, vehicle_scene
     from logs.recorder import FlightRecorder, filter_table
 
@@ -359,6 +359,7 @@ def write_log(sr: ScenarioRun, path: str | Path, name: str, what: str = "scenari
     radius = sr.clearance_m
     span = np.asarray(sr.model.u_max) - np.asarray(sr.model.u_min)
     seen = r.x_seen if r.x_seen is not None else r.x[:-1]
+    headings = r.heading_seen if r.heading_seen is not None else np.zeros(len(r.status))
     for i, status in enumerate(r.status):
         t = float(r.t[i])
         u_op, u_sent = r.u_operator[i], r.u_safe[i]
@@ -391,7 +392,7 @@ def write_log(sr: ScenarioRun, path: str | Path, name: str, what: str = "scenari
                 "u_safe": u_sent if filtered else None,
                 "n_constraints": None,
                 "filter_ms": 0.0,
-                "heading_rad": 0.0,
+                "heading_rad": float(headings[i]),
             },
         )
         rec.record(
@@ -400,7 +401,7 @@ def write_log(sr: ScenarioRun, path: str | Path, name: str, what: str = "scenari
             {
                 "t_s": t,
                 "x": seen[i],
-                "yaw_rad": 0.0,
+                "yaw_rad": float(headings[i]),
                 "position_sd_m": [0.0, 0.0, 0.0],
                 "position_age_s": 0.0,
                 "velocity_age_s": 0.0,

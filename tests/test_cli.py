@@ -55,6 +55,16 @@ def test_bench_times_the_python_loop_and_the_scenarios(bench_json: dict[str, obj
     assert all(v > 0 for v in speeds.values())  # type: ignore[attr-defined]
 
 
+def test_bench_times_the_state_estimation(bench_json: dict[str, object]) -> None:
+    est = bench_json["estimator"]
+    assert set(est) == {  # type: ignore[arg-type]
+        "assembler_6_median_s",
+        "assembler_12_median_s",
+        "filterpy_9_state_median_s",
+    }
+    assert all(0 < v < 0.01 for v in est.values())  # type: ignore[attr-defined]
+
+
 def test_bench_times_every_call_it_reports(bench_json: dict[str, object]) -> None:
     """Every call counted once, the worst one included: the statuses add up to the calls, and
     the random states reach the cases a flight rarely does (no bounded input clears the path),

@@ -63,15 +63,17 @@ def test_a_short_horizon_no_longer_flies_into_the_wall(
     import groundstation.campaign as campaign
     from groundstation.scenarios import fly_scenario
 
-    ok = fly_scenario("tau-wall", tau_s, seed=1).report
-    assert not ok["collided"]
-    assert ok["min_clearance_m"] >= 0.1 - 0.02  # within 2 cm of the margin
+    # (then the filter was fed the newest pose sample: --raw-pose; now the estimate, as fly)
+    for estimate in (False, True):
+        ok = fly_scenario("tau-wall", tau_s, seed=1, estimate=estimate).report
+        assert not ok["collided"]
+        assert ok["min_clearance_m"] >= 0.1 - 0.02  # within 2 cm of the margin
 
     def tau_alone(kind, model, world, tau=None):  # type: ignore[no-untyped-def]
         return SafetyFilter(model, world, FilterConfig(tau_s=tau, stop_margin_s=None))
 
     monkeypatch.setattr(campaign, "make_filter", tau_alone)
-    before = fly_scenario("tau-wall", tau_s, seed=1).report
+    before = fly_scenario("tau-wall", tau_s, seed=1, estimate=False).report
     assert before["collided"]  # the same flight on tau alone
 
 
