@@ -10,6 +10,26 @@ from drivers.errors import DriverError, LinkLost
 from drivers.types import Telemetry
 
 
+async def sleep_until(when: float) -> None:
+    """Sleep until the running loop's clock reads `when`: a timer at that instant, not now
+    plus a delay (which drifts by the rounding, and in simulated time makes each wake an
+    instant of its own: groundstation.virtualtime)."""
+    loop = asyncio.get_running_loop()
+    if when <= loop.time():
+        return
+    fut: asyncio.Future[None] = loop.create_future()
+
+    def wake() -> None:
+        if not fut.done():
+            fut.set_result(None)
+
+    handle = loop.call_at(when, wake)
+    try:
+        await fut
+    finally:
+        handle.cancel()
+
+
 async def stop_task(task: asyncio.Task[None] | None) -> None:
     """Cancel a background task and wait until it has finished."""
     if task is None:

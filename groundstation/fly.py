@@ -40,6 +40,7 @@ from avoidance import ArDroneModel, ArDroneParams, VelocityModel
 from avoidance.filter import SafetyFilter
 from avoidance.models import VehicleModel
 from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig
+from drivers.aio import sleep_until
 from drivers.base import VehicleDriver
 from drivers.errors import DriverError, LinkLost
 from drivers.gamepad.mapping import GamepadMapping, MappingError, mapping_from_dict
@@ -254,23 +255,6 @@ def policy_config(cfg: FlyConfig, on_uncleared: str = "brake") -> PolicyConfig:
         input_land_after_s=cfg.input_land_s,
         on_uncleared=on_uncleared,
     )
-
-
-async def _sleep_until(loop: asyncio.AbstractEventLoop, when: float) -> None:
-    """Sleep until loop.time() is when (a timer at that instant, not now plus a delay)."""
-    if when <= loop.time():
-        return
-    fut: asyncio.Future[None] = loop.create_future()
-
-    def wake() -> None:
-        if not fut.done():
-            fut.set_result(None)
-
-    handle = loop.call_at(when, wake)
-    try:
-        await fut
-    finally:
-        handle.cancel()
 
 
 def _pad_connected() -> bool:
@@ -717,7 +701,7 @@ class Flight:
             if self.cfg.tick == "pose" and k > 0:
                 on_pose = await self._wait_for_pose(t_next, period, last_tick)
             elif virtual:
-                await _sleep_until(loop, t_next)  # exactly then: the campaign's instants
+                await sleep_until(t_next)  # exactly then: the campaign's instants
             else:
                 delay = t_next - loop.time()
                 if delay > PRECISE_WAKE_S:

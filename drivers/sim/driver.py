@@ -20,7 +20,7 @@ from typing import Literal
 
 import numpy as np
 
-from drivers.aio import stop_task
+from drivers.aio import sleep_until, stop_task
 from drivers.base import VehicleDriver
 from drivers.errors import CommandRejected, DriverError, LinkLost
 from drivers.sim.core import Sample, SimVehicle
@@ -28,11 +28,6 @@ from drivers.sim.flight import SimFlight
 from drivers.types import FlightState, Telemetry
 
 FloatArray = np.ndarray
-
-
-def _done(fut: asyncio.Future[None]) -> None:
-    if not fut.done():
-        fut.set_result(None)
 
 
 class SimDriver(VehicleDriver):
@@ -127,15 +122,9 @@ class SimDriver(VehicleDriver):
             if self.state != self._state_seen:
                 self._state_seen = self.state
                 self._changed.set()
-            # the next wake at start + k periods (not now plus a period: that drifts by the
-            # loop's rounding, and in simulated time each wake is an instant of its own)
+            # the next wake at start + k periods (not now plus a period: see sleep_until)
             k = max(k + 1, math.floor((loop.time() - start) * self.speedup / self.period_s) + 1)
-            wake: asyncio.Future[None] = loop.create_future()
-            handle = loop.call_at(start + k * self.period_s / self.speedup, _done, wake)
-            try:
-                await wake
-            finally:
-                handle.cancel()
+            await sleep_until(start + k * self.period_s / self.speedup)
 
     async def _wait(self, done: Callable[[], bool], timeout_s: float) -> None:
         async with asyncio.timeout(timeout_s):
