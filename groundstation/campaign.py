@@ -276,8 +276,8 @@ def fly_flight(
     on_uncleared: the command policy's choice for decisions it cannot send as cleared
     (avoidance.policy); speed_m_s, mismatch: see make_vehicle; gust_max_m_s2: see
     draw_disturbances; estimate: the filter is fed the state estimator's estimate
-    (estimator_for), as `fly` feeds it (False: the newest pose sample itself). loop: "closed" flies
-    groundstation.closedloop; "fly" flies `groundstation fly`'s own loop
+    (estimator_for), as `fly` feeds it (False: the newest pose sample itself). loop:
+    "closed" flies groundstation.closedloop; "fly" flies `groundstation fly`'s own loop
     (groundstation.fly.Flight over the sim:// driver, in simulated time, with the estimate:
     the same flight, tick for tick, as "closed" with estimate; tests/test_one_simulator.py)."""
     from groundstation.scenarios import ScenarioRun
@@ -511,8 +511,7 @@ def run_campaign(
     """runs flights with seeds derived from seed; the report of the README (tau_s None: each
     filter's default horizon, default_tau; on_uncleared: see fly_one; speed_m_s, mismatch:
     see make_vehicle; gust_max_m_s2: see draw_disturbances; estimate, loop: see fly_flight).
-    cluster:
-    None flies on `jobs` local processes; "auto" or "ray://HOST:PORT" on Ray
+    cluster: None flies on `jobs` local processes; "auto" or "ray://HOST:PORT" on Ray
     (groundstation.cluster): the same flights, the same report. log_dir: write the logs of
     the runs that collided and of the nearest one there (write_logs; the report's "logs")."""
     case = Case(filter_kind, tau_s, speed_m_s, mismatch, gust_max_m_s2, estimate, loop)

@@ -116,3 +116,20 @@ def test_corner_runs_that_once_collided(seed: int) -> None:
     r = fly_one("lab", "best", seed)
     assert not r.collided, r
     assert r.min_clearance_m > 0.05
+
+
+def test_flown_by_fly_s_own_loop_the_report_is_the_same(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """`campaign --loop fly` (each run through groundstation fly's loop over sim://, in
+    simulated time) reports what the closed loop reports, figure for figure, and says so; the
+    newest pose sample is not what fly flies, so --raw-pose with it is refused."""
+    args = ("--runs", "4", "--seed", "8", "--vehicle", "velocity", "--jobs", "2")
+    closed = _campaign(capsys, *args)
+    fly = _campaign(capsys, *args, "--loop", "fly")
+    assert closed["loop"] == "closed" and fly["loop"] == "fly"
+    assert closed["estimate"] is True and fly["estimate"] is True  # (the default)
+    keep = set(closed) - {"loop", "wall_s"}
+    assert {k: fly[k] for k in keep} == {k: closed[k] for k in keep}
+    assert main(["campaign", *args, "--loop", "fly", "--raw-pose", "--quiet"]) == 2
+    assert "--raw-pose" in capsys.readouterr().err
