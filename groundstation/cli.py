@@ -794,7 +794,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="closed",
         help="the loop that flies each run: closed (default: groundstation.closedloop) or fly "
         "(`groundstation fly`'s own loop over sim://, in simulated time: the same flights, "
-        "the same report, about twice as slow)",
+        "the same report, about 1.6 times as slow)",
     )
     camp.add_argument(
         "--log-dir",
