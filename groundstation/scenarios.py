@@ -214,7 +214,13 @@ def fly_scenario(
     fed the state estimator's estimate (groundstation.campaign.estimator_for), as `fly` feeds
     it (False: the newest pose sample itself)."""
     from drivers.sim import SimConfig
-    from groundstation.campaign import draw_disturbances, estimator_for, make_filter, make_vehicle
+    from groundstation.campaign import (
+        draw_disturbances,
+        estimator_for,
+        flight_policy,
+        make_filter,
+        make_vehicle,
+    )
 
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
@@ -265,6 +271,7 @@ def fly_scenario(
             filter_on=filter_kind != "none",
             sim=dist,
             rng=gen,
+            policy=flight_policy(),  # fly's bounds
             estimator=estimator_for(dist or SimConfig()) if estimate else None,
         )
 
