@@ -8,6 +8,7 @@ signature ``f(x, u, params, dx_out)`` and writes dx/dt into ``dx_out``.
 from __future__ import annotations
 
 import math
+import types
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -85,52 +86,73 @@ def velocity_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) ->
 _INTEGRATORS: dict[str, Integrators] = {}
 
 
-def integrators_for(f: Any) -> Integrators:
-    """The RK4 integrators compiled for the dynamics kernel f (made once per kernel)."""
-    tag = kernel_tag(f)
+def integrators_for(f: Any, n_x: int | None = None) -> Integrators:
+    """The RK4 integrators compiled for the dynamics kernel f (made once per kernel and state
+    size). n_x: the model's number of states, when its class knows it (the integration is
+    then compiled for that size, about twice as fast); None: read from each call's state."""
+    tag = kernel_tag(f) + (f"_n{n_x}" if n_x else "")
     if tag not in _INTEGRATORS:
-        _INTEGRATORS[tag] = _make_integrators(f, tag)
+        _INTEGRATORS[tag] = _make_integrators(f, tag, n_x or 0)
     return _INTEGRATORS[tag]
 
 
-def _make_integrators(f: Any, tag: str) -> Integrators:
+def _make_integrators(f: Any, tag: str, n_fixed: int = 0) -> Integrators:
     """RK4 integrators compiled for one dynamics kernel f.
 
     The kernel is bound at compile time: passing a jitted function as an argument instead
-    costs about 40 microseconds of dispatch per call, ten times the integration itself.
+    costs about 40 microseconds of dispatch per call, ten times the integration itself. It is
+    inlined into the integration (numba's inline="always" on its Python function), and with
+    the state size n_fixed known (> 0) the loops have constant bounds: LLVM then keeps the
+    state in registers across the kernel's four calls a step. A velocity vehicle's 140-step
+    path took 23 us before, 10 us so (the AR.Drone's 21 us, 13 us); the arithmetic is the
+    same, operation for operation, so the paths are too, bit for bit.
     """
     stamp = kernel_stamp(f)
     stable_uuids(stamp, f)
+    # the kernel's inlined twin: its UUID (pickled into the cache key of the closures that
+    # call it) carries the kernel's stamp, so an edited kernel is compiled anew
+    py = getattr(f, "py_func", f)
+    twin = types.FunctionType(
+        py.__code__, py.__globals__, py.__name__, py.__defaults__, py.__closure__
+    )
+    twin.__qualname__ = f"{tag}.kernel"  # (a UUID of its own: not the kernel's)
+    fi = njit(inline="always", fastmath=FASTMATH)(twin)
+    stable_uuids(stamp, fi)
 
     def rk4_into(x0, u, prm, dt, n_steps, pos, vel):
         """Integrate with RK4 and write p, v at every step into pos/vel (n_steps+1, 3)."""
-        n = x0.shape[0]
-        x = x0.copy()
-        k1 = np.empty(n)
-        k2 = np.empty(n)
-        k3 = np.empty(n)
-        k4 = np.empty(n)
-        xt = np.empty(n)
+        n = x0.shape[0] if n_fixed == 0 else n_fixed
+        if x0.shape[0] != n:
+            raise ValueError("rk4: the state has not the model's number of states")
+        buf = np.empty((6, n))
+        x = buf[0]
+        k1 = buf[1]
+        k2 = buf[2]
+        k3 = buf[3]
+        k4 = buf[4]
+        xt = buf[5]
+        for i in range(n):
+            x[i] = x0[i]
         for j in range(3):
             pos[0, j] = x[j]
             vel[0, j] = x[3 + j]
         for s in range(n_steps):
-            f(x, u, prm, k1)
+            fi(x, u, prm, k1)
             for i in range(n):
                 xt[i] = x[i] + 0.5 * dt * k1[i]
-            f(xt, u, prm, k2)
+            fi(xt, u, prm, k2)
             for i in range(n):
                 xt[i] = x[i] + 0.5 * dt * k2[i]
-            f(xt, u, prm, k3)
+            fi(xt, u, prm, k3)
             for i in range(n):
                 xt[i] = x[i] + dt * k3[i]
-            f(xt, u, prm, k4)
+            fi(xt, u, prm, k4)
             for i in range(n):
                 x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
             for j in range(3):
                 pos[s + 1, j] = x[j]
                 vel[s + 1, j] = x[3 + j]
-        return x
+        return x.copy()
 
     rk4_into = compile_tagged(rk4_into, tag, stamp, fast=True)
 

@@ -117,8 +117,9 @@ _LOOPS: dict[str, Any] = {}
 
 
 def filter_loop_for(integrators: Any) -> Any:
-    """The compiled iteration and fallback search for one model's integrators
-    (dynamics.Integrators), made once per dynamics kernel: (loop, search)."""
+    """The compiled iteration, fallback search and family bisection for one model's
+    integrators (dynamics.Integrators), made once per dynamics kernel: (loop, search,
+    bisect)."""
     if integrators.tag not in _LOOPS:
         _LOOPS[integrators.tag] = _make_filter_loop(integrators)
     return _LOOPS[integrators.tag]
@@ -501,79 +502,126 @@ def _make_filter_loop(integrators: Any) -> Any:
 
     loop = compile_tagged(loop, tag, stamp)
 
-    def search(xh, p0, rot, level, cand, prm, step, n, world, offset, sample, radius, budget):
-        """The fallback search (SafetyFilter._search) in one call: the index into cand (G, m)
-        of the first candidate, in order, whose predicted path is clear (a path that is not
-        finite is not), or -1 when none is.
+    def clear_one(xh, p0, rot, level, u, prm, step, n, world, offset, sample, radius, work):
+        """Whether input u's predicted path is clear (a path that is not finite is not), and
+        the RK4 steps spent on it: (clear, steps). work: scratch arrays from workspace(n).
 
-        With the swept test at every step, each path is integrated and checked a chunk of
-        geometry.CHUNK steps at a time, and a candidate is dropped at its first contact: when
-        the search runs, most candidates collide early, and their paths are never finished.
-        (The same contacts as checking the whole path: the swept test of a segment does not
-        depend on the others.) budget: the most RK4 steps the search may integrate in all; it
-        gives up (-1) when they are spent, which bounds its worst case.
-        Returns (index, steps integrated)."""
+        With the swept test at every step, the path is integrated and checked a chunk of
+        geometry.CHUNK steps at a time, and dropped at its first contact: a path that collides
+        is never finished. (The same contacts as checking the whole path: the swept test of a
+        segment does not depend on the others.)"""
         (tris, nrm, has_face, two_sided, centers, radii, origin, cell_h, dims, cell_start,
          cell_tris, cell_spheres, marks, stamp_) = world  # fmt: skip
-        pos_h = np.empty((n + 1, 3))
-        vel_h = np.empty((n + 1, 3))
-        pos_w = np.empty((n + 1, 3))
-        vel_w = np.empty((n + 1, 3))
+        pos_h, vel_h, pos_w, vel_w, ph, vh, pw, vw, pts = work
         n_sample = sample.shape[0]
-        chunked = n_sample == 0 and not offset and tris.shape[0] > 0
+        if n_sample == 0 and not offset and tris.shape[0] > 0:
+            x = xh
+            k = 0
+            spent = 0
+            while k < n:
+                steps = min(geometry.CHUNK, n - k)
+                x = rk4_into(x, u, prm, step, steps, ph, vh)
+                spent += steps
+                _to_world(ph[: steps + 1], vh[: steps + 1], p0, rot, level, pw, vw)
+                ks = geometry.first_contact(
+                    pw[: steps + 1], tris, nrm, has_face, centers, radii, origin, cell_h,
+                    dims, cell_start, cell_tris, cell_spheres, marks, stamp_, radius,
+                )[0]  # fmt: skip
+                if ks != -1:
+                    return False, spent
+                k += steps
+            return True, spent
+        predict(xh, u, prm, step, n, p0, rot, level, pos_h, vel_h, pos_w, vel_w)
+        if n_sample > 0:
+            for j in range(n_sample):
+                for i in range(3):
+                    pts[j, i] = pos_w[sample[j], i]
+        else:
+            pts = pos_w
+        if tris.shape[0] == 0:
+            ks = -1 if geometry.finite_prefix(pts) == pts.shape[0] else geometry.NONFINITE
+        elif offset:
+            ks = geometry.first_contact_offset(
+                pts, tris, nrm, has_face, two_sided, origin, cell_h, dims, cell_start,
+                cell_tris, marks, stamp_, radius,
+            )[0]  # fmt: skip
+        else:
+            ks = geometry.first_contact(
+                pts, tris, nrm, has_face, centers, radii, origin, cell_h, dims,
+                cell_start, cell_tris, cell_spheres, marks, stamp_, radius,
+            )[0]  # fmt: skip
+        return ks == -1, n
+
+    clear_one = compile_tagged(clear_one, tag, stamp)
+
+    def workspace(n, n_sample):
+        """clear_one's scratch: the whole path (n + 1 steps) and one chunk, in the heading
+        frame and the world's, and the sampled points."""
         ch = geometry.CHUNK
-        ph = np.empty((ch + 1, 3))
-        vh = np.empty((ch + 1, 3))
-        pw = np.empty((ch + 1, 3))
-        vw = np.empty((ch + 1, 3))
-        pts = np.empty((max(n_sample, 1), 3))
+        return (
+            np.empty((n + 1, 3)),
+            np.empty((n + 1, 3)),
+            np.empty((n + 1, 3)),
+            np.empty((n + 1, 3)),
+            np.empty((ch + 1, 3)),
+            np.empty((ch + 1, 3)),
+            np.empty((ch + 1, 3)),
+            np.empty((ch + 1, 3)),
+            np.empty((max(n_sample, 1), 3)),
+        )
+
+    workspace = compile_tagged(workspace, tag, stamp)
+
+    def search(xh, p0, rot, level, cand, prm, step, n, world, offset, sample, radius, budget):
+        """The fallback search (SafetyFilter._search) in one call: the index into cand (G, m)
+        of the first candidate, in order, whose predicted path is clear (clear_one), or -1
+        when none is. When the search runs, most candidates collide early (clear_one drops a
+        path at its first contact). budget: the most RK4 steps the search may integrate in
+        all; it gives up (-1) when they are spent, which bounds its worst case.
+        Returns (index, steps integrated)."""
+        work = workspace(n, sample.shape[0])
         spent = 0
         for g in range(cand.shape[0]):
             if spent >= budget:
                 return -1, spent
-            u = cand[g]
-            if chunked:
-                x = xh
-                k = 0
-                clear = True
-                while k < n:
-                    steps = min(ch, n - k)
-                    x = rk4_into(x, u, prm, step, steps, ph, vh)
-                    spent += steps
-                    _to_world(ph[: steps + 1], vh[: steps + 1], p0, rot, level, pw, vw)
-                    ks = geometry.first_contact(
-                        pw[: steps + 1], tris, nrm, has_face, centers, radii, origin, cell_h,
-                        dims, cell_start, cell_tris, cell_spheres, marks, stamp_, radius,
-                    )[0]  # fmt: skip
-                    if ks != -1:
-                        clear = False
-                        break
-                    k += steps
-                if clear:
-                    return g, spent
-                continue
-            predict(xh, u, prm, step, n, p0, rot, level, pos_h, vel_h, pos_w, vel_w)
-            spent += n
-            if n_sample > 0:
-                for j in range(n_sample):
-                    for i in range(3):
-                        pts[j, i] = pos_w[sample[j], i]
-            else:
-                pts = pos_w
-            if tris.shape[0] == 0:
-                ks = -1 if geometry.finite_prefix(pts) == pts.shape[0] else geometry.NONFINITE
-            elif offset:
-                ks = geometry.first_contact_offset(
-                    pts, tris, nrm, has_face, two_sided, origin, cell_h, dims, cell_start,
-                    cell_tris, marks, stamp_, radius,
-                )[0]  # fmt: skip
-            else:
-                ks = geometry.first_contact(
-                    pts, tris, nrm, has_face, centers, radii, origin, cell_h, dims,
-                    cell_start, cell_tris, cell_spheres, marks, stamp_, radius,
-                )[0]  # fmt: skip
-            if ks == -1:
+            ok, used = clear_one(
+                xh, p0, rot, level, cand[g], prm, step, n, world, offset, sample, radius, work
+            )
+            spent += used
+            if ok:
                 return g, spent
         return -1, spent
 
-    return loop, compile_tagged(search, tag, stamp)
+    search = compile_tagged(search, tag, stamp)
+
+    def bisect(xh, p0, rot, level, base, span, lo, known_clear, bisections, prm, step, n,
+               world, offset, sample, radius):  # fmt: skip
+        """The last clear input of the family base + s span, s in [lo, 1], by bisection
+        (SafetyFilter._scaled_start), in one call: (whether base + lo span is clear, s). When
+        it is not, s is lo and nothing more is tried; otherwise s is the largest s found clear
+        in `bisections` halvings of [lo, 1] (1 itself is never tried). known_clear: base + lo
+        span is already known to be clear (it is not checked again)."""
+        work = workspace(n, sample.shape[0])
+        m = base.shape[0]
+        u = np.empty(m)
+        for j in range(m):
+            u[j] = base[j] + lo * span[j]
+        if not known_clear:
+            ok = clear_one(xh, p0, rot, level, u, prm, step, n, world, offset, sample, radius, work)
+            if not ok[0]:
+                return False, lo
+        hi = 1.0
+        for _ in range(bisections):
+            mid = 0.5 * (lo + hi)
+            for j in range(m):
+                u[j] = base[j] + mid * span[j]
+            ok = clear_one(xh, p0, rot, level, u, prm, step, n, world, offset, sample, radius, work)
+            if ok[0]:
+                lo = mid
+            else:
+                hi = mid
+        return True, lo
+
+    bisect = compile_tagged(bisect, tag, stamp)
+
+    return loop, search, bisect

@@ -120,6 +120,7 @@ class SafetyFilter:
         self._params: FloatArray | None = None
         self._loop: Callable[..., tuple[Any, ...]] | None = None
         self._search_kernel: Callable[..., tuple[int, int]] | None = None
+        self._bisect_kernel: Callable[..., tuple[bool, float]] | None = None
         if compiled and not isinstance(model, RK4Model):
             raise InvalidInputError("filter: the compiled iteration needs an RK4 model")
         if isinstance(model, RK4Model):
@@ -128,6 +129,7 @@ class SafetyFilter:
         if isinstance(model, RK4Model) and compiled is not False:
             self._loop = type(model)._filter_loop
             self._search_kernel = type(model)._fallback_search
+            self._bisect_kernel = type(model)._family_bisect
             self._hdiff = model._difference_steps()
             self._world_args = (
                 world.triangles,
@@ -532,15 +534,22 @@ class SafetyFilter:
         for base, target, lo_s in families:
             base = np.minimum(np.maximum(base, u_lo), u_hi)
             span = np.minimum(np.maximum(target, u_lo), u_hi) - base
-            if not ok(base + lo_s * span):
-                continue
-            hi_s = 1.0
-            for _ in range(self.config.scaled_start_steps):
-                mid = 0.5 * (lo_s + hi_s)
-                if ok(base + mid * span):
-                    lo_s = mid
-                else:
-                    hi_s = mid
+            # (hover's path, every outside family's base, was found clear above)
+            known = not inside and lo_s == 0.0 and base.tolist() == self._hover.tolist()
+            if self._bisect_kernel is not None and not inside:
+                base_ok, lo_s = self._bisect_compiled(xa, heading_rad, base, span, lo_s, known, rho)
+                if not base_ok:
+                    continue
+            else:
+                if not known and not ok(base + lo_s * span):
+                    continue
+                hi_s = 1.0
+                for _ in range(self.config.scaled_start_steps):
+                    mid = 0.5 * (lo_s + hi_s)
+                    if ok(base + mid * span):
+                        lo_s = mid
+                    else:
+                        hi_s = mid
             found = base + lo_s * span
             if dist(found - u0) < best_d:
                 best_u, best_d = found, dist(found - u0)
@@ -553,6 +562,41 @@ class SafetyFilter:
             if dist(cand - u0) < best_d and ok(cand):
                 best_u, best_d = cand, dist(cand - u0)
         return best_u - u0, self.predict(xa, best_u, heading_rad).positions, 1 + r.iterations
+
+    def _bisect_compiled(
+        self,
+        xa: FloatArray,
+        heading_rad: float,
+        base: FloatArray,
+        span: FloatArray,
+        lo_s: float,
+        known_clear: bool,
+        rho: float,
+    ) -> tuple[bool, float]:
+        """The scaled start's bisection of the family base + s span in one compiled call
+        (fastloop's bisect, every check as _clear makes it): (whether base + lo_s span is
+        clear, the last clear s). The horizon is the one set for xa (_horizon_for)."""
+        assert self._bisect_kernel is not None
+        xh, p0, rot = self._heading_state(xa, heading_rad)
+        ok, s = self._bisect_kernel(
+            xh,
+            p0,
+            rot,
+            heading_rad == 0.0,
+            np.ascontiguousarray(base, dtype=float),
+            np.ascontiguousarray(span, dtype=float),
+            float(lo_s),
+            bool(known_clear),
+            int(self.config.scaled_start_steps),
+            self._params,
+            self._step,
+            self._n_steps,
+            self._world_args,
+            self.config.collision == "offset",
+            self._sample_steps,
+            rho - TOUCH_TOLERANCE_M,
+        )
+        return bool(ok), float(s)
 
     def _exits(
         self, u0: FloatArray, rot: FloatArray, initial: list[tuple[FloatArray, FloatArray, float]]

@@ -196,6 +196,7 @@ class RK4Model(VehicleModel):
     # the filter's iteration compiled for this model (avoidance.fastloop)
     _filter_loop: Callable[..., tuple[object, ...]]
     _fallback_search: Callable[..., tuple[int, int]]
+    _family_bisect: Callable[..., tuple[bool, float]]
     integrators: dynamics.Integrators
 
     def __init_subclass__(cls, **kwargs: object) -> None:
@@ -204,15 +205,17 @@ class RK4Model(VehicleModel):
         if kernel is None:
             return
         f = kernel.__func__ if isinstance(kernel, staticmethod) else kernel
-        ig = dynamics.integrators_for(f)
+        names = getattr(cls, "state_names", None)
+        ig = dynamics.integrators_for(f, len(names) if isinstance(names, tuple) else None)
         cls.integrators = ig
         cls._sensitivity = staticmethod(ig.sensitivity)
         cls._gradients = staticmethod(ig.gradients)
         cls._path = staticmethod(ig.path)
         cls._advance = staticmethod(ig.advance)
-        loop, search = fastloop.filter_loop_for(ig)
+        loop, search, bisect = fastloop.filter_loop_for(ig)
         cls._filter_loop = staticmethod(loop)
         cls._fallback_search = staticmethod(search)
+        cls._family_bisect = staticmethod(bisect)
 
     def advance(self, x: FloatArray, u: FloatArray, dt: float, substeps: int = 4) -> FloatArray:
         return type(self)._advance(

@@ -29,7 +29,31 @@ FloatArray = np.ndarray
 def clear(
     self: SafetyFilterLike, x: FloatArray, u: FloatArray, heading_rad: float, rho: float
 ) -> bool:
-    """Whether the predicted path of input u is clear (its sensitivities are not computed)."""
+    """Whether the predicted path of input u is clear (its sensitivities are not computed).
+
+    For an RK4 model, in one compiled call: the fallback search's kernel with u as its only
+    candidate, which integrates the path a chunk at a time and stops at the first contact
+    (the same test as predict() then first_contact(), at a fraction of the cost: a path that
+    collides is never finished, and no Python objects are made)."""
+    if self._search_kernel is not None:
+        self._horizon_for(x)
+        xh, p0, rot = self._heading_state(x, heading_rad)
+        g, _spent = self._search_kernel(
+            xh,
+            p0,
+            rot,
+            heading_rad == 0.0,
+            np.array(u, dtype=float).reshape(1, -1),
+            self._params,
+            self._step,
+            self._n_steps,
+            self._world_args,
+            self.config.collision == "offset",
+            self._sample_steps,
+            rho - TOUCH_TOLERANCE_M,
+            1,  # steps budget: checked before the only candidate, so it is always run
+        )
+        return bool(g == 0)
     return self._path_clear(self.predict(x, u, heading_rad).positions, rho)
 
 

@@ -43,10 +43,15 @@ class CaseResult:
 
 
 def _flights(
-    flt: SafetyFilter, starts: list[list[float]], inputs: list[list[float]], seconds: float
+    flt: SafetyFilter,
+    starts: list[list[float]],
+    inputs: list[list[float]],
+    seconds: float,
+    every_tick: bool = False,
 ) -> list[Sample]:
     """Closed-loop flights with the operator holding full-stick inputs into the obstacles;
-    the ticks at which the filter changed the input are the benchmark's samples."""
+    the ticks at which the filter changed the input are the benchmark's samples (every_tick:
+    all ticks, in the order flown)."""
     samples: list[Sample] = []
     for p0 in starts:
         for u in inputs:
@@ -54,7 +59,7 @@ def _flights(
             x0[:3] = p0
             run = run_closed_loop(flt, x0, _constant(np.array(u)), seconds)
             for i, st in enumerate(run.status):
-                if st != FilterStatus.FREE.value:
+                if every_tick or st != FilterStatus.FREE.value:
                     samples.append((run.x[i], run.u_operator[i], 0.0))
     return samples
 
@@ -100,9 +105,11 @@ def _time_calls(
     calls: int,
     name: str,
     decisions: list[Decision] | None = None,
+    reset_each: bool = True,
 ) -> CaseResult:
     for x, u, psi in samples[: min(50, len(samples))]:  # warm the compiled kernels
         flt(x, u, psi)
+    flt.reset()
     times = np.empty(calls)
     iters = np.empty(calls, dtype=np.int64)
     statuses: dict[str, int] = {}
@@ -111,7 +118,8 @@ def _time_calls(
     try:
         for i in range(calls):
             x, u, psi = samples[i % len(samples)]
-            flt.reset()  # each sample stands alone: no warm start from an unrelated state
+            if reset_each:  # each sample stands alone: no warm start from an unrelated state
+                flt.reset()
             t0 = time.perf_counter_ns()
             d = flt(x, u, psi)
             times[i] = (time.perf_counter_ns() - t0) * 1e-9
@@ -298,6 +306,8 @@ def run_bench(quick: bool = False, seed: int = 0) -> dict[str, object]:
     )
     cases.append(_time_calls(flt_mesh, mesh_samples, calls, "indoor-mesh-ardrone"))
 
+    cases.extend(_large_geometry(quick, calls))
+
     peers = _peers(
         flt_nl.solver.weight, _constraint_sets(flt_nl, decisions), repeat=1 if quick else 5
     )
@@ -316,10 +326,40 @@ def run_bench(quick: bool = False, seed: int = 0) -> dict[str, object]:
             # every call, the fallback search included (issue 11)
             "lab-ardrone-random-states_p99_s": 1e-3,
             "lab-ardrone-random-states_max_s": 2e-3,
+            # large geometry and a long horizon (issues 12 point 5, 14)
+            "apex-30-velocity-7_p99_s": 1e-3,
+            "apex-30-velocity-7-flown_p99_s": 1e-3,
             "scenario_realtime_factor": 100.0,
         },
         "quick": quick,
     }
+
+
+def _large_geometry(quick: bool, calls: int) -> list[CaseResult]:
+    """The velocity vehicle at 7 m/s full stick over a 3.5 s horizon in the 37 m walls of
+    `apex-30` (the fence the real autopilot flew, issue 12): closed-loop flights from inside
+    the wedge with every full-stick combination held, the constrained ticks timed as the other
+    cases (`apex-30-velocity-7`, each call from a reset filter), and the ticks of the same
+    flights, every one, in the order flown (the first `calls` of them), the warm start and the
+    easing carried from call to call as in a flight (`apex-30-velocity-7-flown`)."""
+    from avoidance import FilterConfig, VelocityModel
+    from avoidance.models import VelocityParams
+    from groundstation.worlds import load_world
+
+    model = VelocityModel(VelocityParams(max_speed_xy_m_s=7.0))
+    flt = SafetyFilter(model, load_world("apex-30"), FilterConfig(tau_s=3.5))
+    starts = [[0.0, 10.0, 2.0], [3.0, 5.0, 2.0], [-2.0, 18.0, 3.0]]
+    inputs = [
+        [vx, vy, 0.0]
+        for vx in (-7.0, 0.0, 7.0)
+        for vy in (-7.0, 0.0, 7.0)
+        if (vx, vy) != (0.0, 0.0)
+    ]
+    flights = (starts[:1] if quick else starts, inputs, 4.0 if quick else 8.0)
+    reset = _time_calls(flt, _flights(flt, *flights), calls, "apex-30-velocity-7")
+    ticks = _flights(flt, *flights, every_tick=True)
+    flown = _time_calls(flt, ticks, calls, "apex-30-velocity-7-flown", reset_each=False)
+    return [reset, flown]
 
 
 def _estimator_speeds(n: int, rng: np.random.Generator) -> dict[str, float]:

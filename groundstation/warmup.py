@@ -58,9 +58,9 @@ def kernels() -> list[Any]:
     for ig in dynamics._INTEGRATORS.values():
         for d in ig[:6]:
             add(d)
-    for loop, search in fastloop._LOOPS.values():
-        add(loop)
-        add(search)
+    for compiled in fastloop._LOOPS.values():  # (loop, search, bisect)
+        for d in compiled:
+            add(d)
     return out
 
 
@@ -107,6 +107,11 @@ def warm_up(flt: SafetyFilter, plant: VehicleModel | None = None) -> WarmUp:
                 probe(x, forward, heading)
             probe(x, model.hover_input(), heading)
         probe.predict(states[1], forward, heading)
+        if probe._bisect_kernel is not None:  # the scaled start's (a horizon of 2.5 s or more)
+            probe._horizon_for(states[1])
+            probe._bisect_compiled(
+                states[1], heading, probe._hover, forward - probe._hover, 0.0, False, 0.5
+            )
     near_x = np.zeros(model.n_x)
     near_x[:3] = [2.8, 0.0, 1.5]
     probe.world.distance(near_x[:3], 1.0)

@@ -2,8 +2,9 @@
 
 Run the way it matters, in fresh processes from an empty cache: the first warm-up compiles and
 says so (cold), flights after it (adversarial campaign runs, random states with unavoidable
-collisions, states inside the clearance and behind faces) add no compiled code, and a second
-process finds everything in the cache (not cold).
+collisions, states inside the clearance and behind faces, a velocity vehicle at 7 m/s over a
+3.5 s horizon in the 37 m walls of apex-30, where the scaled start bisects) add no compiled
+code, and a second process finds everything in the cache (not cold).
 """
 
 from __future__ import annotations
@@ -23,6 +24,19 @@ from groundstation.campaign import fly_one
 
 out = {}
 for name in sys.argv[1:]:
+    if name == "velocity-fast":  # 7 m/s in the 37 m walls of apex-30, tau 3.5: the scaled start
+        from avoidance.models import VelocityParams
+        from groundstation.worlds import load_world
+        model = VelocityModel(VelocityParams(max_speed_xy_m_s=7.0))
+        flt = SafetyFilter(model, load_world("apex-30"), FilterConfig(tau_s=3.5))
+        w = warm_up(flt, model)
+        before = loaded_overloads()
+        for u in ([0.0, 7.0, 0.0], [7.0, 7.0, 0.0], [7.0, -3.0, 0.0]):
+            x0 = np.array([0.0, 10.0, 2.0, 0.0, 0.0, 0.0])
+            run_closed_loop(flt, x0, lambda t, x, u=np.array(u): u, 6.0)
+        out[name] = {"cold": w.cold, "compiled": w.compiled, "loaded": w.loaded,
+                     "seconds": w.seconds, "added": loaded_overloads() - before}
+        continue
     model = ArDroneModel() if name == "ardrone" else VelocityModel()
     flt = SafetyFilter(model, lab(), FilterConfig(tau_s=1.0 if name == "velocity" else 1.25))
     rng = np.random.default_rng(3)
@@ -51,10 +65,14 @@ def _run(cache: Path, *models: str) -> dict[str, dict[str, object]]:
 
 
 def test_nothing_compiles_after_the_warm_up_cold_or_warm(tmp_path: Path) -> None:
-    cold = _run(tmp_path, "ardrone", "velocity")
-    warm = _run(tmp_path, "velocity", "ardrone")
-    for name in ("ardrone", "velocity"):
+    cold = _run(tmp_path, "velocity-fast", "ardrone", "velocity")
+    warm = _run(tmp_path, "velocity", "ardrone", "velocity-fast")
+    for name in ("ardrone", "velocity", "velocity-fast"):
         assert cold[name]["added"] == 0, cold
         assert warm[name]["added"] == 0, warm
-        assert warm[name]["cold"] is False and warm[name]["loaded"] > 0, warm
+        assert warm[name]["cold"] is False, warm
+    # (velocity-fast shares the velocity vehicle's kernels, loaded before it in that process)
+    for name in ("ardrone", "velocity"):
+        assert warm[name]["loaded"] > 0, warm
+    assert cold["velocity-fast"]["cold"] is True and cold["velocity-fast"]["compiled"] > 0
     assert cold["ardrone"]["cold"] is True and cold["ardrone"]["compiled"] > 0

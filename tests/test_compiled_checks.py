@@ -1,0 +1,143 @@
+"""The compiled shortcuts of a filter call against the Python they replace, to the bit.
+
+Three parts of a call were moved into compiled code for speed (large geometry, long horizons:
+issue 12 point 5): the RK4 integration compiled for the model's state size with its dynamics
+kernel inlined, the collision check of one input (SafetyFilter._clear, with the fallback
+search's kernel), and the scaled start's bisection of a family of inputs. Each must answer
+exactly what the Python form answers; these tests compare them on states where both answers
+occur, in the large world where the speed matters and in the lab.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from avoidance import FilterConfig, SafetyFilter, VelocityModel, lab, make_model
+from avoidance.dynamics import ardrone_f, integrators_for, velocity_f
+from avoidance.models import VelocityParams
+from groundstation.worlds import load_world
+
+
+def _python_clear(flt: SafetyFilter, x: np.ndarray, u: np.ndarray, psi: float) -> bool:
+    """The check as the Python code makes it: the whole path predicted, then first_contact."""
+    return flt._path_clear(flt.predict(x, u, psi).positions, flt.config.clearance_m)
+
+
+def _apex_filter(config: FilterConfig | None = None) -> SafetyFilter:
+    model = VelocityModel(VelocityParams(max_speed_xy_m_s=7.0))
+    return SafetyFilter(model, load_world("apex-30"), config or FilterConfig(tau_s=3.5))
+
+
+def _apex_states(n: int, seed: int):  # type: ignore[no-untyped-def]
+    """States inside the apex-30 fence heading north at up to 7 m/s, inputs and headings."""
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        x = np.zeros(6)
+        x[0:3] = [rng.uniform(-3.0, 3.0), rng.uniform(5.0, 27.0), rng.uniform(1.0, 4.0)]
+        x[3:5] = rng.uniform(-2.0, 7.0, 2)
+        u = rng.uniform(-7.0, 7.0, 3) * [1, 1, 1 / 7]
+        yield x, u, float(rng.choice([0.0, np.pi / 2, rng.uniform(-np.pi, np.pi)]))
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        FilterConfig(tau_s=3.5),
+        FilterConfig(tau_s=3.5, path_segments=5),
+        FilterConfig(tau_s=3.5, collision="offset", path_segments=None),
+    ],
+    ids=["swept", "swept-five-segments", "offset"],
+)
+def test_the_compiled_clear_check_answers_as_the_python_one(config: FilterConfig) -> None:
+    flt = _apex_filter(config)
+    assert flt._search_kernel is not None
+    answers = []
+    for x, u, psi in _apex_states(300, seed=3):
+        flt._horizon_for(x)
+        fast = flt._clear(x, u, psi, flt.config.clearance_m)
+        assert fast == _python_clear(flt, x, u, psi), (x, u, psi)
+        answers.append(fast)
+    assert 30 < sum(answers) < 270  # both answers occur often
+
+
+def test_a_path_that_is_not_finite_is_never_clear_to_the_compiled_check() -> None:
+    flt = _apex_filter()
+    x = np.array([0.0, 10.0, 2.0, np.nan, 1.0, 0.0])
+    u = np.array([1.0, 0.0, 0.0])
+    assert not _python_clear(flt, x, u, 0.0)
+    assert not flt._clear(x, u, 0.0, flt.config.clearance_m)
+
+
+def _python_bisect(
+    flt: SafetyFilter, x: np.ndarray, psi: float, base: np.ndarray, span: np.ndarray, lo: float
+) -> tuple[bool, float]:
+    """The scaled start's bisection as filter.py writes it for the Python loop."""
+    if not _python_clear(flt, x, base + lo * span, psi):
+        return False, lo
+    hi = 1.0
+    for _ in range(flt.config.scaled_start_steps):
+        mid = 0.5 * (lo + hi)
+        if _python_clear(flt, x, base + mid * span, psi):
+            lo = mid
+        else:
+            hi = mid
+    return True, lo
+
+
+def test_the_compiled_bisection_finds_the_python_ones_input() -> None:
+    flt = _apex_filter()
+    assert flt.config.scaled_start_steps > 0
+    found, refused = 0, 0
+    for x, u, psi in _apex_states(120, seed=5):
+        flt._horizon_for(x)
+        rng = np.random.default_rng(int(abs(x[1]) * 1000))
+        base = flt._hover if rng.random() < 0.7 else rng.uniform(-1.0, 1.0, 3) * [1, 1, 0.2]
+        lo = 0.0 if rng.random() < 0.5 else float(rng.uniform(0.0, 0.9))
+        span = np.clip(u, flt.model.u_min, flt.model.u_max) - base
+        want = _python_bisect(flt, x, psi, base, span, lo)
+        got = flt._bisect_compiled(x, psi, base, span, lo, False, flt.config.clearance_m)
+        assert got == want, (x, u, psi, base, lo)
+        if want[0]:
+            found += want[1] > lo
+            # told that the base is clear, it skips that check and finds the same input
+            assert (
+                flt._bisect_compiled(x, psi, base, span, lo, True, flt.config.clearance_m) == want
+            )
+        else:
+            refused += 1
+    assert found > 10 and refused > 5
+
+
+@pytest.mark.parametrize(("kernel", "n_x"), [(velocity_f, 6), (ardrone_f, 12)])
+def test_rk4_compiled_for_the_state_size_is_the_generic_integration_to_the_bit(
+    kernel: object, n_x: int
+) -> None:
+    model = make_model("velocity" if n_x == 6 else "ardrone")
+    sized, generic = integrators_for(kernel, n_x), integrators_for(kernel)
+    assert sized is not generic and sized.tag != generic.tag
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        x = rng.uniform(-1.0, 1.0, n_x) * (3.0 if n_x == 6 else 0.3)
+        u = rng.uniform(model.u_min, model.u_max)
+        for name in ("path", "sensitivity", "advance"):
+            args = (x, u, model._params, 0.025, 60)
+            if name == "sensitivity":
+                args = (*args, model._difference_steps())
+            a, b = getattr(sized, name)(*args), getattr(generic, name)(*args)
+            if name == "advance":  # one state, not a tuple of arrays
+                a, b = (a,), (b,)
+            for got, want in zip(a, b, strict=True):
+                np.testing.assert_array_equal(got, want)
+
+
+def test_a_state_of_the_wrong_size_is_refused_by_the_sized_integration() -> None:
+    sized = integrators_for(velocity_f, 6)
+    model = make_model("velocity")
+    with pytest.raises(ValueError, match="number of states"):
+        sized.path(np.zeros(5), np.zeros(3), model._params, 0.025, 10)
+
+
+def test_the_lab_filter_uses_the_sized_integration() -> None:
+    flt = SafetyFilter(make_model("ardrone"), lab())
+    assert type(flt.model).integrators.tag.endswith("_n12")
