@@ -289,6 +289,7 @@ def first_contact(
     cand = np.empty(64, dtype=np.int64)
     ny = dims[1]
     nz = dims[2]
+    n_tris = tris.shape[0]
     n_ok = finite_prefix(path)
     n_seg = n_ok - 1
     for k0 in range(0, n_seg, CHUNK):
@@ -312,31 +313,51 @@ def first_contact(
             hi[i] += rho
         if not _cell_range(lo, hi, origin, h, dims, rng):
             continue
-        stamp[0] += 1
-        st = stamp[0]
         n_cand = 0
-        for ci in range(rng[0], rng[1] + 1):
-            for cj in range(rng[2], rng[3] + 1):
-                for ck in range(rng[4], rng[5] + 1):
-                    cell = (ci * ny + cj) * nz + ck
-                    for idx in range(cell_start[cell], cell_start[cell + 1]):
-                        # the bounding sphere, stored in cell order: read in sequence
-                        sph = cell_spheres[idx]
-                        reach = rc + rho + sph[3]
-                        if (sph[0] - cc[0]) ** 2 + (sph[1] - cc[1]) ** 2 + (
-                            sph[2] - cc[2]
-                        ) ** 2 > reach * reach:
-                            continue
-                        t = cell_tris[idx]
-                        if marks[t] == st:
-                            continue
-                        marks[t] = st
-                        if n_cand == cand.shape[0]:
-                            grown = np.empty(2 * n_cand, dtype=np.int64)
-                            grown[:n_cand] = cand
-                            cand = grown
-                        cand[n_cand] = t
-                        n_cand += 1
+        n_cells = (rng[1] - rng[0] + 1) * (rng[3] - rng[2] + 1) * (rng[5] - rng[4] + 1)
+        if n_cells > n_tris:
+            # fewer triangles than cells to visit (a few large walls, a slow chunk with a
+            # wide clearance: 512 cells of 0.25 m for a 2 m box): every triangle's bounding
+            # sphere instead, the same test; the candidates then come in index order, which
+            # the tie rule below makes irrelevant
+            for t in range(n_tris):
+                reach = rc + rho + radii[t]
+                ct = centers[t]
+                if (ct[0] - cc[0]) ** 2 + (ct[1] - cc[1]) ** 2 + (
+                    ct[2] - cc[2]
+                ) ** 2 > reach * reach:
+                    continue
+                if n_cand == cand.shape[0]:
+                    grown = np.empty(2 * n_cand, dtype=np.int64)
+                    grown[:n_cand] = cand
+                    cand = grown
+                cand[n_cand] = t
+                n_cand += 1
+        else:
+            stamp[0] += 1
+            st = stamp[0]
+            for ci in range(rng[0], rng[1] + 1):
+                for cj in range(rng[2], rng[3] + 1):
+                    for ck in range(rng[4], rng[5] + 1):
+                        cell = (ci * ny + cj) * nz + ck
+                        for idx in range(cell_start[cell], cell_start[cell + 1]):
+                            # the bounding sphere, stored in cell order: read in sequence
+                            sph = cell_spheres[idx]
+                            reach = rc + rho + sph[3]
+                            if (sph[0] - cc[0]) ** 2 + (sph[1] - cc[1]) ** 2 + (
+                                sph[2] - cc[2]
+                            ) ** 2 > reach * reach:
+                                continue
+                            t = cell_tris[idx]
+                            if marks[t] == st:
+                                continue
+                            marks[t] = st
+                            if n_cand == cand.shape[0]:
+                                grown = np.empty(2 * n_cand, dtype=np.int64)
+                                grown[:n_cand] = cand
+                                cand = grown
+                            cand[n_cand] = t
+                            n_cand += 1
         if n_cand == 0:
             continue
         # the chunk's chord and how far its points stray from it: a triangle farther than
@@ -393,7 +414,9 @@ def first_contact(
                     continue
                 tri = tris[t]
                 s = sweep_triangle(p0, d, tri[0], tri[1], tri[2], nrm[t], has_face[t], rho, q)
-                if s < best:
+                # the earliest contact; of two at the same instant (an edge two triangles
+                # share) the lower index, whatever order the candidates came in
+                if s < best or (s == best and t < best_t):
                     best = s
                     best_t = t
                     qb[:] = q

@@ -164,3 +164,38 @@ def test_empty_world_is_always_clear() -> None:
     w = World(np.zeros((0, 3, 3)))
     assert w.first_contact(np.array([[0.0, 0, 0], [1.0, 0, 0]]), RHO) is None
     assert w.distance(np.zeros(3), 3.0) == 3.0
+
+
+def test_a_few_large_triangles_are_tested_without_the_grid_and_answer_the_same(
+    rng: np.random.Generator,
+) -> None:
+    """Where a chunk of the path spans more grid cells than the world has triangles (a fence
+    of a few long walls, a wide clearance), first_contact tests every triangle's bounding
+    sphere instead of visiting the cells; the answer is the grid's own, to the bit, the
+    touched triangle and point included."""
+    from avoidance import geometry
+
+    # six walls of a few metres, scattered through a 12 m box (their bounding spheres cull)
+    tris = rng.uniform(-5, 5, size=(6, 1, 3)) + rng.normal(scale=2.0, size=(6, 3, 3))
+    fine = World(tris, two_sided=True)  # 0.25 m cells: a chunk's box spans hundreds of them
+    coarse = World(tris, two_sided=True, cell_size=100.0)  # one cell: the grid's own scan
+    rho = 1.0
+    n_cells = (2 * rho / fine.cell_size + 1) ** 3
+    assert n_cells > len(tris)  # (so the fine world takes the new branch)
+    hits = 0
+    for _ in range(300):
+        p = rng.uniform(-6, 6, 3)
+        path = np.cumsum(rng.normal(scale=0.3, size=(41, 3)), axis=0) + p
+        a = geometry.first_contact(
+            path, fine.triangles, fine.normals, fine.has_face, fine.centers, fine.radii,
+            *fine._grid(), fine._cell_spheres, fine._marks, fine._stamp, rho,
+        )  # fmt: skip
+        b = geometry.first_contact(
+            path, coarse.triangles, coarse.normals, coarse.has_face, coarse.centers,
+            coarse.radii, *coarse._grid(), coarse._cell_spheres, coarse._marks, coarse._stamp,
+            rho,
+        )  # fmt: skip
+        assert (a[0], a[1], a[2]) == (b[0], b[1], b[2])
+        np.testing.assert_array_equal(a[3], b[3])
+        hits += a[0] >= 0
+    assert 30 < hits < 270  # paths that touch and paths that stay clear
