@@ -588,13 +588,7 @@ class SafetyFilter:
             float(lo_s),
             bool(known_clear),
             int(self.config.scaled_start_steps),
-            self._params,
-            self._step,
-            self._n_steps,
-            self._world_args,
-            self.config.collision == "offset",
-            self._sample_steps,
-            rho - TOUCH_TOLERANCE_M,
+            *search.path_check_args(self, rho),
         )
         return bool(ok), float(s)
 

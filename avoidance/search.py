@@ -37,24 +37,44 @@ def clear(
     collides is never finished, and no Python objects are made)."""
     if self._search_kernel is not None:
         self._horizon_for(x)
-        xh, p0, rot = self._heading_state(x, heading_rad)
-        g, _spent = self._search_kernel(
-            xh,
-            p0,
-            rot,
-            heading_rad == 0.0,
-            np.array(u, dtype=float).reshape(1, -1),
-            self._params,
-            self._step,
-            self._n_steps,
-            self._world_args,
-            self.config.collision == "offset",
-            self._sample_steps,
-            rho - TOUCH_TOLERANCE_M,
-            1,  # steps budget: checked before the only candidate, so it is always run
+        # (a budget of 1 step: it is checked before the only candidate, which always runs)
+        return (
+            first_clear(self, x, heading_rad, np.array(u, dtype=float).reshape(1, -1), rho, 1) == 0
         )
-        return bool(g == 0)
     return self._path_clear(self.predict(x, u, heading_rad).positions, rho)
+
+
+def path_check_args(self: SafetyFilterLike, rho: float) -> tuple[object, ...]:
+    """What every compiled path check (fastloop's search, clear_one, bisect) takes after the
+    inputs: the model's parameters, the step and the horizon set for this call, the world,
+    the collision test and the sphere's radius (rho less the touch tolerance)."""
+    return (
+        self._params,
+        self._step,
+        self._n_steps,
+        self._world_args,
+        self.config.collision == "offset",
+        self._sample_steps,
+        rho - TOUCH_TOLERANCE_M,
+    )
+
+
+def first_clear(
+    self: SafetyFilterLike,
+    x: FloatArray,
+    heading_rad: float,
+    cand: FloatArray,
+    rho: float,
+    budget: int,
+) -> int:
+    """The index of the first input of cand (G, m), in order, whose path is clear, by the
+    compiled search within budget RK4 steps; -1 when none is."""
+    assert self._search_kernel is not None
+    xh, p0, rot = self._heading_state(x, heading_rad)
+    g, _spent = self._search_kernel(
+        xh, p0, rot, heading_rad == 0.0, cand, *path_check_args(self, rho), budget
+    )
+    return int(g)
 
 
 def refine(
@@ -103,22 +123,7 @@ def search(
     order = np.argsort(np.einsum("ij,jk,ik->i", d, self.solver.weight, d), kind="stable")
     if self._search_kernel is not None:  # the same search in one compiled call
         cand = np.ascontiguousarray(grid[order])
-        xh, p0, rot = self._heading_state(x, heading_rad)
-        g, _spent = self._search_kernel(
-            xh,
-            p0,
-            rot,
-            heading_rad == 0.0,
-            cand,
-            self._params,
-            self._step,
-            self._n_steps,
-            self._world_args,
-            self.config.collision == "offset",
-            self._sample_steps,
-            rho - TOUCH_TOLERANCE_M,
-            self.config.fallback_budget_steps,
-        )
+        g = first_clear(self, x, heading_rad, cand, rho, self.config.fallback_budget_steps)
         if g < 0:
             return None
         return cand[g].copy(), self.predict(x, cand[g], heading_rad)
