@@ -35,7 +35,6 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from filterpy.common import Q_continuous_white_noise
 from scipy.stats import chi2
 
 FloatArray = np.ndarray
@@ -46,7 +45,6 @@ Vec3 = tuple[float, float, float]
 # estimate as the 9-state filter, checked against filterpy's in the tests, at a tenth of its
 # cost: a fusion and an estimate take about 15 us, against 240 us; issue 16)
 _I3 = np.eye(3)
-_CACHE_MAX = 256  # process noise kept per interval (most intervals repeat)
 
 
 class EstimatorError(ValueError):
@@ -194,7 +192,6 @@ class KinematicEstimator:
         self.config = config or EstimatorConfig()
         cfg = self.config
         self._r_p, self._r_v = cfg.position_noise_m**2, cfg.velocity_noise_m_s**2
-        self._noise: dict[float, tuple[float, ...]] = {}
         self._gate = {k: float(chi2.isf(cfg.gate_probability, k)) for k in (3, 6)}
         self.counts: Counter[str] = Counter()
         # the measurements of the last history_s in capture order, and the state after each
@@ -283,17 +280,22 @@ class KinematicEstimator:
     # ---- inside ------------------------------------------------------------------------
 
     def _process_noise(self, dt: float) -> tuple[float, ...]:
-        """One axis's process noise over dt, as (pp, pv, pa, vv, va, aa) (kept: the intervals
-        repeat)."""
-        q = self._noise.get(dt)
-        if q is None:
-            if len(self._noise) >= _CACHE_MAX:
-                self._noise.clear()
-            m = Q_continuous_white_noise(3, dt, self.config.jerk_psd)
-            q = (m[0, 0], m[0, 1], m[0, 2], m[1, 1], m[1, 2], m[2, 2])
-            q = tuple(float(v) for v in q)
-            self._noise[dt] = q
-        return q
+        """One axis's process noise over dt, as (pp, pv, pa, vv, va, aa): white jerk of
+        spectral density q integrated over dt, q (dt^5/20, dt^4/8, dt^3/6, dt^3/3, dt^2/2,
+        dt). The same operations as filterpy's Q_continuous_white_noise(3, dt, q), so the
+        same bits (tests/test_estimation.py), at a microsecond instead of 150: a live pose
+        stream's intervals never repeat exactly, so keeping its answers per interval missed
+        every time."""
+        dt = float(dt)
+        q = self.config.jerk_psd
+        return (
+            (dt**5) / 20.0 * q,
+            (dt**4) / 8.0 * q,
+            (dt**3) / 6.0 * q,
+            (dt**3) / 3.0 * q,
+            (dt**2) / 2.0 * q,
+            dt * q,
+        )
 
     @staticmethod
     def _vector(v: object | None) -> Vec3 | None:

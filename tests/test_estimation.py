@@ -104,6 +104,22 @@ def test_the_estimate_is_the_nine_state_kalman_filters(kind: str) -> None:
     np.testing.assert_allclose(e.position, ahead[0:3], rtol=0, atol=1e-9)
 
 
+def test_the_process_noise_is_filterpys_for_every_interval_to_the_bit() -> None:
+    """Computed in closed form each fusion (a live stream's intervals never repeat, so a
+    cache of filterpy's answers missed every time): the same bits as filterpy's."""
+    from filterpy.common import Q_continuous_white_noise
+
+    est = KinematicEstimator(EstimatorConfig(jerk_psd=2.7))
+    rng = np.random.default_rng(4)
+    dts = [*rng.uniform(1e-4, 0.5, 500), 1 / 120, 0.02, 1.0, 3.0]
+    for dt in [*dts, *(np.float64(d) for d in dts[:20])]:
+        m = Q_continuous_white_noise(3, dt, 2.7)
+        want = (m[0, 0], m[0, 1], m[0, 2], m[1, 1], m[1, 2], m[2, 2])
+        got = est._process_noise(dt)
+        assert got == tuple(float(v) for v in want), dt
+        assert all(type(v) is float for v in got)
+
+
 def test_the_estimate_reports_its_covariance_and_ages() -> None:
     est = KinematicEstimator()
     assert est.estimate(0.0) is None  # nothing yet
