@@ -106,6 +106,7 @@ def _time_calls(
     name: str,
     decisions: list[Decision] | None = None,
     reset_each: bool = True,
+    spacing_s: float = 0.0,
 ) -> CaseResult:
     for x, u, psi in samples[: min(50, len(samples))]:  # warm the compiled kernels
         flt(x, u, psi)
@@ -120,6 +121,8 @@ def _time_calls(
             x, u, psi = samples[i % len(samples)]
             if reset_each:  # each sample stands alone: no warm start from an unrelated state
                 flt.reset()
+            if spacing_s:  # idle between calls, as a control loop's tick does
+                time.sleep(spacing_s)
             t0 = time.perf_counter_ns()
             d = flt(x, u, psi)
             times[i] = (time.perf_counter_ns() - t0) * 1e-9
@@ -286,6 +289,8 @@ def run_bench(quick: bool = False, seed: int = 0) -> dict[str, object]:
     flt_lin = SafetyFilter(linear_ardrone_model(), world_lab)
     lin_samples = [(x, u, h) for x, u, h in lab_samples]
     cases.append(_time_calls(flt_lin, lin_samples, calls, "lab-ardrone-linear"))
+    # the same calls 20 ms apart, as a 50 Hz loop makes them: the caches go cold in between
+    cases.append(_time_calls(flt_nl, lab_samples, 300, "lab-ardrone-spaced-20ms", spacing_s=0.02))
 
     cases.append(
         _time_calls(
