@@ -61,6 +61,20 @@ class VehicleModel(ABC):
     def f(self, x: FloatArray, u: FloatArray) -> FloatArray:
         """dx/dt at state x (n_x,) under input u (n_u,)."""
 
+    def world_acceleration(self, x: FloatArray, u: FloatArray, heading_rad: float) -> FloatArray:
+        """The acceleration (3,) m/s^2, world ENU, that input u gives at state x (world
+        position and velocity, the model's other states as the filter is given them) at yaw
+        heading_rad: dv/dt of the model in its heading frame (eq. 4.6), turned back. What a
+        command asks of the vehicle, for a state estimator's prediction
+        (estimation.StateAssembler.add_acceleration)."""
+        xh = np.array(x, dtype=float)
+        xh[0:3] = 0.0
+        c, s = math.cos(heading_rad), math.sin(heading_rad)
+        vx, vy = xh[3], xh[4]
+        xh[3], xh[4] = c * vx + s * vy, -s * vx + c * vy
+        a = self.f(xh, np.asarray(u, dtype=float))[3:6]
+        return np.array([c * a[0] - s * a[1], s * a[0] + c * a[1], a[2]])
+
     def position(self, x: FloatArray) -> FloatArray:
         """p = c(x) (eq. 3.5): the first three states, metres."""
         return np.asarray(x[:3], dtype=float)
@@ -72,6 +86,13 @@ class VehicleModel(ABC):
     def hover_input(self) -> FloatArray:
         """The input that holds the vehicle still at hover."""
         return np.zeros(self.n_u)
+
+    # Whether what a command asks of this model (world_acceleration) is near enough what the
+    # real vehicle does within the next tick to be fed to the state estimator's prediction
+    # (avoidance.policy.commanded_acceleration). False unless a model's response was
+    # identified on its vehicle, delay and all: a state estimator that trusts a command's
+    # acceleration the vehicle gives only later believes it slowing before it does
+    commands_predict_acceleration: bool = False
 
     # Whether the dynamics saturate inside the input bounds (an acceleration limit): there an
     # input far from the state has no gradient along what it already asks, so the filter
@@ -347,6 +368,9 @@ class ArDroneModel(RK4Model):
     name = "ardrone"
     state_names = ("px", "py", "pz", "vx", "vy", "vz", "rx", "ry", "rz", "wx", "wy", "wz")
     input_names = ("vz_cmd_m_s", "roll_rad", "pitch_rad")
+    # identified on the real AR.Drone (the thesis's chapter 4), attitude loop and all: its
+    # horizontal acceleration is mostly its tilt, a state the mocap measures, not the command
+    commands_predict_acceleration = True
     _kernel = staticmethod(dynamics.ardrone_f)
 
     def __init__(self, params: ArDroneParams | None = None) -> None:

@@ -251,3 +251,21 @@ class CommandPolicy:
         if arr.shape != self.u_hover.shape or not all_finite(arr):
             return None
         return np.minimum(np.maximum(arr, self.u_min), self.u_max)  # (np.clip is slower)
+
+
+def commanded_acceleration(
+    model: Any, x: FloatArray | None, heading_rad: float, command: Command
+) -> FloatArray | None:
+    """The acceleration (3,) m/s^2, world ENU, that a tick's command asks of the vehicle at
+    the state x the tick was given (VehicleModel.world_acceleration; hover's and a landing's:
+    the hover input's), for the state estimator's prediction
+    (estimation.StateAssembler.add_acceleration); None when x is unknown, the answer is not
+    finite, or the model does not predict it well enough to feed an estimator
+    (VehicleModel.commands_predict_acceleration: the AR.Drone's does; the velocity vehicle's
+    first-order response lacks an autopilot's shaping delay, 0.3-0.5 s on ArduCopter). Every
+    loop feeds it the same way: the closed loop, the simulated and the live `fly`."""
+    if x is None or not model.commands_predict_acceleration or not all_finite(x):
+        return None
+    u = command.u if command.action is Action.SEND else model.hover_input()
+    a = model.world_acceleration(x, u, heading_rad)
+    return a if all_finite(a) else None

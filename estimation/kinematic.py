@@ -9,8 +9,13 @@ time, and predicts the fused state forward to any moment asked for.
 
 The model, per world axis (ENU): position, velocity and acceleration, the acceleration a random
 walk (white jerk of spectral density `jerk_psd`): the acceleration state takes up what the
-commands, drag and a steady wind do, without a vehicle model (estimation depends on nothing of
-the avoidance core). Measurements:
+commands, drag and a steady wind do. A loop that knows what its commands ask of the vehicle
+(the filter's model: avoidance.models.VehicleModel.world_acceleration) adds it with
+`add_acceleration`; the prediction then carries it (piecewise constant, integrated exactly),
+the random walk is left only the model's error and the air (`commanded_jerk_psd`), and the
+velocity follows a manoeuvre as it is commanded instead of after a few noisy measurements
+(issue 17: the velocity's noise is what moved the filter's answers from tick to tick). The
+estimator itself knows no vehicle model: it is given accelerations. Measurements:
 
 - late ones are fused in the order of their capture times: the filter keeps a snapshot after
   each measurement of the last `history_s`, and one older than the newest is fused from the
@@ -55,7 +60,11 @@ class EstimatorError(ValueError):
 class EstimatorConfig:
     """position_noise_m, velocity_noise_m_s: the standard deviation of one measurement per axis;
     jerk_psd: the spectral density of the white jerk that drives the acceleration, m^2/s^5
-    (larger follows manoeuvres faster, smooths less); gate_probability: the chance that a good
+    (larger follows manoeuvres faster, smooths less); commanded_jerk_psd: the same once the
+    commands' accelerations are known (add_acceleration): the jerk left to the random walk is
+    then the model's error and the air's, not the manoeuvres (chosen on campaign flights: see
+    the README); use_commands: False ignores add_acceleration (the estimate of a kinematic
+    model alone, as before 2026-12-18); gate_probability: the chance that a good
     measurement is rejected as an outlier; reset_after: outlying positions in a row after which
     the filter restarts at the newest; history_s: how late a measurement may arrive and still
     be fused in order; initial_velocity_m_s, initial_accel_m_s2: the standard deviations of the
@@ -64,6 +73,8 @@ class EstimatorConfig:
     position_noise_m: float = 0.01
     velocity_noise_m_s: float = 0.1
     jerk_psd: float = 3.0
+    commanded_jerk_psd: float = 0.3
+    use_commands: bool = True
     gate_probability: float = 1e-6
     reset_after: int = 5
     history_s: float = 0.5
@@ -75,6 +86,7 @@ class EstimatorConfig:
             "position_noise_m",
             "velocity_noise_m_s",
             "jerk_psd",
+            "commanded_jerk_psd",
             "history_s",
             "initial_velocity_m_s",
             "initial_accel_m_s2",
@@ -86,6 +98,10 @@ class EstimatorConfig:
             raise EstimatorError(
                 "estimator config: gate_probability must be in (0, 1), "
                 f"got {self.gate_probability!r}"
+            )
+        if not isinstance(self.use_commands, bool):
+            raise EstimatorError(
+                f"estimator config: use_commands must be true or false, got {self.use_commands!r}"
             )
         if not (isinstance(self.reset_after, int) and self.reset_after >= 1):
             raise EstimatorError(
@@ -201,6 +217,9 @@ class KinematicEstimator:
         self._state: _Snapshot | None = None  # None until the first position
         self._base: _Snapshot | None = None  # the state before the oldest measurement kept
         self._pending_velocity: tuple[float, Vec3] | None = None
+        # the commands' accelerations (add_acceleration): from each time on, until the next
+        self._acc_t: list[float] = []
+        self._acc: list[Vec3] = []
 
     # ---- input -------------------------------------------------------------------------
 
@@ -251,6 +270,31 @@ class KinematicEstimator:
             self._record(tm, pm, vm)
         return ok
 
+    def add_acceleration(self, t_s: float, acceleration: object) -> bool:
+        """From t_s on (until the next one) the vehicle accelerates by this much (3,) m/s^2,
+        world ENU, on top of what the random walk finds: the acceleration the last command
+        asks of the vehicle's model (VehicleModel.world_acceleration), so that the estimate
+        follows a manoeuvre as it is commanded rather than a few measurements after it, and
+        its velocity needs less of the jerk that makes it noisy (commanded_jerk_psd from then
+        on). Not before the newest fused measurement: a command does not change what was
+        already measured (an earlier t_s counts from that measurement). Returns whether it
+        was taken (not: a value that is not finite, counted `nonfinite`; or use_commands is
+        off)."""
+        if not self.config.use_commands:
+            return False
+        a = self._vector(acceleration)
+        if a is None or not math.isfinite(t_s):
+            self.counts["nonfinite"] += 1
+            return False
+        if self._state is not None:
+            t_s = max(t_s, self._state.t_s)
+        if self._acc_t and t_s <= self._acc_t[-1]:
+            i = bisect.bisect_left(self._acc_t, t_s)
+            del self._acc_t[i:], self._acc[i:]
+        self._acc_t.append(float(t_s))
+        self._acc.append(a)
+        return True
+
     # ---- output ------------------------------------------------------------------------
 
     def estimate(self, now_s: float) -> Estimate | None:
@@ -258,10 +302,9 @@ class KinematicEstimator:
         s = self._state
         if s is None:
             return None
-        dt = max(0.0, now_s - s.t_s)
         x, p = s.x, s.p
-        if dt > 0.0:
-            x, p = _predict(x, p, dt, self._process_noise(dt))
+        if now_s > s.t_s:
+            x, p = self._advance(x, p, s.t_s, now_s)
         pp, pv, _, vv, _, _ = p
         cov = np.zeros((6, 6))
         for i in range(3):
@@ -279,7 +322,39 @@ class KinematicEstimator:
 
     # ---- inside ------------------------------------------------------------------------
 
-    def _process_noise(self, dt: float) -> tuple[float, ...]:
+    def _advance(
+        self, x: tuple[float, ...], p: tuple[float, ...], t0: float, t1: float
+    ) -> tuple[tuple[float, ...], tuple[float, float, float, float, float, float]]:
+        """x and p predicted from t0 to t1 > t0: the random walk's prediction, plus what the
+        commands' accelerations (add_acceleration) add to the position and the velocity over
+        the interval (piecewise constant, integrated exactly)."""
+        dt = t1 - t0
+        acc_t = self._acc_t
+        if not acc_t or t0 < acc_t[0]:  # no command known at t0 (nothing is added after it)
+            return _predict(x, p, dt, self._process_noise(dt))
+        x, p = _predict(x, p, dt, self._process_noise(dt, self.config.commanded_jerk_psd))
+        i = bisect.bisect_right(acc_t, t0) - 1
+        dv = [0.0, 0.0, 0.0]
+        dp = [0.0, 0.0, 0.0]
+        n = len(acc_t)
+        start = t0
+        while i < n and start < t1:
+            end = acc_t[i + 1] if i + 1 < n and acc_t[i + 1] < t1 else t1
+            span = end - start
+            k = self._acc[i]
+            rest = t1 - end
+            for j in range(3):
+                dv[j] += k[j] * span
+                dp[j] += k[j] * (span * rest + 0.5 * span * span)
+            start = end
+            i += 1
+        xl = list(x)
+        for j in range(3):
+            xl[j] += dp[j]
+            xl[3 + j] += dv[j]
+        return tuple(xl), p
+
+    def _process_noise(self, dt: float, q: float | None = None) -> tuple[float, ...]:
         """One axis's process noise over dt, as (pp, pv, pa, vv, va, aa): white jerk of
         spectral density q integrated over dt, q (dt^5/20, dt^4/8, dt^3/6, dt^3/3, dt^2/2,
         dt). The same operations as filterpy's Q_continuous_white_noise(3, dt, q), so the
@@ -287,7 +362,8 @@ class KinematicEstimator:
         stream's intervals never repeat exactly, so keeping its answers per interval missed
         every time."""
         dt = float(dt)
-        q = self.config.jerk_psd
+        if q is None:
+            q = self.config.jerk_psd
         return (
             (dt**5) / 20.0 * q,
             (dt**4) / 8.0 * q,
@@ -352,6 +428,11 @@ class KinematicEstimator:
         if drop > 0:
             self._base = self._after[drop - 1]
             del self._times[:drop], self._meas[:drop], self._after[:drop]
+            # the commands before the oldest state a prediction can start from, but the one
+            # in effect at it
+            keep = bisect.bisect_right(self._acc_t, self._base.t_s) - 1
+            if keep > 0:
+                del self._acc_t[:keep], self._acc[:keep]
 
     def _fuse(
         self,
@@ -365,10 +446,9 @@ class KinematicEstimator:
         s = self._state
         assert s is not None
         x, p = s.x, s.p
-        dt = t_s - s.t_s
         t_new = s.t_s
-        if dt > 0.0:
-            x, p = _predict(x, p, dt, self._process_noise(dt))
+        if t_s > s.t_s:
+            x, p = self._advance(x, p, s.t_s, t_s)
             t_new = t_s
         last_p, last_v = s.last_position_t, s.last_velocity_t
         both = pos is not None and vel is not None

@@ -171,6 +171,11 @@ class StateAssembler:
     def add_velocity(self, t_s: float, velocity: object) -> bool:
         return self.kinematic.add(t_s, velocity=velocity)
 
+    def add_acceleration(self, t_s: float, acceleration: object) -> bool:
+        """The acceleration (3,) m/s^2, world ENU, that the command sent at t_s asks of the
+        vehicle (KinematicEstimator.add_acceleration)."""
+        return self.kinematic.add_acceleration(t_s, acceleration)
+
     def add_telemetry(self, tel: Any) -> None:
         """A vehicle's own state report (drivers.types.Telemetry, read by its fields): its
         position and velocity (one fusion when they show the same instant, as a mocap

@@ -21,7 +21,7 @@ import numpy as np
 
 from avoidance.filter import Decision, FilterConfig
 from avoidance.models import VehicleModel
-from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig
+from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig, commanded_acceleration
 from avoidance.world import World
 from drivers.sim import SimConfig, SimFlight, SimVehicle
 from estimation import EstimatorConfig, StateAssembler
@@ -258,6 +258,10 @@ def run_closed_loop(
             flight.land(t)
             landing = True
             reasons.append(f"land: {cmd.reason}")
+        if est is not None:  # what the command asks, for the estimate's next prediction
+            acc = commanded_acceleration(model, x_in, heading, cmd)
+            if acc is not None:
+                est.add_acceleration(t, acc)
         uo[i] = u
         us[i] = flight.last_input
     flight.advance_to(n * control_dt_s)

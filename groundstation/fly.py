@@ -39,7 +39,7 @@ import numpy as np
 from avoidance import ArDroneModel, ArDroneParams, VelocityModel
 from avoidance.filter import SafetyFilter
 from avoidance.models import VehicleModel
-from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig
+from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig, commanded_acceleration
 from drivers.aio import sleep_until
 from drivers.base import VehicleDriver
 from drivers.errors import DriverError, LinkLost
@@ -866,6 +866,11 @@ class Flight:
         if self._newest_pose is not None:
             self.latency_ms.append(1e3 * (sent_at - self._newest_pose.t_s))
             self.pose_age_ms.append(1e3 * (now - self._newest_pose.t_s))
+        # what the command asks of the vehicle, for the estimate's next prediction (after the
+        # send: not on the command's path)
+        acc = commanded_acceleration(self.model, x, heading, cmd)
+        if acc is not None:
+            self.assembler.add_acceleration(now, acc)
         override = 0.0
         if reading is not None and np.all(np.isfinite(u_op)):
             sent = cmd.u if cmd.action is Action.SEND else self.model.hover_input()

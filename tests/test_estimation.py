@@ -262,3 +262,203 @@ def test_the_campaign_report_says_what_the_filter_was_fed() -> None:
     assert isinstance(e_raw, dict) and isinstance(e_est, dict)
     assert 0 < e_est["position_m"] < e_raw["position_m"]
     assert 0 < e_est["velocity_m_s"] < e_raw["velocity_m_s"]
+
+
+# ---- the commands' accelerations (add_acceleration) ------------------------------------------
+
+
+def _piecewise(t: float, switches: list[tuple[float, np.ndarray]], p0, v0):  # type: ignore[no-untyped-def]
+    """Position and velocity at t of a motion from (p0, v0) at 0 under a piecewise-constant
+    acceleration: switches[i] = (from when, acceleration)."""
+    p, v, t_at = np.array(p0, float), np.array(v0, float), 0.0
+    for i, (t_i, a) in enumerate(switches):
+        end = switches[i + 1][0] if i + 1 < len(switches) else math.inf
+        if t <= t_i:
+            break
+        span = min(t, end) - max(t_at, t_i)
+        p = p + v * span + 0.5 * a * span * span
+        v = v + a * span
+        t_at = min(t, end)
+    return p, v
+
+
+def test_known_accelerations_are_integrated_exactly() -> None:
+    # noise-free measurements of a motion under accelerations that switch between samples:
+    # told the accelerations, the estimate is the motion itself at any time (each switch
+    # integrated exactly within the interval it falls in); not told, it lags the switches
+    rng = np.random.default_rng(8)
+    switches = [(0.0, np.zeros(3))]
+    for k in range(1, 40):
+        switches.append((0.05 * k + 0.013, rng.uniform(-2.0, 2.0, 3)))
+    p0, v0 = [0.5, -1.0, 1.2], [0.3, 0.0, -0.1]
+    told, blind = KinematicEstimator(), KinematicEstimator()
+    events = [(t, "acc", a) for t, a in switches]
+    events += [(0.02 * i, "meas", None) for i in range(100)]
+    events.sort(key=lambda e: (e[0], e[1] == "meas"))  # (a command at a sample's instant first)
+    for t, what, a in events:
+        if what == "acc":
+            assert told.add_acceleration(t, a)
+        else:
+            p, v = _piecewise(t, switches, p0, v0)
+            told.add(t, p, v)
+            blind.add(t, p, v)
+    for now in (1.98, 1.99, 2.013, 2.04):  # between samples, across a switch, ahead of both
+        p, v = _piecewise(now, switches, p0, v0)
+        e, b = told.estimate(now), blind.estimate(now)
+        assert e is not None and b is not None
+        np.testing.assert_allclose(e.position, p, atol=1e-9)
+        np.testing.assert_allclose(e.velocity, v, atol=1e-9)
+        assert float(np.linalg.norm(b.velocity - v)) > 0.01
+
+
+def test_commands_take_out_the_lag_and_the_noise_of_the_velocity() -> None:
+    # the manoeuvre of the first test, 40 ms late, with the campaign's noise; the loop tells
+    # the estimator what each 20 ms command asks, from a model 30 % off (0.7 of the truth's
+    # acceleration at the tick): the velocity at the tick is nearer the truth and moves less
+    # from tick to tick than the kinematic model's alone
+    def fly(told: bool) -> tuple[float, float]:
+        rng = np.random.default_rng(3)
+        est = KinematicEstimator()
+        errs = []
+        for i in range(1500):
+            now = 0.02 * i
+            p_then, v_then = _truth(now - 0.04)
+            est.add(now - 0.04, p_then + rng.normal(0, 0.01, 3), v_then + rng.normal(0, 0.1, 3))
+            e = est.estimate(now)
+            assert e is not None
+            if i >= 100:
+                errs.append(e.velocity - _truth(now)[1])
+            if told:
+                h = 1e-4  # the truth's acceleration, by a central difference
+                a = (_truth(now + h)[1] - _truth(now - h)[1]) / (2 * h)
+                est.add_acceleration(now, 0.7 * a)
+        steps = np.diff(np.array(errs), axis=0)
+        return _rms(errs), float(np.sqrt(np.mean(np.sum(steps**2, axis=1))))
+
+    rms_told, step_told = fly(True)
+    rms_blind, step_blind = fly(False)
+    # measured: 0.055 m/s against 0.090 m/s, and 0.032 against 0.064 m/s a tick
+    assert rms_told < 0.7 * rms_blind
+    assert step_told < 0.7 * step_blind
+
+
+def test_accelerations_with_late_measurements_give_the_in_order_estimate() -> None:
+    # a loop adds each tick's acceleration as it goes while late measurements arrive; the
+    # estimate equals that of an estimator told every acceleration first and given the
+    # measurements in capture order
+    rng = np.random.default_rng(6)
+    meas = []
+    for i in range(200):
+        t = 0.02 * i
+        p, v = _truth(t)
+        meas.append((t + 0.01, t, p + rng.normal(0, 0.01, 3), None))
+        meas.append((t + 0.06, t + 0.001, None, v + rng.normal(0, 0.1, 3)))
+    ticks = [(0.02 * k + 0.015, rng.uniform(-1.0, 1.0, 3)) for k in range(200)]
+    ref = KinematicEstimator()
+    for t, a in ticks:
+        ref.add_acceleration(t, a)
+    for _, t, p, v in sorted(meas, key=lambda m: m[1]):
+        ref.add(t, p, v)
+    live = KinematicEstimator()
+    events = [(arr, 1, (t, p, v)) for arr, t, p, v in meas] + [(t, 0, (t, a)) for t, a in ticks]
+    for _, kind, item in sorted(events, key=lambda e: (e[0], e[1])):
+        if kind == 1:
+            live.add(*item)
+        else:
+            assert live.add_acceleration(*item)
+    assert live.counts["reordered"] > 100
+    a, b = live.estimate(4.1), ref.estimate(4.1)
+    assert a is not None and b is not None
+    np.testing.assert_allclose(a.position, b.position, atol=1e-12)
+    np.testing.assert_allclose(a.velocity, b.velocity, atol=1e-12)
+
+
+def test_a_bad_acceleration_is_counted_and_use_commands_off_ignores_them() -> None:
+    est = KinematicEstimator()
+    est.add(0.0, position=[0.0, 0.0, 1.0], velocity=[0.0, 0.0, 0.0])
+    assert not est.add_acceleration(0.0, [np.nan, 0.0, 0.0])
+    assert not est.add_acceleration(math.inf, [0.0, 0.0, 0.0])
+    assert est.counts["nonfinite"] == 2
+    before = est.estimate(0.5)
+    off = KinematicEstimator(EstimatorConfig(use_commands=False))
+    off.add(0.0, position=[0.0, 0.0, 1.0], velocity=[0.0, 0.0, 0.0])
+    assert not off.add_acceleration(0.0, [3.0, 0.0, 0.0])
+    still = off.estimate(0.5)
+    assert before is not None and still is not None
+    np.testing.assert_array_equal(still.position, before.position)
+    # a command does not change what was measured before it: one stamped earlier counts from
+    # the newest measurement on
+    est.add(0.1, position=[0.0, 0.0, 1.0], velocity=[0.0, 0.0, 0.0])
+    assert est.add_acceleration(0.05, [2.0, 0.0, 0.0])
+    e = est.estimate(0.3)
+    assert e is not None
+    assert e.velocity[0] == pytest.approx(2.0 * 0.2, abs=1e-9)
+    with pytest.raises(EstimatorError, match="use_commands"):
+        EstimatorConfig(use_commands="yes")  # type: ignore[arg-type]
+
+
+def test_the_campaign_flown_with_the_commands_known() -> None:
+    # the campaign's flights (noise, delay, dropouts, gusts, a plant 30 % off its model), the
+    # estimator told each command's acceleration (the default) or not: nearer the truth's
+    # velocity, a smoother command, and no collision either way
+    import groundstation.campaign as campaign
+
+    seeds = (3, 4, 5, 6)
+    told = [fly_one("lab", "best", s) for s in seeds]
+    plain = campaign.estimator_for
+    try:
+        campaign.estimator_for = lambda sim: EstimatorConfig(  # type: ignore[assignment]
+            **{**plain(sim).__dict__, "use_commands": False}
+        )
+        blind = [fly_one("lab", "best", s) for s in seeds]
+    finally:
+        campaign.estimator_for = plain  # type: ignore[assignment]
+    assert not any(r.collided for r in told + blind)
+    # measured: 0.23 against 0.37 m/s summed over the 4 flights; mean step 0.031 against 0.047
+    assert sum(r.velocity_error_m_s for r in told) < 0.8 * sum(r.velocity_error_m_s for r in blind)
+    assert sum(r.mean_step for r in told) < 0.9 * sum(r.mean_step for r in blind)
+
+
+@pytest.mark.parametrize("vehicle", ["velocity", "ardrone"])
+def test_world_acceleration_is_what_the_filters_prediction_starts_with(vehicle: str) -> None:
+    # the acceleration a command asks (fed to the estimator) in the filter's own frames: the
+    # first step of the path the filter predicts, in the world, at a heading of 0.9 rad
+    from avoidance import ArDroneModel, FilterConfig, SafetyFilter, VelocityModel, World
+
+    model = VelocityModel() if vehicle == "velocity" else ArDroneModel()
+    x = np.zeros(model.n_x)
+    x[0:6] = [1.0, 2.0, 1.5, 0.4, -0.3, 0.1]
+    if vehicle == "ardrone":
+        x[6:8] = [0.05, -0.08]  # tilted: the AR.Drone accelerates by its attitude
+        u = np.array([0.2, 0.1, -0.15])
+    else:
+        u = np.array([1.5, 0.5, -0.2])
+    flt = SafetyFilter(model, World(np.zeros((0, 3, 3))), FilterConfig(dt_s=0.001, tau_s=0.01))
+    path = flt.predict(x, u, 0.9)
+    a_path = (path.velocities[1] - path.velocities[0]) / (path.times[1] - path.times[0])
+    a = model.world_acceleration(x, u, 0.9)
+    assert float(np.linalg.norm(a)) > 0.3
+    np.testing.assert_allclose(a, a_path, rtol=0.02, atol=0.01)
+
+
+def test_the_loops_feed_a_commands_acceleration_only_where_the_model_predicts_it() -> None:
+    # the AR.Drone's model was identified on the vehicle (its acceleration is mostly its
+    # measured tilt); the velocity vehicle's first-order response lacks an autopilot's shaping
+    # delay, so its commands are not fed; hover sends the hover input's acceleration
+    from avoidance import ArDroneModel, VelocityModel
+    from avoidance.policy import Action, Command, commanded_acceleration
+
+    drone, vel = ArDroneModel(), VelocityModel()
+    x = np.zeros(12)
+    x[3:8] = [0.5, 0.0, 0.0, 0.0, 0.1]  # moving forward, pitched nose down
+    send = Command(Action.SEND, np.array([0.0, 0.0, 0.2]), "constrained")
+    hover = Command(Action.HOVER, np.array([0.0, 0.0, 0.2]), "stale position 0.4 s")
+    a = commanded_acceleration(drone, x, 0.0, send)
+    assert a is not None and a[0] > 0.5  # accelerating forward, by its tilt
+    a_hover = commanded_acceleration(drone, x, 0.0, hover)
+    assert a_hover is not None
+    np.testing.assert_array_equal(a_hover, drone.world_acceleration(x, drone.hover_input(), 0.0))
+    assert commanded_acceleration(drone, None, 0.0, send) is None
+    assert commanded_acceleration(drone, np.full(12, np.nan), 0.0, send) is None
+    cmd = Command(Action.SEND, np.array([2.0, 0.0, 0.0]), "free")
+    assert commanded_acceleration(vel, np.zeros(6), 0.0, cmd) is None
