@@ -124,6 +124,9 @@ def warm_up(flt: SafetyFilter, plant: VehicleModel | None = None) -> WarmUp:
     for m in (model, plant):
         if m is not None:
             m.advance(np.zeros(m.n_x), m.hover_input(), 0.02, 4)
+    # what each command asks of the vehicle, for the state estimator (policy's
+    # commanded_acceleration): the dynamics kernel itself
+    model.world_acceleration(states[1], forward, 0.4)
     flt.reset()
     hits1, misses1 = _counts()
     return WarmUp(time.perf_counter() - t0, misses1 - misses0, hits1 - hits0)
