@@ -147,16 +147,21 @@ def test_the_estimate_reports_its_covariance_and_ages() -> None:
     np.testing.assert_array_equal(again.position, later.position)
 
 
-def test_measurements_out_of_order_are_fused_in_capture_order() -> None:
-    # two sources with different latencies: poses 10 ms late, velocities 60 ms late, arriving
-    # interleaved; the estimate equals the one from the same measurements in capture order
-    rng = np.random.default_rng(5)
-    meas = []
+def _two_sources(rng: np.random.Generator) -> list[tuple[float, float, object, object]]:
+    """(arrival, capture, position, velocity): poses 10 ms late, velocities 60 ms late, 4 s."""
+    meas: list[tuple[float, float, object, object]] = []
     for i in range(200):
         t = 0.02 * i
         p, v = _truth(t)
         meas.append((t + 0.01, t, p + rng.normal(0, 0.01, 3), None))
         meas.append((t + 0.06, t + 0.001, None, v + rng.normal(0, 0.1, 3)))
+    return meas
+
+
+def test_measurements_out_of_order_are_fused_in_capture_order() -> None:
+    # two sources with different latencies: poses 10 ms late, velocities 60 ms late, arriving
+    # interleaved; the estimate equals the one from the same measurements in capture order
+    meas = _two_sources(np.random.default_rng(5))
     in_order = KinematicEstimator()
     for _, t, p, v in sorted(meas, key=lambda m: m[1]):
         in_order.add(t, p, v)
@@ -347,12 +352,7 @@ def test_accelerations_with_late_measurements_give_the_in_order_estimate() -> No
     # estimate equals that of an estimator told every acceleration first and given the
     # measurements in capture order
     rng = np.random.default_rng(6)
-    meas = []
-    for i in range(200):
-        t = 0.02 * i
-        p, v = _truth(t)
-        meas.append((t + 0.01, t, p + rng.normal(0, 0.01, 3), None))
-        meas.append((t + 0.06, t + 0.001, None, v + rng.normal(0, 0.1, 3)))
+    meas = _two_sources(rng)
     ticks = [(0.02 * k + 0.015, rng.uniform(-1.0, 1.0, 3)) for k in range(200)]
     ref = KinematicEstimator()
     for t, a in ticks:
