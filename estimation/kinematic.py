@@ -63,18 +63,21 @@ class EstimatorConfig:
     (larger follows manoeuvres faster, smooths less); commanded_jerk_psd: the same once the
     commands' accelerations are known (add_acceleration): the jerk left to the random walk is
     then the model's error and the air's, not the manoeuvres (chosen on campaign flights: see
-    the README); use_commands: False ignores add_acceleration (the estimate of a kinematic
-    model alone, as before 2026-12-18); gate_probability: the chance that a good
-    measurement is rejected as an outlier; reset_after: outlying positions in a row after which
-    the filter restarts at the newest; history_s: how late a measurement may arrive and still
-    be fused in order; initial_velocity_m_s, initial_accel_m_s2: the standard deviations of the
-    first estimate's velocity and acceleration (before any velocity is measured)."""
+    the README); use_commands: add_acceleration is taken only when this is True (off by
+    default: smoother, but leaning on the model's accelerations the estimate hides the model's
+    own error from the filter, and a 10,000-run campaign collided once where the kinematic
+    estimate did not: the README's "The commands in the prediction"); gate_probability: the
+    chance that a good measurement is rejected as an outlier; reset_after: outlying positions
+    in a row after which the filter restarts at the newest; history_s: how late a measurement
+    may arrive and still be fused in order; initial_velocity_m_s, initial_accel_m_s2: the
+    standard deviations of the first estimate's velocity and acceleration (before any
+    velocity is measured)."""
 
     position_noise_m: float = 0.01
     velocity_noise_m_s: float = 0.1
     jerk_psd: float = 3.0
     commanded_jerk_psd: float = 0.3
-    use_commands: bool = True
+    use_commands: bool = False
     gate_probability: float = 1e-6
     reset_after: int = 5
     history_s: float = 0.5

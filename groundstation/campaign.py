@@ -268,7 +268,7 @@ def fly_flight(
     speed_m_s: float | None = None,
     mismatch: float = MISMATCH,
     gust_max_m_s2: float = GUST_MAX_M_S2,
-    estimate: bool = True,
+    estimate: bool | str = True,
     loop: str = "closed",
 ) -> tuple[RunResult, ScenarioRun]:
     """One adversarial flight of a campaign and the flight itself (its arrays, model,
@@ -276,7 +276,8 @@ def fly_flight(
     on_uncleared: the command policy's choice for decisions it cannot send as cleared
     (avoidance.policy); speed_m_s, mismatch: see make_vehicle; gust_max_m_s2: see
     draw_disturbances; estimate: the filter is fed the state estimator's estimate
-    (estimator_for), as `fly` feeds it (False: the newest pose sample itself). loop:
+    (estimator_for), as `fly` feeds it (False: the newest pose sample itself; "commands":
+    the estimate of an estimator told the commands' accelerations too). loop:
     "closed" flies groundstation.closedloop; "fly" flies `groundstation fly`'s own loop
     (groundstation.fly.Flight over the sim:// driver, in simulated time, with the estimate:
     the same flight, tick for tick, as "closed" with estimate; tests/test_one_simulator.py)."""
@@ -298,7 +299,17 @@ def fly_flight(
         if not estimate or not isinstance(flt, SafetyFilter):
             raise ValueError("loop fly: `fly` flies the estimate, with a SafetyFilter")
         run = fly_through_fly(
-            flt, world, x0, operator, duration_s, plant, dist, rng, policy_cfg, filter_kind
+            flt,
+            world,
+            x0,
+            operator,
+            duration_s,
+            plant,
+            dist,
+            rng,
+            policy_cfg,
+            filter_kind,
+            commands=estimate == "commands",
         )
     elif loop == "closed":
         run = run_closed_loop(
@@ -312,7 +323,7 @@ def fly_flight(
             sim=dist,
             rng=rng,
             policy=policy_cfg,
-            estimator=estimator_for(dist) if estimate else None,
+            estimator=estimator_for(dist, estimate == "commands") if estimate else None,
         )
     else:
         raise ValueError(f"loop must be closed or fly, got {loop!r}")
@@ -374,6 +385,7 @@ def fly_through_fly(
     rng: np.random.Generator,
     policy: PolicyConfig,
     filter_kind: str,
+    commands: bool = False,
 ) -> ClosedLoopRun:
     """A campaign's flight flown by `groundstation fly`'s loop (groundstation.fly.Flight) over
     the sim:// driver in simulated time (groundstation.virtualtime): the vehicle starts in
@@ -407,7 +419,7 @@ def fly_through_fly(
     flight = Flight(
         cfg,
         io.StringIO(),
-        Injected(driver, world, flt, policy, operator, estimator_for(dist)),
+        Injected(driver, world, flt, policy, operator, estimator_for(dist, commands)),
     )
     virtualtime.run(flight.run())
     tr = flight.trace
@@ -465,11 +477,14 @@ def write_logs(
     return paths
 
 
-def estimator_for(sim: SimConfig) -> EstimatorConfig:
+def estimator_for(sim: SimConfig, commands: bool = False) -> EstimatorConfig:
     """The estimator a flight with these disturbances is flown with: told the pose sensor's
-    noise (as a user sets it for theirs), with a floor for a noiseless one."""
+    noise (as a user sets it for theirs), with a floor for a noiseless one; commands: told
+    the commands' accelerations too (EstimatorConfig.use_commands; --estimate-commands)."""
     noise = max(sim.pose_noise_m, 1e-3)
-    return EstimatorConfig(position_noise_m=noise, velocity_noise_m_s=noise / 0.1)
+    return EstimatorConfig(
+        position_noise_m=noise, velocity_noise_m_s=noise / 0.1, use_commands=commands
+    )
 
 
 _WORLDS: dict[str, World] = {}
@@ -481,7 +496,9 @@ def _world_cache(spec: str, load: Callable[[str], World]) -> World:
     return _WORLDS[spec]
 
 
-Work = tuple[str, str, int, float, str, float | None, str, float | None, float, float, bool, str]
+Work = tuple[
+    str, str, int, float, str, float | None, str, float | None, float, float, bool | str, str
+]
 LOOPS = ("closed", "fly")
 
 
@@ -504,7 +521,7 @@ def run_campaign(
     speed_m_s: float | None = None,
     mismatch: float = MISMATCH,
     gust_max_m_s2: float = GUST_MAX_M_S2,
-    estimate: bool = True,
+    estimate: bool | str = True,
     log_dir: str | Path | None = None,
     loop: str = "closed",
 ) -> dict[str, object]:
@@ -538,7 +555,7 @@ class Case:
     speed_m_s: float | None = None
     mismatch: float = MISMATCH
     gust_max_m_s2: float = GUST_MAX_M_S2
-    estimate: bool = True
+    estimate: bool | str = True
     loop: str = "closed"
 
 
@@ -735,7 +752,7 @@ def run_sweep(
     tau_s: float | None = None,
     on_uncleared: str = "brake",
     cluster: str | None = None,
-    estimate: bool = True,
+    estimate: bool | str = True,
     log_dir: str | Path | None = None,
     loop: str = "closed",
 ) -> dict[str, object]:

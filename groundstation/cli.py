@@ -675,6 +675,14 @@ def _add_estimate(parser: argparse.ArgumentParser) -> None:
         help="feed the filter the state estimator's estimate (estimation.KinematicEstimator: "
         "the pose samples fused and predicted to the tick), as `fly` does: the default",
     )
+    group.add_argument(
+        "--estimate-commands",
+        dest="estimate",
+        action="store_const",
+        const="commands",
+        help="the estimate, its estimator told each command's acceleration too (the AR.Drone's: "
+        "EstimatorConfig.use_commands, off by default; see the README)",
+    )
     parser.set_defaults(estimate=True)
 
 

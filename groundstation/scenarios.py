@@ -207,7 +207,7 @@ def fly_scenario(
     replay: str | Path | None = None,
     start: tuple[float, float, float] | None = None,
     record: str | Path | None = None,
-    estimate: bool = True,
+    estimate: bool | str = True,
 ) -> ScenarioRun:
     """Fly one scenario and report it (see the README for each key); `world` replaces the
     scenario's own lab (the start must then be in its free space); estimate: the filter is
@@ -272,7 +272,9 @@ def fly_scenario(
             sim=dist,
             rng=gen,
             policy=flight_policy(),  # fly's bounds
-            estimator=estimator_for(dist or SimConfig()) if estimate else None,
+            estimator=(
+                estimator_for(dist or SimConfig(), estimate == "commands") if estimate else None
+            ),
         )
 
     warm = warm_up(flt, plant) if isinstance(flt, SafetyFilter) else None

@@ -271,6 +271,8 @@ def test_the_campaign_report_says_what_the_filter_was_fed() -> None:
 
 # ---- the commands' accelerations (add_acceleration) ------------------------------------------
 
+TOLD = EstimatorConfig(use_commands=True)  # (off by default: see the last tests)
+
 
 def _piecewise(t: float, switches: list[tuple[float, np.ndarray]], p0, v0):  # type: ignore[no-untyped-def]
     """Position and velocity at t of a motion from (p0, v0) at 0 under a piecewise-constant
@@ -296,7 +298,7 @@ def test_known_accelerations_are_integrated_exactly() -> None:
     for k in range(1, 40):
         switches.append((0.05 * k + 0.013, rng.uniform(-2.0, 2.0, 3)))
     p0, v0 = [0.5, -1.0, 1.2], [0.3, 0.0, -0.1]
-    told, blind = KinematicEstimator(), KinematicEstimator()
+    told, blind = KinematicEstimator(TOLD), KinematicEstimator()
     events = [(t, "acc", a) for t, a in switches]
     events += [(0.02 * i, "meas", None) for i in range(100)]
     events.sort(key=lambda e: (e[0], e[1] == "meas"))  # (a command at a sample's instant first)
@@ -323,7 +325,7 @@ def test_commands_take_out_the_lag_and_the_noise_of_the_velocity() -> None:
     # from tick to tick than the kinematic model's alone
     def fly(told: bool) -> tuple[float, float]:
         rng = np.random.default_rng(3)
-        est = KinematicEstimator()
+        est = KinematicEstimator(TOLD if told else None)
         errs = []
         for i in range(1500):
             now = 0.02 * i
@@ -354,12 +356,12 @@ def test_accelerations_with_late_measurements_give_the_in_order_estimate() -> No
     rng = np.random.default_rng(6)
     meas = _two_sources(rng)
     ticks = [(0.02 * k + 0.015, rng.uniform(-1.0, 1.0, 3)) for k in range(200)]
-    ref = KinematicEstimator()
+    ref = KinematicEstimator(TOLD)
     for t, a in ticks:
         ref.add_acceleration(t, a)
     for _, t, p, v in sorted(meas, key=lambda m: m[1]):
         ref.add(t, p, v)
-    live = KinematicEstimator()
+    live = KinematicEstimator(TOLD)
     events = [(arr, 1, (t, p, v)) for arr, t, p, v in meas] + [(t, 0, (t, a)) for t, a in ticks]
     for _, kind, item in sorted(events, key=lambda e: (e[0], e[1])):
         if kind == 1:
@@ -374,13 +376,14 @@ def test_accelerations_with_late_measurements_give_the_in_order_estimate() -> No
 
 
 def test_a_bad_acceleration_is_counted_and_use_commands_off_ignores_them() -> None:
-    est = KinematicEstimator()
+    est = KinematicEstimator(TOLD)
     est.add(0.0, position=[0.0, 0.0, 1.0], velocity=[0.0, 0.0, 0.0])
     assert not est.add_acceleration(0.0, [np.nan, 0.0, 0.0])
     assert not est.add_acceleration(math.inf, [0.0, 0.0, 0.0])
     assert est.counts["nonfinite"] == 2
     before = est.estimate(0.5)
-    off = KinematicEstimator(EstimatorConfig(use_commands=False))
+    off = KinematicEstimator()  # the default
+    assert off.config.use_commands is False
     off.add(0.0, position=[0.0, 0.0, 1.0], velocity=[0.0, 0.0, 0.0])
     assert not off.add_acceleration(0.0, [3.0, 0.0, 0.0])
     still = off.estimate(0.5)
@@ -398,21 +401,13 @@ def test_a_bad_acceleration_is_counted_and_use_commands_off_ignores_them() -> No
 
 
 def test_the_campaign_flown_with_the_commands_known() -> None:
-    # the campaign's flights (noise, delay, dropouts, gusts, a plant 30 % off its model), the
-    # estimator told each command's acceleration (the default) or not: nearer the truth's
-    # velocity, a smoother command, and no collision either way
-    import groundstation.campaign as campaign
-
+    # the campaign's flights (noise, delay, dropouts, gusts, a plant 30 % off its model) with
+    # the estimator told each command's acceleration (--estimate-commands) or not (the
+    # default): nearer the truth's velocity, a smoother command, and no collision either way
+    # in these; the README has why it is not the default (a 10,000-run campaign)
     seeds = (3, 4, 5, 6)
-    told = [fly_one("lab", "best", s) for s in seeds]
-    plain = campaign.estimator_for
-    try:
-        campaign.estimator_for = lambda sim: EstimatorConfig(  # type: ignore[assignment]
-            **{**plain(sim).__dict__, "use_commands": False}
-        )
-        blind = [fly_one("lab", "best", s) for s in seeds]
-    finally:
-        campaign.estimator_for = plain  # type: ignore[assignment]
+    told = [fly_one("lab", "best", s, estimate="commands") for s in seeds]
+    blind = [fly_one("lab", "best", s) for s in seeds]
     assert not any(r.collided for r in told + blind)
     # measured: 0.23 against 0.37 m/s summed over the 4 flights; mean step 0.031 against 0.047
     assert sum(r.velocity_error_m_s for r in told) < 0.8 * sum(r.velocity_error_m_s for r in blind)

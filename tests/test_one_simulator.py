@@ -140,20 +140,28 @@ def test_a_flight_depends_on_its_commands_not_on_how_often_it_is_looked_at(
 
 
 @pytest.mark.parametrize(
-    ("vehicle", "seed"),
-    [("ardrone", 0), ("ardrone", 3), ("velocity", 1), ("velocity", 5)],
+    ("vehicle", "seed", "estimate"),
+    [
+        ("ardrone", 0, True),
+        ("ardrone", 3, True),
+        ("velocity", 1, True),
+        ("velocity", 5, True),
+        ("ardrone", 3, "commands"),  # the estimator told each command's acceleration
+    ],
 )
-def test_groundstation_fly_flies_the_campaigns_flight(vehicle: str, seed: int) -> None:
+def test_groundstation_fly_flies_the_campaigns_flight(
+    vehicle: str, seed: int, estimate: bool | str
+) -> None:
     """The campaign's run of a seed, flown by the campaign's closed loop and by
     `groundstation fly`'s own loop (groundstation.fly.Flight over the sim:// driver, in
     simulated time: `campaign --loop fly`): the same flight to the last bit, tick for tick
     (the true state, what was sent, every decision), and the same result."""
-    closed, flown_closed = fly_flight("lab", "best", seed, vehicle=vehicle)
-    fly, flown_fly = fly_flight("lab", "best", seed, vehicle=vehicle, loop="fly")
+    closed, flown_closed = fly_flight("lab", "best", seed, vehicle=vehicle, estimate=estimate)
+    fly, flown_fly = fly_flight("lab", "best", seed, vehicle=vehicle, loop="fly", estimate=estimate)
     a, b = flown_closed.run, flown_fly.run
     # the flight did meet the walls, and was flown on the estimate, as `fly` flies
     assert sum(s == "constrained" for s in a.status) > 50
-    assert flown_closed.report["estimate"] is True
+    assert flown_closed.report["estimate"] == estimate
     assert len(a.t) == len(b.t) == 501
     np.testing.assert_array_equal(b.x, a.x)
     np.testing.assert_array_equal(b.x_seen, a.x_seen)
