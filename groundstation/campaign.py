@@ -284,6 +284,7 @@ def fly_flight(
     from groundstation.scenarios import ScenarioRun
     from groundstation.worlds import load_world
 
+    check_estimate(estimate)
     world = _world_cache(world_spec, load_world)
     rng = np.random.default_rng(seed)
     model, plant = make_vehicle(vehicle, rng, mismatch, speed_m_s)
@@ -477,6 +478,18 @@ def write_logs(
     return paths
 
 
+ESTIMATES = (True, False, "commands")
+
+
+def check_estimate(estimate: object) -> None:
+    """ValueError naming the choices for what a flight feeds its filter."""
+    if not any(estimate is e or (isinstance(e, str) and estimate == e) for e in ESTIMATES):
+        raise ValueError(
+            f"estimate must be True (the estimate), False (the newest pose sample) or "
+            f"'commands' (the estimate told the commands), got {estimate!r}"
+        )
+
+
 def estimator_for(sim: SimConfig, commands: bool = False) -> EstimatorConfig:
     """The estimator a flight with these disturbances is flown with: told the pose sensor's
     noise (as a user sets it for theirs), with a floor for a noiseless one; commands: told
@@ -573,6 +586,7 @@ def campaign_work(
     sweep flies the same ones."""
     if case.filter_kind not in FILTERS:
         raise ValueError(f"unknown filter {case.filter_kind!r}; known: {', '.join(FILTERS)}")
+    check_estimate(case.estimate)
     if case.filter_kind == "stop-slide" and vehicle != "velocity":
         raise ValueError("--filter stop-slide limits velocity setpoints: use --vehicle velocity")
     make_vehicle(vehicle, None, case.mismatch, case.speed_m_s)  # unknown vehicle, bad values

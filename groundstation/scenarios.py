@@ -215,6 +215,7 @@ def fly_scenario(
     it (False: the newest pose sample itself)."""
     from drivers.sim import SimConfig
     from groundstation.campaign import (
+        check_estimate,
         draw_disturbances,
         estimator_for,
         flight_policy,
@@ -222,6 +223,7 @@ def fly_scenario(
         make_vehicle,
     )
 
+    check_estimate(estimate)
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
     if filter_kind not in FILTERS:

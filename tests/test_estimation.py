@@ -414,6 +414,19 @@ def test_the_campaign_flown_with_the_commands_known() -> None:
     assert sum(r.mean_step for r in told) < 0.9 * sum(r.mean_step for r in blind)
 
 
+@pytest.mark.parametrize("bad", ["command", 1, None])
+def test_an_unknown_choice_of_state_is_named(bad: object) -> None:
+    from groundstation.campaign import run_campaign
+    from groundstation.scenarios import fly_scenario
+
+    with pytest.raises(ValueError, match="'commands'"):
+        fly_one("lab", "best", 3, estimate=bad)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="'commands'"):
+        fly_scenario("wall", estimate=bad)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="'commands'"):
+        run_campaign("lab", 2, 1, jobs=1, estimate=bad)  # type: ignore[arg-type]
+
+
 @pytest.mark.parametrize("vehicle", ["velocity", "ardrone"])
 def test_world_acceleration_is_what_the_filters_prediction_starts_with(vehicle: str) -> None:
     # the acceleration a command asks (fed to the estimator) in the filter's own frames: the
