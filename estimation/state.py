@@ -171,6 +171,12 @@ class StateAssembler:
     def add_velocity(self, t_s: float, velocity: object) -> bool:
         return self.kinematic.add(t_s, velocity=velocity)
 
+    @property
+    def takes_commands(self) -> bool:
+        """Whether add_acceleration is fused (EstimatorConfig.use_commands): a loop need not
+        work out a command's acceleration otherwise."""
+        return self.kinematic.config.use_commands
+
     def add_acceleration(self, t_s: float, acceleration: object) -> bool:
         """The acceleration (3,) m/s^2, world ENU, that the command sent at t_s asks of the
         vehicle (KinematicEstimator.add_acceleration)."""

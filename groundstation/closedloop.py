@@ -258,7 +258,7 @@ def run_closed_loop(
             flight.land(t)
             landing = True
             reasons.append(f"land: {cmd.reason}")
-        if est is not None:  # what the command asks, for the estimate's next prediction
+        if est is not None and est.takes_commands:  # for the estimate's next prediction
             acc = commanded_acceleration(model, x_in, heading, cmd)
             if acc is not None:
                 est.add_acceleration(t, acc)

@@ -868,9 +868,10 @@ class Flight:
             self.pose_age_ms.append(1e3 * (now - self._newest_pose.t_s))
         # what the command asks of the vehicle, for the estimate's next prediction (after the
         # send: not on the command's path)
-        acc = commanded_acceleration(self.model, x, heading, cmd)
-        if acc is not None:
-            self.assembler.add_acceleration(now, acc)
+        if self.assembler.takes_commands:
+            acc = commanded_acceleration(self.model, x, heading, cmd)
+            if acc is not None:
+                self.assembler.add_acceleration(now, acc)
         override = 0.0
         if reading is not None and np.all(np.isfinite(u_op)):
             sent = cmd.u if cmd.action is Action.SEND else self.model.hover_input()
