@@ -19,7 +19,9 @@ from avoidance.jit import FASTMATH, compile_tagged, kernel_stamp, kernel_tag, st
 
 @njit(cache=True, fastmath=FASTMATH)
 def ardrone_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) -> None:
-    """Eq. 4.1-4.4 with the thrust held against gravity: x = (p, v, r, w), u = (vz, roll, pitch)."""
+    """Eq. 4.1-4.4 with the thrust held against gravity: x = (p, v, r, w), u = (vz, roll, pitch).
+    prm[7:10]: a constant acceleration of the air and the model's error (heading frame, m/s^2;
+    zero but for a filter told it: SafetyFilter.set_disturbance)."""
     kdrag = prm[0]
     kp1 = prm[1]
     kp2 = prm[2]
@@ -50,9 +52,9 @@ def ardrone_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) -> 
     dx[0] = x[3]
     dx[1] = x[4]
     dx[2] = x[5]
-    dx[3] = -kdrag * x[3] + thrust * c0
-    dx[4] = -kdrag * x[4] + thrust * c1
-    dx[5] = -kdrag * x[5] + thrust * c2 - g
+    dx[3] = -kdrag * x[3] + thrust * c0 + prm[7]
+    dx[4] = -kdrag * x[4] + thrust * c1 + prm[8]
+    dx[5] = -kdrag * x[5] + thrust * c2 - g + prm[9]
     dx[6] = x[9]  # eq. 4.3
     dx[7] = x[10]
     dx[8] = x[11]
@@ -63,7 +65,9 @@ def ardrone_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) -> 
 
 @njit(cache=True, fastmath=FASTMATH)
 def velocity_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) -> None:
-    """First-order velocity tracking: dv/dt = (u - v)/T, its norm clipped to a_max."""
+    """First-order velocity tracking: dv/dt = (u - v)/T, its norm clipped to a_max; plus
+    prm[2:5], a constant acceleration of the air and the model's error (heading frame, m/s^2,
+    not limited by the loop's a_max; zero but for a filter told it)."""
     inv_t = 1.0 / prm[0]
     amax = prm[1]
     a0 = (u[0] - x[3]) * inv_t
@@ -78,9 +82,9 @@ def velocity_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) ->
     dx[0] = x[3]
     dx[1] = x[4]
     dx[2] = x[5]
-    dx[3] = a0
-    dx[4] = a1
-    dx[5] = a2
+    dx[3] = a0 + prm[2]
+    dx[4] = a1 + prm[3]
+    dx[5] = a2 + prm[4]
 
 
 _INTEGRATORS: dict[str, Integrators] = {}

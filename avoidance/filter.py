@@ -123,9 +123,15 @@ class SafetyFilter:
         self._bisect_kernel: Callable[..., tuple[bool, float]] | None = None
         if compiled and not isinstance(model, RK4Model):
             raise InvalidInputError("filter: the compiled iteration needs an RK4 model")
+        # the constant acceleration the predictions carry (set_disturbance), world ENU
+        self._disturbance: FloatArray | None = None
+        self._disturbance_slot: int | None = None
         if isinstance(model, RK4Model):
             self._path_kernel = type(model)._path
-            self._params = model._params
+            # the filter's own copy: a disturbance written here never reaches the model (which
+            # a simulation may fly as its plant too)
+            self._params = model._params.copy()
+            self._disturbance_slot = model.disturbance_slot
         if isinstance(model, RK4Model) and compiled is not False:
             self._loop = type(model)._filter_loop
             self._search_kernel = type(model)._fallback_search
@@ -151,8 +157,53 @@ class SafetyFilter:
         """Whether the iteration runs compiled (avoidance.fastloop)."""
         return self._loop is not None
 
+    @property
+    def takes_disturbance(self) -> bool:
+        """Whether set_disturbance can be given a nonzero acceleration: an RK4 model whose
+        kernel adds one (RK4Model.disturbance_slot), with the compiled iteration."""
+        return self._disturbance_slot is not None and self._loop is not None
+
+    @property
+    def disturbance(self) -> FloatArray | None:
+        """The acceleration the predictions carry (world ENU, m/s^2), or None."""
+        return None if self._disturbance is None else self._disturbance.copy()
+
+    def set_disturbance(self, acceleration: object | None) -> None:
+        """Predict every path with this constant acceleration (3,), world ENU, m/s^2, added to
+        the model's (the air's and the model's own error, as a disturbance observer measures
+        it: estimation.DisturbanceObserver); None or zero: the model alone (the thesis). Held
+        until set again; reset() clears it. InvalidInputError for a value that is not three
+        finite numbers, or a nonzero one where the model's kernel takes none
+        (takes_disturbance)."""
+        if acceleration is None:
+            self._disturbance = None
+        else:
+            try:
+                d = np.asarray(acceleration, dtype=float)
+            except (TypeError, ValueError):
+                d = np.full(1, np.nan)
+            if d.shape != (3,) or not all_finite(d):
+                raise InvalidInputError(
+                    f"disturbance must be 3 finite accelerations (m/s^2), got {acceleration!r}"
+                )
+            if not d.any():
+                self._disturbance = None
+            elif not self.takes_disturbance:
+                raise InvalidInputError(
+                    f"filter: model {self.model.name!r} takes no disturbance here (its kernel "
+                    "adds none, or the iteration is not compiled)"
+                )
+            else:
+                self._disturbance = d.copy()
+        if self._disturbance is None and self._disturbance_slot is not None:
+            assert self._params is not None
+            k = self._disturbance_slot
+            self._params[k : k + 3] = 0.0
+
     def reset(self) -> None:
-        """Forget the last answer (the warm start): call it when the flight starts anew."""
+        """Forget the last answer (the warm start) and the disturbance: call it when the
+        flight starts anew."""
+        self.set_disturbance(None)
         self._warm = None
         self._last_delta = None
         self._last_u0 = None
@@ -176,6 +227,13 @@ class SafetyFilter:
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(the state in the heading frame with p = 0, p, Rz(psi)): shared by every iterate."""
         rot = self._rotation(heading_rad)
+        d = self._disturbance
+        if d is not None:  # into the heading frame the model runs in, for this call
+            assert self._params is not None and self._disturbance_slot is not None
+            k = self._disturbance_slot
+            self._params[k] = rot[0, 0] * d[0] + rot[1, 0] * d[1]
+            self._params[k + 1] = rot[0, 1] * d[0] + rot[1, 1] * d[1]
+            self._params[k + 2] = d[2]
         xh = np.array(x, dtype=float)
         p0 = xh[0:3].copy()
         xh[0:3] = 0.0

@@ -208,6 +208,10 @@ class RK4Model(VehicleModel):
     """
 
     _params: FloatArray
+    # where _params holds a constant acceleration (3,) in the heading frame that the kernel
+    # adds to dv/dt (the air and the model's error: SafetyFilter.set_disturbance); None for a
+    # kernel that takes none
+    disturbance_slot: int | None = None
     # a numba kernel f(x, u, params, dx_out) set by each subclass; the rest made for it
     _kernel: Callable[..., None]
     _sensitivity: Callable[..., tuple[FloatArray, FloatArray, FloatArray, FloatArray]]
@@ -345,6 +349,9 @@ class ArDroneParams:
                 self.k_p3,
                 self.g,
                 1.0 if self.tilt_compensation else 0.0,
+                0.0,  # the disturbance's acceleration (ArDroneModel.disturbance_slot)
+                0.0,
+                0.0,
             ]
         )
 
@@ -372,6 +379,7 @@ class ArDroneModel(RK4Model):
     # horizontal acceleration is mostly its tilt, a state the mocap measures, not the command
     commands_predict_acceleration = True
     _kernel = staticmethod(dynamics.ardrone_f)
+    disturbance_slot = 7
 
     def __init__(self, params: ArDroneParams | None = None) -> None:
         self.params = params or ArDroneParams()
@@ -521,7 +529,8 @@ class VelocityParams:
                 raise InvalidInputError(f"vehicle profile: {f.name} must be > 0, got {v!r}")
 
     def vector(self) -> FloatArray:
-        return np.array([self.time_constant_s, self.max_accel_m_s2])
+        # then the disturbance's acceleration (VelocityModel.disturbance_slot)
+        return np.array([self.time_constant_s, self.max_accel_m_s2, 0.0, 0.0, 0.0])
 
 
 # the URI keys of a profile, and the field each sets
@@ -565,6 +574,7 @@ class VelocityModel(RK4Model):
     state_names = ("px", "py", "pz", "vx", "vy", "vz")
     input_names = ("vx_cmd_m_s", "vy_cmd_m_s", "vz_cmd_m_s")
     _kernel = staticmethod(dynamics.velocity_f)
+    disturbance_slot = 2
 
     def __init__(self, params: VelocityParams | None = None) -> None:
         self.params = params or VelocityParams()

@@ -253,6 +253,13 @@ class CommandPolicy:
         return np.minimum(np.maximum(arr, self.u_min), self.u_max)  # (np.clip is slower)
 
 
+def sent_input(model: Any, command: Command) -> FloatArray:
+    """The input a tick's command puts in force: the one sent, or for hover and a landing the
+    model's hover input (what the loops tell the state estimator and the disturbance observer
+    the vehicle is flying)."""
+    return command.u if command.action is Action.SEND else model.hover_input()
+
+
 def commanded_acceleration(
     model: Any, x: FloatArray | None, heading_rad: float, command: Command
 ) -> FloatArray | None:
@@ -266,6 +273,5 @@ def commanded_acceleration(
     loop feeds it the same way: the closed loop, the simulated and the live `fly`."""
     if x is None or not model.commands_predict_acceleration or not all_finite(x):
         return None
-    u = command.u if command.action is Action.SEND else model.hover_input()
-    a = model.world_acceleration(x, u, heading_rad)
+    a = model.world_acceleration(x, sent_input(model, command), heading_rad)
     return a if all_finite(a) else None

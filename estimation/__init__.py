@@ -3,6 +3,7 @@ from noisy, late measurements (estimation.kinematic), the state each vehicle mod
 with the attitude predicted to the tick (estimation.state), and its velocity response identified
 from a logged flight (estimation.identify)."""
 
+from estimation.disturbance import DisturbanceConfig, DisturbanceObserver
 from estimation.identify import IdentificationError, VelocityFit, fit_velocity_response
 from estimation.kinematic import Estimate, EstimatorConfig, EstimatorError, KinematicEstimator
 from estimation.state import (
@@ -15,6 +16,8 @@ from estimation.state import (
 
 __all__ = [
     "AttitudeConfig",
+    "DisturbanceConfig",
+    "DisturbanceObserver",
     "Estimate",
     "EstimatorConfig",
     "EstimatorError",

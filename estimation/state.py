@@ -54,7 +54,9 @@ class AttitudeConfig:
 class StateEstimate:
     """x: the model's state at t_s, world ENU position and velocity first, then (12 states)
     r and w in the heading frame; yaw_rad the heading; covariance (6, 6) of position and
-    velocity; the ages of the newest position, velocity and attitude used (None: none)."""
+    velocity; the ages of the newest position, velocity and attitude used (None: none);
+    acceleration: the kinematic filter's estimate of dv/dt (3,), world ENU, m/s^2 (what a
+    disturbance observer compares with the model's: estimation.DisturbanceObserver)."""
 
     t_s: float
     x: FloatArray
@@ -63,6 +65,7 @@ class StateEstimate:
     position_age_s: float
     velocity_age_s: float | None
     attitude_age_s: float | None
+    acceleration: FloatArray | None = None
 
 
 def _qmul(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float, float]:
@@ -280,5 +283,5 @@ class StateAssembler:
         else:
             x = np.array([*e.position.tolist(), *e.velocity.tolist()])
         return StateEstimate(
-            now_s, x, yaw, e.covariance, e.position_age_s, e.velocity_age_s, att_age
+            now_s, x, yaw, e.covariance, e.position_age_s, e.velocity_age_s, att_age, e.acceleration
         )

@@ -36,6 +36,7 @@ from avoidance.policy import PolicyConfig
 from avoidance.stopslide import StopSlideFilter
 from drivers.sim import SimConfig
 from estimation import EstimatorConfig
+from estimation.disturbance import DisturbanceConfig
 from groundstation.closedloop import ClosedLoopRun, Filter, run_closed_loop
 
 if TYPE_CHECKING:
@@ -270,6 +271,7 @@ def fly_flight(
     gust_max_m_s2: float = GUST_MAX_M_S2,
     estimate: bool | str = True,
     loop: str = "closed",
+    disturbance: bool = True,
 ) -> tuple[RunResult, ScenarioRun]:
     """One adversarial flight of a campaign and the flight itself (its arrays, model,
     filter and world: what a log is written from). tau_s None: the filter's default;
@@ -280,7 +282,10 @@ def fly_flight(
     the estimate of an estimator told the commands' accelerations too). loop:
     "closed" flies groundstation.closedloop; "fly" flies `groundstation fly`'s own loop
     (groundstation.fly.Flight over the sim:// driver, in simulated time, with the estimate:
-    the same flight, tick for tick, as "closed" with estimate; tests/test_one_simulator.py)."""
+    the same flight, tick for tick, as "closed" with estimate; tests/test_one_simulator.py).
+    disturbance: the filter predicts with the model's error as the disturbance observer
+    measures it from the estimate (estimation.disturbance; as `fly` does), where it is fed the
+    estimate and its model takes one; False: the model alone."""
     from groundstation.scenarios import ScenarioRun
     from groundstation.worlds import load_world
 
@@ -296,6 +301,7 @@ def fly_flight(
     x0[:3] = _free_start(world, rng, config.clearance_m + 0.2)
     dist = draw_disturbances(rng, gust_max_m_s2)
     policy_cfg = flight_policy(on_uncleared)
+    dcfg = DisturbanceConfig() if disturbance and estimate else None
     if loop == "fly":
         if not estimate or not isinstance(flt, SafetyFilter):
             raise ValueError("loop fly: `fly` flies the estimate, with a SafetyFilter")
@@ -311,6 +317,7 @@ def fly_flight(
             policy_cfg,
             filter_kind,
             commands=estimate == "commands",
+            disturbance=dcfg,
         )
     elif loop == "closed":
         run = run_closed_loop(
@@ -325,6 +332,7 @@ def fly_flight(
             rng=rng,
             policy=policy_cfg,
             estimator=estimator_for(dist, estimate == "commands") if estimate else None,
+            disturbance=dcfg,
         )
     else:
         raise ValueError(f"loop must be closed or fly, got {loop!r}")
@@ -356,6 +364,7 @@ def fly_flight(
             "tau_s": tau_s if tau_s is not None else default_tau(filter_kind, model),
             "on_uncleared": on_uncleared,
             "estimate": estimate,
+            "disturbance": dcfg is not None,
             "disturbances": dataclasses.asdict(dist),
         },
         run,
@@ -387,11 +396,13 @@ def fly_through_fly(
     policy: PolicyConfig,
     filter_kind: str,
     commands: bool = False,
+    disturbance: DisturbanceConfig | None = None,
 ) -> ClosedLoopRun:
     """A campaign's flight flown by `groundstation fly`'s loop (groundstation.fly.Flight) over
     the sim:// driver in simulated time (groundstation.virtualtime): the vehicle starts in
     the air at x0 with the campaign's plant, disturbances and generator, and the operator
-    is the campaign's; the result is what run_closed_loop returns."""
+    is the campaign's; disturbance: the observer's configuration (None: none); the result is
+    what run_closed_loop returns."""
     import io
 
     from drivers.sim import SimVehicle
@@ -420,7 +431,7 @@ def fly_through_fly(
     flight = Flight(
         cfg,
         io.StringIO(),
-        Injected(driver, world, flt, policy, operator, estimator_for(dist, commands)),
+        Injected(driver, world, flt, policy, operator, estimator_for(dist, commands), disturbance),
     )
     virtualtime.run(flight.run())
     tr = flight.trace
@@ -510,7 +521,7 @@ def _world_cache(spec: str, load: Callable[[str], World]) -> World:
 
 
 Work = tuple[
-    str, str, int, float, str, float | None, str, float | None, float, float, bool | str, str
+    str, str, int, float, str, float | None, str, float | None, float, float, bool | str, str, bool
 ]
 LOOPS = ("closed", "fly")
 
@@ -537,14 +548,16 @@ def run_campaign(
     estimate: bool | str = True,
     log_dir: str | Path | None = None,
     loop: str = "closed",
+    disturbance: bool = True,
 ) -> dict[str, object]:
     """runs flights with seeds derived from seed; the report of the README (tau_s None: each
     filter's default horizon, default_tau; on_uncleared: see fly_one; speed_m_s, mismatch:
-    see make_vehicle; gust_max_m_s2: see draw_disturbances; estimate, loop: see fly_flight).
+    see make_vehicle; gust_max_m_s2: see draw_disturbances; estimate, loop, disturbance: see
+    fly_flight).
     cluster: None flies on `jobs` local processes; "auto" or "ray://HOST:PORT" on Ray
     (groundstation.cluster): the same flights, the same report. log_dir: write the logs of
     the runs that collided and of the nearest one there (write_logs; the report's "logs")."""
-    case = Case(filter_kind, tau_s, speed_m_s, mismatch, gust_max_m_s2, estimate, loop)
+    case = Case(filter_kind, tau_s, speed_m_s, mismatch, gust_max_m_s2, estimate, loop, disturbance)
     work = campaign_work(world_spec, runs, seed, case, vehicle, duration_s, on_uncleared)
     t0 = time.perf_counter()
     results = execute(work, jobs, progress, cluster)
@@ -570,6 +583,7 @@ class Case:
     gust_max_m_s2: float = GUST_MAX_M_S2
     estimate: bool | str = True
     loop: str = "closed"
+    disturbance: bool = True
 
 
 def campaign_work(
@@ -618,6 +632,7 @@ def campaign_work(
             case.gust_max_m_s2,
             case.estimate,
             case.loop,
+            case.disturbance,
         )
         for s in seeds
     ]
@@ -675,6 +690,7 @@ def report(
         "mismatch": case.mismatch,
         "gust_max_m_s2": case.gust_max_m_s2,
         "estimate": case.estimate,
+        "disturbance": bool(case.disturbance and case.estimate),
         "loop": case.loop,
         "runs": len(results),
         "seed": seed,
@@ -769,6 +785,7 @@ def run_sweep(
     estimate: bool | str = True,
     log_dir: str | Path | None = None,
     loop: str = "closed",
+    disturbance: bool = True,
 ) -> dict[str, object]:
     """Every combination of the axes (tau, speed, mismatch, gust; one not swept keeps the
     campaign's value) flown on the same `runs` seeds, all in one pool (or one Ray session):
@@ -787,6 +804,7 @@ def run_sweep(
                 v.get("gust", GUST_MAX_M_S2),
                 estimate,
                 loop,
+                disturbance,
             )
         )
     works = [

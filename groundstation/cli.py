@@ -39,6 +39,7 @@ def _scenario(args: argparse.Namespace) -> int:
             start=args.start,
             record=args.record,
             estimate=args.estimate,
+            disturbance=args.disturbance,
         )
         if args.plot:
             from groundstation.plots import plot_scenario
@@ -107,6 +108,7 @@ def _sweep(args: argparse.Namespace, progress: Callable[[int, int], None]) -> in
         estimate=args.estimate,
         log_dir=args.log_dir,
         loop=args.loop,
+        disturbance=args.disturbance,
     )
     if args.json:
         print(json.dumps({"sweep": r}))
@@ -149,6 +151,7 @@ def _campaigns(
             estimate=args.estimate,
             log_dir=args.log_dir,
             loop=args.loop,
+            disturbance=args.disturbance,
         )
         for kind in kinds
     ]
@@ -684,6 +687,14 @@ def _add_estimate(parser: argparse.ArgumentParser) -> None:
         "EstimatorConfig.use_commands, off by default; see the README)",
     )
     parser.set_defaults(estimate=True)
+    parser.add_argument(
+        "--no-disturbance",
+        dest="disturbance",
+        action="store_false",
+        help="predict with the filter's model alone, not with the model's error as the "
+        "disturbance observer measures it from the estimate (estimation.disturbance), which "
+        "`fly` flies (the default)",
+    )
 
 
 def _add_vehicle_and_tau(parser: argparse.ArgumentParser) -> None:

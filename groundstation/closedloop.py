@@ -15,16 +15,24 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 from avoidance.filter import Decision, FilterConfig
 from avoidance.models import VehicleModel
-from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig, commanded_acceleration
+from avoidance.policy import (
+    Action,
+    CommandPolicy,
+    Health,
+    PolicyConfig,
+    commanded_acceleration,
+    sent_input,
+)
 from avoidance.world import World
 from drivers.sim import SimConfig, SimFlight, SimVehicle
-from estimation import EstimatorConfig, StateAssembler
+from estimation import EstimatorConfig, StateAssembler, StateEstimate
+from estimation.disturbance import DisturbanceConfig, DisturbanceObserver
 
 FloatArray = np.ndarray
 Operator = Callable[[float, FloatArray], FloatArray]  # (t, state) -> operator input
@@ -147,6 +155,27 @@ def smoothness(
     )
 
 
+def takes_disturbance(flt: object) -> bool:
+    """Whether a filter predicts with a disturbance it is told (SafetyFilter.set_disturbance:
+    an RK4 model, compiled), so a loop runs a disturbance observer for it."""
+    return bool(getattr(flt, "takes_disturbance", False))
+
+
+def observe_disturbance(
+    observer: DisturbanceObserver,
+    flt: Any,
+    e: StateEstimate,
+    u_in_force: FloatArray,
+    heading_rad: float,
+) -> None:
+    """One tick's disturbance: the estimate's acceleration against the model's at the estimate
+    under the input in force (the last command's: avoidance.policy.sent_input) at the heading
+    the filter is given, folded into the
+    observer, and the filter told the result before it is asked. The closed loop and `fly`
+    both call this, so they fly the same filter."""
+    flt.set_disturbance(observer.update(e.t_s, e.x, e.acceleration, u_in_force, heading_rad))
+
+
 def sim_kind(model: VehicleModel) -> str:
     """The simulator's flight-mode kind for a plant: the AR.Drone's inputs (its braking
     hover), or any other model's (hover is its hover input)."""
@@ -166,6 +195,7 @@ def run_closed_loop(
     rng: np.random.Generator | None = None,
     policy: PolicyConfig | None = None,
     estimator: EstimatorConfig | None = None,
+    disturbance: DisturbanceConfig | None = None,
 ) -> ClosedLoopRun:
     """Fly for duration_s from x0 (in the air): each tick the operator's input, from the
     newest pose sample, goes through the filter (unless filter_on is False) and the policy's
@@ -209,6 +239,10 @@ def run_closed_loop(
     if estimator is not None:
         est = StateAssembler(12 if model.n_x == 12 else 6, estimator)
     fused = None
+    observer = None
+    if disturbance is not None and est is not None and filter_on and takes_disturbance(flt):
+        observer = DisturbanceObserver(model, disturbance)
+    u_in_force = u_hover  # the input the vehicle flies: the flight starts in hover
     x_seen = np.empty((n, plant_model.n_x))
     heading_seen = np.empty(n)
     for i in range(n):
@@ -236,6 +270,8 @@ def run_closed_loop(
                     heading = e.yaw_rad
                 v_age = e.velocity_age_s
                 health = Health(e.position_age_s, e.position_age_s if v_age is None else v_age)
+                if observer is not None:
+                    observe_disturbance(observer, flt, e, u_in_force, heading)
         x_seen[i] = x_in
         heading_seen[i] = heading
         tick = decide.tick(flt if filter_on else None, x_in, u, heading, health, t)
@@ -258,6 +294,7 @@ def run_closed_loop(
             flight.land(t)
             landing = True
             reasons.append(f"land: {cmd.reason}")
+        u_in_force = sent_input(model, cmd)
         if est is not None and est.takes_commands:  # for the estimate's next prediction
             acc = commanded_acceleration(model, x_in, heading, cmd)
             if acc is not None:

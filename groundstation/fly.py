@@ -39,7 +39,14 @@ import numpy as np
 from avoidance import ArDroneModel, ArDroneParams, VelocityModel
 from avoidance.filter import SafetyFilter
 from avoidance.models import VehicleModel
-from avoidance.policy import Action, CommandPolicy, Health, PolicyConfig, commanded_acceleration
+from avoidance.policy import (
+    Action,
+    CommandPolicy,
+    Health,
+    PolicyConfig,
+    commanded_acceleration,
+    sent_input,
+)
 from drivers.aio import sleep_until
 from drivers.base import VehicleDriver
 from drivers.errors import DriverError, LinkLost
@@ -48,7 +55,9 @@ from drivers.pose import PoseSource
 from drivers.sim.driver import SimDriver
 from drivers.types import PoseSample, Telemetry
 from estimation import EstimatorConfig, StateAssembler, quaternion_from
+from estimation.disturbance import DisturbanceConfig, DisturbanceObserver
 from groundstation import virtualtime
+from groundstation.closedloop import observe_disturbance, takes_disturbance
 from groundstation.sticks import LoiterMapping, Sticks, TiltMapping
 from logs.foxglove import frame_transform, vehicle_scene
 
@@ -96,6 +105,9 @@ class FlyConfig:
     # the [vehicle] table: a velocity vehicle's profile (speed, climb, accel, time_constant,
     # yaw_rate), added to the vehicle URI's query where it does not name them itself
     profile: tuple[tuple[str, float], ...] = ()
+    # predict with the model's error as a disturbance observer measures it
+    # (estimation.disturbance; off: the model alone, as the thesis)
+    disturbance: bool = True
 
     @property
     def vehicle_uri(self) -> str:
@@ -134,6 +146,8 @@ class FlyConfig:
                 or not (math.isfinite(v) and v > 0)
             ):
                 raise FlyConfigError(f"{name} must be a number > 0, got {v!r}")
+        if not isinstance(self.disturbance, bool):
+            raise FlyConfigError(f"disturbance must be true or false, got {self.disturbance!r}")
         if self.tick not in ("clock", "pose"):
             raise FlyConfigError(f"tick must be clock or pose, got {self.tick!r}")
         if self.takeoff not in ("auto", "button"):
@@ -296,6 +310,8 @@ class Injected:
     policy: PolicyConfig
     operator: Any = None  # Callable[[float, FloatArray], FloatArray] | None
     estimator: EstimatorConfig | None = None  # None: the estimator's defaults
+    # the disturbance observer's (None: none, the model alone)
+    disturbance: DisturbanceConfig | None = field(default_factory=DisturbanceConfig)
 
 
 @dataclass
@@ -492,6 +508,17 @@ class Flight:
         self.assembler = StateAssembler(
             12 if self.model.n_x == 12 else 6, inj.estimator if inj is not None else None
         )
+        # the model's error, measured each tick and predicted with (takes_disturbance: the
+        # filter's model takes one)
+        dcfg = (
+            inj.disturbance if inj is not None else DisturbanceConfig() if cfg.disturbance else None
+        )
+        self.observer = (
+            DisturbanceObserver(self.model, dcfg)
+            if dcfg is not None and takes_disturbance(self.flt)
+            else None
+        )
+        self._u_in_force = self.model.hover_input()  # the input the vehicle flies
         if self.pose is not None:
             self.pose.listeners.append(self._on_pose)
         opened: list[Any] = []
@@ -814,6 +841,8 @@ class Flight:
             vel_age = e.velocity_age_s if e.velocity_age_s is not None else pos_age
             clearance = float(self.world.distance(x[:3], far)) - radius
             self.min_clearance = min(self.min_clearance, clearance)
+            if self.observer is not None:  # before the filter is asked
+                observe_disturbance(self.observer, self.flt, e, self._u_in_force, heading)
         health = Health(pos_age, vel_age, input_age)
         t_f = time.perf_counter()
         filtered = False
@@ -847,6 +876,7 @@ class Flight:
             self.driver.send(cmd.u, yaw_rate if reading is not None else 0.0)
         elif cmd.action is Action.HOVER:
             self.driver.hover()
+        self._u_in_force = sent_input(self.model, cmd)
         if trace is not None and sim is not None:
             trace.u_operator.append(u_op)
             trace.u_sent.append(sim.flight.last_input.copy())

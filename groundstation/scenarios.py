@@ -208,12 +208,16 @@ def fly_scenario(
     start: tuple[float, float, float] | None = None,
     record: str | Path | None = None,
     estimate: bool | str = True,
+    disturbance: bool = True,
 ) -> ScenarioRun:
     """Fly one scenario and report it (see the README for each key); `world` replaces the
     scenario's own lab (the start must then be in its free space); estimate: the filter is
     fed the state estimator's estimate (groundstation.campaign.estimator_for), as `fly` feeds
-    it (False: the newest pose sample itself)."""
+    it (False: the newest pose sample itself); disturbance: with the estimate, the filter
+    predicts with the model's error as the disturbance observer measures it, as `fly` does
+    (estimation.disturbance; False: the model alone)."""
     from drivers.sim import SimConfig
+    from estimation.disturbance import DisturbanceConfig
     from groundstation.campaign import (
         check_estimate,
         draw_disturbances,
@@ -277,6 +281,7 @@ def fly_scenario(
             estimator=(
                 estimator_for(dist or SimConfig(), estimate == "commands") if estimate else None
             ),
+            disturbance=DisturbanceConfig() if disturbance and estimate else None,
         )
 
     warm = warm_up(flt, plant) if isinstance(flt, SafetyFilter) else None
@@ -303,6 +308,7 @@ def fly_scenario(
         "tau_s": config.tau_s,
         "seed": seed,
         "estimate": estimate,
+        "disturbance": bool(disturbance and estimate),
         "radius_m": config.radius_m,
         "collided": bool(run.collided),
         "min_clearance_m": run.min_clearance_m,

@@ -1,0 +1,164 @@
+"""The model's error measured in flight and predicted with (estimation.disturbance, issue 12):
+a vehicle pushed steadily toward a wall by what the filter's model does not know must not
+creep into the margin while every prediction says it stops in time."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from avoidance import FilterConfig, InvalidInputError, SafetyFilter
+from avoidance.models import ArDroneModel, VelocityModel, linear_ardrone_model
+from drivers.sim import SimConfig
+from estimation import EstimatorConfig, EstimatorError
+from estimation.disturbance import DisturbanceConfig, DisturbanceObserver
+from groundstation.closedloop import run_closed_loop
+from groundstation.worlds import load_world
+
+
+@pytest.fixture(scope="module")
+def lab():
+    return load_world("lab")
+
+
+def test_a_disturbance_is_predicted_as_a_constant_acceleration(lab) -> None:
+    """From rest at hover, the velocity vehicle's loop answers a constant acceleration d with
+    v = d T (1 - exp(-t/T)) and p = d T (t - T (1 - exp(-t/T))): the filter's path, at a
+    heading where the heading frame is turned, is that in the world, to RK4's accuracy."""
+    model = VelocityModel()
+    flt = SafetyFilter(model, lab, FilterConfig(stop_margin_s=None))
+    d = np.array([0.2, -0.15, 0.05])
+    flt.set_disturbance(d)
+    x = np.zeros(6)
+    pred = flt.predict(x, np.zeros(3), heading_rad=0.9)
+    t = pred.times[:, None]
+    T = model.params.time_constant_s
+    want_v = d * T * (1.0 - np.exp(-t / T))
+    want_p = d * T * (t - T * (1.0 - np.exp(-t / T)))
+    assert np.max(np.abs(pred.velocities - want_v)) < 1e-6
+    assert np.max(np.abs(pred.positions - want_p)) < 1e-6
+    assert abs(pred.positions[-1, 0]) > 0.05  # (a path that moved: the check can fail)
+    # and without it the vehicle stays where it is
+    flt.set_disturbance(None)
+    assert np.max(np.abs(flt.predict(x, np.zeros(3), heading_rad=0.9).positions)) < 1e-12
+
+
+def test_the_model_flown_as_a_plant_is_not_changed_by_its_filter(lab) -> None:
+    """A simulation may fly the filter's own model as its plant: a disturbance told the filter
+    must stay in the filter."""
+    model = ArDroneModel()
+    before = model._params.copy()
+    flt = SafetyFilter(model, lab)
+    flt.set_disturbance([0.3, 0.0, 0.0])
+    flt(np.r_[0.0, 0.0, 1.0, np.zeros(9)], np.zeros(3), 0.4)
+    assert model._params.tolist() == before.tolist()
+    assert flt.disturbance is not None and flt.disturbance.tolist() == [0.3, 0.0, 0.0]
+    flt.reset()
+    assert flt.disturbance is None
+
+
+def test_a_push_toward_the_wall_makes_the_answer_more_careful(lab) -> None:
+    """Full stick at the lab's +x wall from 1 m away at 1 m/s: told of a push toward the wall,
+    the filter lets less speed toward it than the model alone; told of one away, more."""
+    model = VelocityModel()
+    flt = SafetyFilter(model, lab)
+    x = np.array([1.8, 0.0, 1.0, 1.5, 0.0, 0.0])
+    u = np.array([2.0, 0.0, 0.0])
+    alone = flt(x, u).u_safe[0]
+    flt.reset()
+    flt.set_disturbance([0.5, 0.0, 0.0])
+    toward = flt(x, u).u_safe[0]
+    flt.reset()
+    flt.set_disturbance([-0.5, 0.0, 0.0])
+    away = flt(x, u).u_safe[0]
+    assert toward < alone - 0.05 < away - 0.1
+
+
+def test_bad_disturbances_are_refused_with_a_clear_error(lab) -> None:
+    flt = SafetyFilter(VelocityModel(), lab)
+    for bad in ([math.nan, 0, 0], [1.0, 2.0], "up"):
+        with pytest.raises(InvalidInputError, match="disturbance must be 3 finite"):
+            flt.set_disturbance(bad)
+    linear = SafetyFilter(linear_ardrone_model(), lab)
+    assert not linear.takes_disturbance
+    linear.set_disturbance([0.0, 0.0, 0.0])  # none is always fine
+    with pytest.raises(InvalidInputError, match="takes no disturbance"):
+        linear.set_disturbance([0.1, 0.0, 0.0])
+
+
+def test_the_observer_measures_a_steady_error_and_bounds_it() -> None:
+    """A vehicle that accelerates 0.4 m/s^2 more than the model says: after the warm-up the
+    observer follows it with its time constant; a larger one is bounded; bad values are
+    skipped and counted."""
+    model = VelocityModel()
+    obs = DisturbanceObserver(model, DisturbanceConfig(time_constant_s=1.0, warmup_s=0.5))
+    x = np.array([0.0, 0.0, 1.0, 0.5, 0.0, 0.0])
+    u = np.array([0.5, 0.0, 0.0])  # the model: no acceleration at its setpoint
+    extra = np.array([0.4, 0.0, -0.2])
+    assert obs.update(0.0, x, extra, u, 0.0).tolist() == [0.0, 0.0, 0.0]
+    got = [obs.update(0.02 * k, x, extra, u, 0.0) for k in range(1, 251)]
+    assert np.all(got[20] == 0.0)  # 0.42 s: still warming up
+    # at 3 s: 1 - exp(-3) of the way
+    assert np.allclose(got[149], extra * (1 - math.exp(-3.0)), atol=1e-9)
+    assert np.allclose(got[-1], extra, atol=0.01)
+    # the vehicle's own heading frame: a model acceleration turned with it
+    obs2 = DisturbanceObserver(model, DisturbanceConfig(warmup_s=0.0))
+    a_model = model.world_acceleration(x, np.array([1.5, 0.0, 0.0]), 0.7)
+    for k in range(400):
+        d = obs2.update(0.02 * k, x, a_model, np.array([1.5, 0.0, 0.0]), 0.7)
+    assert np.max(np.abs(d)) < 1e-12
+    big = DisturbanceObserver(model, DisturbanceConfig(max_m_s2=0.3, warmup_s=0.0))
+    for k in range(300):
+        d = big.update(0.02 * k, x, np.array([5.0, 0.0, 0.0]), u, 0.0)
+    assert abs(float(np.linalg.norm(d)) - 0.3) < 1e-12
+    before = big.value
+    big.update(7.0, x, np.array([math.nan, 0.0, 0.0]), u, 0.0)
+    big.update(7.1, x, None, u, 0.0)
+    assert big.skipped == 2 and big.value.tolist() == before.tolist()
+
+
+def test_a_bad_observer_configuration_names_the_field() -> None:
+    with pytest.raises(EstimatorError, match="time_constant_s"):
+        DisturbanceConfig(time_constant_s=0.0)
+    with pytest.raises(EstimatorError, match="max_m_s2"):
+        DisturbanceConfig(max_m_s2=math.inf)
+    with pytest.raises(EstimatorError, match="warmup_s"):
+        DisturbanceConfig(warmup_s=-1.0)
+
+
+@pytest.mark.parametrize("vehicle", ["velocity", "ardrone"])
+def test_a_steady_push_into_the_wall_stays_out_of_the_margin(lab, vehicle: str) -> None:
+    """The operator holds full stick into the lab's +x wall for 10 s while a steady 0.3 m/s^2
+    the model does not know pushes the same way (the plant's kernel told it), the filter fed
+    the estimate of 1 cm pose noise. The model alone lets the vehicle creep 3-5 cm into the 10
+    cm margin; predicting with the observer's measure it stays within 2 cm of it (issue 12's
+    goal)."""
+    clearances = {}
+    for observed in (False, True):
+        model = VelocityModel() if vehicle == "velocity" else ArDroneModel()
+        plant = VelocityModel() if vehicle == "velocity" else ArDroneModel()
+        assert plant.disturbance_slot is not None
+        plant._params[plant.disturbance_slot] = 0.3
+        flt = SafetyFilter(model, lab, FilterConfig())
+        x0 = np.zeros(model.n_x)
+        x0[:3] = (0.0, 0.0, 1.0)
+        u = np.zeros(3)
+        u[0 if vehicle == "velocity" else 2] = model.u_max[0 if vehicle == "velocity" else 2]
+        run = run_closed_loop(
+            flt,
+            x0,
+            lambda t, x: u,
+            10.0,
+            plant=plant,
+            sim=SimConfig(floor_z_m=None, pose_noise_m=0.01),
+            rng=np.random.default_rng(1),
+            estimator=EstimatorConfig(),
+            disturbance=DisturbanceConfig() if observed else None,
+        )
+        assert not run.collided
+        clearances[observed] = run.min_clearance_m
+    margin = FilterConfig().margin_m
+    assert clearances[False] < margin - 0.03  # the creep the observer is for
+    assert clearances[True] > margin - 0.02
