@@ -149,7 +149,7 @@ def test_a_steady_push_into_the_wall_stays_out_of_the_margin(lab, vehicle: str) 
         run = run_closed_loop(
             flt,
             x0,
-            lambda t, x: u,
+            lambda t, x, u=u: u,
             10.0,
             plant=plant,
             sim=SimConfig(floor_z_m=None, pose_noise_m=0.01),
