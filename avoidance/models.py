@@ -94,6 +94,18 @@ class VehicleModel(ABC):
     # acceleration the vehicle gives only later believes it slowing before it does
     commands_predict_acceleration: bool = False
 
+    # Whether a loop measures this model's error in flight and predicts with it by default
+    # (estimation.DisturbanceObserver, SafetyFilter.set_disturbance): the observer compares
+    # the acceleration seen with the model's for the command in force, so it needs a model
+    # whose response to a command is what the vehicle does within the next tick. The AR.Drone's
+    # acceleration is mostly its tilt, a measured state. The velocity vehicle's model lacks an
+    # autopilot's shaping delay (0.3-0.5 s on ArduCopter): while the vehicle is slow to follow
+    # a command toward a wall the observer reads a push away from it. On ArduCopter SITL at
+    # 7 m/s (`fly`, square-20, script://wander?seed=1, 40 s) it breached the clearance by 0.29
+    # m of the radius with the observer, and kept 0.22 m without (though seed 2 breached by
+    # as much without it): not shown safe there, so off for it
+    disturbance_observable: bool = False
+
     # Whether the dynamics saturate inside the input bounds (an acceleration limit): there an
     # input far from the state has no gradient along what it already asks, so the filter
     # linearizes once more from hover when the halfspaces at the operator's input allow
@@ -380,6 +392,7 @@ class ArDroneModel(RK4Model):
     commands_predict_acceleration = True
     _kernel = staticmethod(dynamics.ardrone_f)
     disturbance_slot = 7
+    disturbance_observable = True
 
     def __init__(self, params: ArDroneParams | None = None) -> None:
         self.params = params or ArDroneParams()

@@ -37,7 +37,7 @@ from avoidance.stopslide import StopSlideFilter
 from drivers.sim import SimConfig
 from estimation import EstimatorConfig
 from estimation.disturbance import DisturbanceConfig
-from groundstation.closedloop import ClosedLoopRun, Filter, run_closed_loop
+from groundstation.closedloop import ClosedLoopRun, Filter, default_disturbance, run_closed_loop
 
 if TYPE_CHECKING:
     from groundstation.scenarios import ScenarioRun
@@ -301,7 +301,7 @@ def fly_flight(
     x0[:3] = _free_start(world, rng, config.clearance_m + 0.2)
     dist = draw_disturbances(rng, gust_max_m_s2)
     policy_cfg = flight_policy(on_uncleared)
-    dcfg = DisturbanceConfig() if disturbance and estimate else None
+    dcfg = default_disturbance(model, bool(disturbance and estimate))
     if loop == "fly":
         if not estimate or not isinstance(flt, SafetyFilter):
             raise ValueError("loop fly: `fly` flies the estimate, with a SafetyFilter")

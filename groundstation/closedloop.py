@@ -161,6 +161,16 @@ def takes_disturbance(flt: object) -> bool:
     return bool(getattr(flt, "takes_disturbance", False))
 
 
+def default_disturbance(model: VehicleModel, on: bool = True) -> DisturbanceConfig | None:
+    """The disturbance observer a flight runs unless told otherwise: DisturbanceConfig() for
+    a model whose error can be observed (VehicleModel.disturbance_observable: the AR.Drone's),
+    None for the others and when `on` is False. The campaign, the scenarios and `fly` all ask
+    this, so they fly the same default."""
+    if on and getattr(model, "disturbance_observable", False):
+        return DisturbanceConfig()
+    return None
+
+
 def observe_disturbance(
     observer: DisturbanceObserver,
     flt: Any,
@@ -170,9 +180,8 @@ def observe_disturbance(
 ) -> None:
     """One tick's disturbance: the estimate's acceleration against the model's at the estimate
     under the input in force (the last command's: avoidance.policy.sent_input) at the heading
-    the filter is given, folded into the
-    observer, and the filter told the result before it is asked. The closed loop and `fly`
-    both call this, so they fly the same filter."""
+    the filter is given, folded into the observer, and the filter told the result before it
+    is asked. The closed loop and `fly` both call this, so they fly the same filter."""
     flt.set_disturbance(observer.update(e.t_s, e.x, e.acceleration, u_in_force, heading_rad))
 
 
@@ -205,7 +214,9 @@ def run_closed_loop(
     the filter the state estimated from the pose samples (estimation.KinematicEstimator:
     position and velocity fused, and for the AR.Drone its attitude, predicted to the tick:
     estimation.StateAssembler) instead of the newest sample itself
-    (None: the sample, noise and delay and all)."""
+    (None: the sample, noise and delay and all). disturbance: with an estimator, measure the
+    model's error each tick (estimation.DisturbanceObserver) and have the filter predict with
+    it (observe_disturbance), as `fly` does; None: the model alone."""
     cfg = sim if sim is not None else SimConfig(floor_z_m=None)
     flt.reset()
     model = flt.model

@@ -57,7 +57,7 @@ from drivers.types import PoseSample, Telemetry
 from estimation import EstimatorConfig, StateAssembler, quaternion_from
 from estimation.disturbance import DisturbanceConfig, DisturbanceObserver
 from groundstation import virtualtime
-from groundstation.closedloop import observe_disturbance, takes_disturbance
+from groundstation.closedloop import default_disturbance, observe_disturbance, takes_disturbance
 from groundstation.sticks import LoiterMapping, Sticks, TiltMapping
 from logs.foxglove import frame_transform, vehicle_scene
 
@@ -105,8 +105,9 @@ class FlyConfig:
     # the [vehicle] table: a velocity vehicle's profile (speed, climb, accel, time_constant,
     # yaw_rate), added to the vehicle URI's query where it does not name them itself
     profile: tuple[tuple[str, float], ...] = ()
-    # predict with the model's error as a disturbance observer measures it
-    # (estimation.disturbance; off: the model alone, as the thesis)
+    # predict with the model's error as a disturbance observer measures it, where the model
+    # allows (groundstation.closedloop.default_disturbance: the AR.Drone's); off: the model
+    # alone, as the thesis
     disturbance: bool = True
 
     @property
@@ -310,8 +311,9 @@ class Injected:
     policy: PolicyConfig
     operator: Any = None  # Callable[[float, FloatArray], FloatArray] | None
     estimator: EstimatorConfig | None = None  # None: the estimator's defaults
-    # the disturbance observer's (None: none, the model alone)
-    disturbance: DisturbanceConfig | None = field(default_factory=DisturbanceConfig)
+    # the disturbance observer's (None: none, the model alone; the campaign passes
+    # groundstation.closedloop.default_disturbance's)
+    disturbance: DisturbanceConfig | None = None
 
 
 @dataclass
@@ -511,7 +513,7 @@ class Flight:
         # the model's error, measured each tick and predicted with (takes_disturbance: the
         # filter's model takes one)
         dcfg = (
-            inj.disturbance if inj is not None else DisturbanceConfig() if cfg.disturbance else None
+            inj.disturbance if inj is not None else default_disturbance(self.model, cfg.disturbance)
         )
         self.observer = (
             DisturbanceObserver(self.model, dcfg)

@@ -22,7 +22,7 @@ import numpy as np
 
 from avoidance import ArDroneModel, SafetyFilter, World, lab
 from avoidance.models import VehicleModel
-from groundstation.closedloop import ClosedLoopRun, run_closed_loop
+from groundstation.closedloop import ClosedLoopRun, default_disturbance, run_closed_loop
 from groundstation.warmup import warm_up
 
 FloatArray = np.ndarray
@@ -217,7 +217,6 @@ def fly_scenario(
     predicts with the model's error as the disturbance observer measures it, as `fly` does
     (estimation.disturbance; False: the model alone)."""
     from drivers.sim import SimConfig
-    from estimation.disturbance import DisturbanceConfig
     from groundstation.campaign import (
         check_estimate,
         draw_disturbances,
@@ -281,7 +280,7 @@ def fly_scenario(
             estimator=(
                 estimator_for(dist or SimConfig(), estimate == "commands") if estimate else None
             ),
-            disturbance=DisturbanceConfig() if disturbance and estimate else None,
+            disturbance=default_disturbance(model, bool(disturbance and estimate)),
         )
 
     warm = warm_up(flt, plant) if isinstance(flt, SafetyFilter) else None
@@ -308,7 +307,7 @@ def fly_scenario(
         "tau_s": config.tau_s,
         "seed": seed,
         "estimate": estimate,
-        "disturbance": bool(disturbance and estimate),
+        "disturbance": default_disturbance(model, bool(disturbance and estimate)) is not None,
         "radius_m": config.radius_m,
         "collided": bool(run.collided),
         "min_clearance_m": run.min_clearance_m,

@@ -162,3 +162,15 @@ def test_a_steady_push_into_the_wall_stays_out_of_the_margin(lab, vehicle: str) 
     margin = FilterConfig().margin_m
     assert clearances[False] < margin - 0.03  # the creep the observer is for
     assert clearances[True] > margin - 0.02
+
+
+def test_the_observer_is_on_by_default_only_where_the_model_can_be_observed() -> None:
+    """The AR.Drone's acceleration is its measured tilt: observed by default. The velocity
+    vehicle's model lacks an autopilot's shaping delay (ArduCopter: 0.3-0.5 s), so its error
+    read in flight points away from a wall the vehicle is slow to brake for: off unless asked."""
+    from groundstation.closedloop import default_disturbance
+
+    assert default_disturbance(ArDroneModel()) == DisturbanceConfig()
+    assert default_disturbance(ArDroneModel(), on=False) is None
+    assert default_disturbance(VelocityModel()) is None
+    assert default_disturbance(linear_ardrone_model()) is None
