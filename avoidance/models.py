@@ -101,9 +101,9 @@ class VehicleModel(ABC):
     # acceleration is mostly its tilt, a measured state. The velocity vehicle's model lacks an
     # autopilot's shaping delay (0.3-0.5 s on ArduCopter): while the vehicle is slow to follow
     # a command toward a wall the observer reads a push away from it. On ArduCopter SITL at
-    # 7 m/s (`fly`, square-20, script://wander?seed=1, 40 s) it breached the clearance by 0.29
-    # m of the radius with the observer, and kept 0.22 m without (though seed 2 breached by
-    # as much without it): not shown safe there, so off for it
+    # 7 m/s (`fly --world apex-30 --input script://forward`, 30 s) the vehicle came to +0.063
+    # m of its radius with the observer, 3.7 cm into the 10 cm margin, and to +0.111 m, outside
+    # it, without: off for it
     disturbance_observable: bool = False
 
     # Whether the dynamics saturate inside the input bounds (an acceleration limit): there an
