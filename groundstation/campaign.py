@@ -301,7 +301,7 @@ def fly_flight(
     x0[:3] = _free_start(world, rng, config.clearance_m + 0.2)
     dist = draw_disturbances(rng, gust_max_m_s2)
     policy_cfg = flight_policy(on_uncleared)
-    dcfg = default_disturbance(model, bool(disturbance and estimate))
+    dcfg = default_disturbance(model, disturbance, estimate)
     if loop == "fly":
         if not estimate or not isinstance(flt, SafetyFilter):
             raise ValueError("loop fly: `fly` flies the estimate, with a SafetyFilter")
@@ -690,7 +690,7 @@ def report(
         "mismatch": case.mismatch,
         "gust_max_m_s2": case.gust_max_m_s2,
         "estimate": case.estimate,
-        "disturbance": bool(case.disturbance and case.estimate),
+        "disturbance": default_disturbance(model, case.disturbance, case.estimate) is not None,
         "loop": case.loop,
         "runs": len(results),
         "seed": seed,

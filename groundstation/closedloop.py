@@ -161,12 +161,18 @@ def takes_disturbance(flt: object) -> bool:
     return bool(getattr(flt, "takes_disturbance", False))
 
 
-def default_disturbance(model: VehicleModel, on: bool = True) -> DisturbanceConfig | None:
+def default_disturbance(
+    model: VehicleModel, on: bool = True, estimate: bool | str = True
+) -> DisturbanceConfig | None:
     """The disturbance observer a flight runs unless told otherwise: DisturbanceConfig() for
-    a model whose error can be observed (VehicleModel.disturbance_observable: the AR.Drone's),
-    None for the others and when `on` is False. The campaign, the scenarios and `fly` all ask
-    this, so they fly the same default."""
-    if on and getattr(model, "disturbance_observable", False):
+    a model whose error can be observed (VehicleModel.disturbance_observable: the AR.Drone's)
+    flown on the kinematic estimate (estimate True); None for the others, when `on` is
+    False, without an estimate (False: the raw pose sample) and with the estimate told the
+    commands (estimate "commands": an acceleration that leans on the model hides its error
+    from the observer, and the two together collided in 7 of 1,200 campaign flights where
+    either alone collided in none: README, "The model's error"). The campaign, the scenarios
+    and `fly` all ask this, so they fly the same default."""
+    if on and estimate is True and getattr(model, "disturbance_observable", False):
         return DisturbanceConfig()
     return None
 

@@ -280,7 +280,7 @@ def fly_scenario(
             estimator=(
                 estimator_for(dist or SimConfig(), estimate == "commands") if estimate else None
             ),
-            disturbance=default_disturbance(model, bool(disturbance and estimate)),
+            disturbance=default_disturbance(model, disturbance, estimate),
         )
 
     warm = warm_up(flt, plant) if isinstance(flt, SafetyFilter) else None
@@ -307,7 +307,7 @@ def fly_scenario(
         "tau_s": config.tau_s,
         "seed": seed,
         "estimate": estimate,
-        "disturbance": default_disturbance(model, bool(disturbance and estimate)) is not None,
+        "disturbance": default_disturbance(model, disturbance, estimate) is not None,
         "radius_m": config.radius_m,
         "collided": bool(run.collided),
         "min_clearance_m": run.min_clearance_m,

@@ -174,3 +174,22 @@ def test_the_observer_is_on_by_default_only_where_the_model_can_be_observed() ->
     assert default_disturbance(ArDroneModel(), on=False) is None
     assert default_disturbance(VelocityModel()) is None
     assert default_disturbance(linear_ardrone_model()) is None
+    # and not on the raw sample, nor on an estimate told the commands (they collided together)
+    assert default_disturbance(ArDroneModel(), estimate=False) is None
+    assert default_disturbance(ArDroneModel(), estimate="commands") is None
+
+
+def test_campaign_reports_say_whether_the_observer_flew() -> None:
+    from groundstation.campaign import run_campaign
+
+    ar = run_campaign("lab", 2, 5, jobs=1, duration_s=1.0)
+    assert ar["disturbance"] is True
+    assert (
+        run_campaign("lab", 2, 5, jobs=1, duration_s=1.0, disturbance=False)["disturbance"] is False
+    )
+    assert (
+        run_campaign("lab", 2, 5, jobs=1, duration_s=1.0, vehicle="velocity")["disturbance"]
+        is False
+    )
+    cmd = run_campaign("lab", 2, 5, jobs=1, duration_s=1.0, estimate="commands")
+    assert cmd["disturbance"] is False
