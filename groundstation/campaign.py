@@ -271,7 +271,7 @@ def fly_flight(
     gust_max_m_s2: float = GUST_MAX_M_S2,
     estimate: bool | str = True,
     loop: str = "closed",
-    disturbance: bool = True,
+    disturbance: bool = False,
 ) -> tuple[RunResult, ScenarioRun]:
     """One adversarial flight of a campaign and the flight itself (its arrays, model,
     filter and world: what a log is written from). tau_s None: the filter's default;
@@ -284,8 +284,9 @@ def fly_flight(
     (groundstation.fly.Flight over the sim:// driver, in simulated time, with the estimate:
     the same flight, tick for tick, as "closed" with estimate; tests/test_one_simulator.py).
     disturbance: the filter predicts with the model's error as the disturbance observer
-    measures it from the estimate (estimation.disturbance; as `fly` does), where it is fed the
-    estimate and its model takes one; False: the model alone."""
+    measures it from the estimate (estimation.disturbance; as `fly` does with
+    `disturbance = true`), where groundstation.closedloop.default_disturbance allows it
+    (an option, off by default); False: the model alone."""
     from groundstation.scenarios import ScenarioRun
     from groundstation.worlds import load_world
 
@@ -548,7 +549,7 @@ def run_campaign(
     estimate: bool | str = True,
     log_dir: str | Path | None = None,
     loop: str = "closed",
-    disturbance: bool = True,
+    disturbance: bool = False,
 ) -> dict[str, object]:
     """runs flights with seeds derived from seed; the report of the README (tau_s None: each
     filter's default horizon, default_tau; on_uncleared: see fly_one; speed_m_s, mismatch:
@@ -583,7 +584,7 @@ class Case:
     gust_max_m_s2: float = GUST_MAX_M_S2
     estimate: bool | str = True
     loop: str = "closed"
-    disturbance: bool = True
+    disturbance: bool = False
 
 
 def campaign_work(
@@ -785,7 +786,7 @@ def run_sweep(
     estimate: bool | str = True,
     log_dir: str | Path | None = None,
     loop: str = "closed",
-    disturbance: bool = True,
+    disturbance: bool = False,
 ) -> dict[str, object]:
     """Every combination of the axes (tau, speed, mismatch, gust; one not swept keeps the
     campaign's value) flown on the same `runs` seeds, all in one pool (or one Ray session):

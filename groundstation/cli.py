@@ -688,12 +688,12 @@ def _add_estimate(parser: argparse.ArgumentParser) -> None:
     )
     parser.set_defaults(estimate=True)
     parser.add_argument(
-        "--no-disturbance",
+        "--disturbance",
         dest="disturbance",
-        action="store_false",
-        help="predict with the filter's model alone, not with the model's error as the "
-        "disturbance observer measures it from the estimate (estimation.disturbance), which "
-        "`fly` flies (the default)",
+        action="store_true",
+        help="the AR.Drone's filter predicts with the model's error as the disturbance "
+        "observer measures it from the estimate (estimation.disturbance; `fly`: "
+        "disturbance = true); off by default (README: The model's error)",
     )
 
 

@@ -164,14 +164,15 @@ def takes_disturbance(flt: object) -> bool:
 def default_disturbance(
     model: VehicleModel, on: bool = True, estimate: bool | str = True
 ) -> DisturbanceConfig | None:
-    """The disturbance observer a flight runs unless told otherwise: DisturbanceConfig() for
-    a model whose error can be observed (VehicleModel.disturbance_observable: the AR.Drone's)
-    flown on the kinematic estimate (estimate True); None for the others, when `on` is
-    False, without an estimate (False: the raw pose sample) and with the estimate told the
-    commands (estimate "commands": an acceleration that leans on the model hides its error
-    from the observer, and the two together collided in 7 of 1,200 campaign flights where
-    either alone collided in none: README, "The model's error"). The campaign, the scenarios
-    and `fly` all ask this, so they fly the same default."""
+    """The disturbance observer a flight that asked for one (`on`: `fly`'s disturbance =
+    true, --disturbance; off by default) runs: DisturbanceConfig() for a model whose error
+    can be observed (VehicleModel.disturbance_observable: the AR.Drone's) flown on the
+    kinematic estimate (estimate True); None for the others, when `on` is False, without an
+    estimate (False: the raw pose sample) and with the estimate told the commands ("commands":
+    an acceleration that leans on the model hides its error from the observer, and the two
+    together collided in 7 of 1,200 campaign flights where either alone collided in none:
+    README, "The model's error"). The campaign, the scenarios and `fly` all ask this, so
+    they fly the same thing."""
     if on and estimate is True and getattr(model, "disturbance_observable", False):
         return DisturbanceConfig()
     return None

@@ -106,9 +106,9 @@ class FlyConfig:
     # yaw_rate), added to the vehicle URI's query where it does not name them itself
     profile: tuple[tuple[str, float], ...] = ()
     # predict with the model's error as a disturbance observer measures it, where the model
-    # allows (groundstation.closedloop.default_disturbance: the AR.Drone's); off: the model
-    # alone, as the thesis
-    disturbance: bool = True
+    # allows (groundstation.closedloop.default_disturbance: the AR.Drone's); off by default
+    # (README: "The model's error"): the model alone, as the thesis
+    disturbance: bool = False
 
     @property
     def vehicle_uri(self) -> str:

@@ -180,16 +180,14 @@ def test_the_observer_is_on_by_default_only_where_the_model_can_be_observed() ->
 
 
 def test_campaign_reports_say_whether_the_observer_flew() -> None:
+    """Off by default; asked for, it flies the AR.Drone on the kinematic estimate only."""
     from groundstation.campaign import run_campaign
 
-    ar = run_campaign("lab", 2, 5, jobs=1, duration_s=1.0)
-    assert ar["disturbance"] is True
-    assert (
-        run_campaign("lab", 2, 5, jobs=1, duration_s=1.0, disturbance=False)["disturbance"] is False
-    )
-    assert (
-        run_campaign("lab", 2, 5, jobs=1, duration_s=1.0, vehicle="velocity")["disturbance"]
-        is False
-    )
-    cmd = run_campaign("lab", 2, 5, jobs=1, duration_s=1.0, estimate="commands")
-    assert cmd["disturbance"] is False
+    def flew(**kw: object) -> object:
+        return run_campaign("lab", 2, 5, jobs=1, duration_s=1.0, **kw)["disturbance"]  # type: ignore[arg-type]
+
+    assert flew() is False
+    assert flew(disturbance=True) is True
+    assert flew(disturbance=True, vehicle="velocity") is False
+    assert flew(disturbance=True, estimate="commands") is False
+    assert flew(disturbance=True, estimate=False) is False

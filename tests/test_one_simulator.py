@@ -147,6 +147,7 @@ def test_a_flight_depends_on_its_commands_not_on_how_often_it_is_looked_at(
         ("velocity", 1, True),
         ("velocity", 5, True),
         ("ardrone", 3, "commands"),  # the estimator told each command's acceleration
+        ("ardrone", 4, "disturbance"),  # the filter told the disturbance observer's measure
     ],
 )
 def test_groundstation_fly_flies_the_campaigns_flight(
@@ -156,8 +157,13 @@ def test_groundstation_fly_flies_the_campaigns_flight(
     `groundstation fly`'s own loop (groundstation.fly.Flight over the sim:// driver, in
     simulated time: `campaign --loop fly`): the same flight to the last bit, tick for tick
     (the true state, what was sent, every decision), and the same result."""
-    closed, flown_closed = fly_flight("lab", "best", seed, vehicle=vehicle, estimate=estimate)
-    fly, flown_fly = fly_flight("lab", "best", seed, vehicle=vehicle, loop="fly", estimate=estimate)
+    observed = estimate == "disturbance"
+    if observed:
+        estimate = True
+    kw = {"vehicle": vehicle, "estimate": estimate, "disturbance": observed}
+    closed, flown_closed = fly_flight("lab", "best", seed, **kw)  # type: ignore[arg-type]
+    fly, flown_fly = fly_flight("lab", "best", seed, loop="fly", **kw)  # type: ignore[arg-type]
+    assert flown_closed.report["disturbance"] is observed
     a, b = flown_closed.run, flown_fly.run
     # the flight did meet the walls, and was flown on the estimate, as `fly` flies
     assert sum(s == "constrained" for s in a.status) > 50
