@@ -450,6 +450,7 @@ def fly_through_fly(
         tuple(tr.reasons),
         np.array(tr.x_seen),
         np.array(tr.heading_seen),
+        np.array(tr.disturbance_seen) if tr.disturbance_seen else None,
     )
 
 

@@ -381,7 +381,7 @@ def _logs_replay(args: argparse.Namespace) -> int:
             return 2
         changes[key] = value
     try:
-        r = replay(args.file, args.tau, changes)
+        r = replay(args.file, args.tau, changes, disturbance=args.disturbance)
     except LogError as exc:
         print(f"groundstation logs replay: {exc}", file=sys.stderr)
         return 2
@@ -392,6 +392,11 @@ def _logs_replay(args: argparse.Namespace) -> int:
             f"{r['file']}: {r['ticks']} ticks replayed (tau {r['tau_s']} s, changed "
             f"{r['changed'] or 'nothing'}): {r['identical']} identical, {r['differing']} "
             f"differ, largest difference {r['largest_difference']} of an input's range"
+            + (
+                f"; the recorded disturbance on {r['ticks_with_disturbance']} ticks"
+                if r["ticks_with_disturbance"]
+                else ""
+            )
         )
         for k, n in r["status_changes"].items():  # type: ignore[attr-defined]
             print(f"  {k}: {n}")
@@ -981,6 +986,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="KEY=VALUE",
         help="another filter setting (avoidance.FilterConfig's fields)",
+    )
+    lrp.add_argument(
+        "--no-disturbance",
+        dest="disturbance",
+        action="store_false",
+        help="predict with the model alone, not the disturbance the flight recorded",
     )
     lrp.add_argument("--json", action="store_true")
     lrp.set_defaults(func=_logs_replay)

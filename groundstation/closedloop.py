@@ -61,7 +61,9 @@ class ClosedLoopRun:
     reports that distance; reasons (T,): the policy's reason for each tick's command
     (policy.Command); x_seen (T - 1, n_x): the state the filter was given each tick (the
     newest pose sample, or the estimate from it); heading_seen (T - 1,): the heading it was
-    given (rad)."""
+    given (rad); disturbance_seen (T - 1, 3): the acceleration the filter predicted with each
+    tick (SafetyFilter.disturbance, world ENU, m/s^2; NaN rows where it had none), None for a
+    flight without a disturbance observer."""
 
     t: FloatArray
     x: FloatArray
@@ -72,6 +74,7 @@ class ClosedLoopRun:
     reasons: tuple[str, ...] = ()
     x_seen: FloatArray | None = None
     heading_seen: FloatArray | None = None
+    disturbance_seen: FloatArray | None = None
 
     def state_error(self) -> tuple[float, float]:
         """The RMS error of the position (m) and the velocity (m/s) the filter was given,
@@ -263,6 +266,7 @@ def run_closed_loop(
     u_in_force = u_hover  # the input the vehicle flies: the flight starts in hover
     x_seen = np.empty((n, plant_model.n_x))
     heading_seen = np.empty(n)
+    d_seen = np.full((n, 3), np.nan) if observer is not None else None
     for i in range(n):
         t = i * control_dt_s
         flight.advance_to(t)
@@ -290,6 +294,10 @@ def run_closed_loop(
                 health = Health(e.position_age_s, e.position_age_s if v_age is None else v_age)
                 if observer is not None:
                     observe_disturbance(observer, flt, e, u_in_force, heading)
+        if d_seen is not None:
+            d_now = flt.disturbance  # type: ignore[attr-defined]
+            if d_now is not None:
+                d_seen[i] = d_now
         x_seen[i] = x_in
         heading_seen[i] = heading
         tick = decide.tick(flt if filter_on else None, x_in, u, heading, health, t)
@@ -332,4 +340,5 @@ def run_closed_loop(
         tuple(reasons),
         x_seen,
         heading_seen,
+        d_seen,
     )

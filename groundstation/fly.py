@@ -321,7 +321,8 @@ class FlightTrace:
     """A simulated flight, tick by tick (see Flight.trace): t (s since take-off), the true
     state before the tick's command, the operator's input, the input the vehicle was given,
     the decision's status and the policy's reason (as the closed loop names them), and the
-    state and the heading the filter was given; final: the true state at the end."""
+    state and the heading the filter was given, and the disturbance it predicted with (world
+    ENU m/s^2, NaN where none; empty without an observer); final: the true state at the end."""
 
     t: list[float] = field(default_factory=list)
     x: list[FloatArray] = field(default_factory=list)
@@ -331,6 +332,7 @@ class FlightTrace:
     reasons: list[str] = field(default_factory=list)
     x_seen: list[FloatArray] = field(default_factory=list)
     heading_seen: list[float] = field(default_factory=list)
+    disturbance_seen: list[FloatArray] = field(default_factory=list)
     final: FloatArray | None = None
 
 
@@ -893,6 +895,9 @@ class Flight:
             )
             trace.x_seen.append(np.full(self.model.n_x, np.nan) if x is None else x)
             trace.heading_seen.append(heading)
+            if self.observer is not None:
+                d_now = self.flt.disturbance
+                trace.disturbance_seen.append(np.full(3, np.nan) if d_now is None else d_now)
         sent_at = asyncio.get_running_loop().time()
         self.processing_ms.append(1e3 * (sent_at - now))
         if self._newest_pose is not None:
@@ -1014,6 +1019,8 @@ class Flight:
                 "n_constraints": None if decision is None else len(decision.constraints),
                 "filter_ms": 1e3 * filter_s,
                 "heading_rad": heading,
+                # what the filter predicted with (world ENU m/s^2; logs.replay sets it)
+                "disturbance_m_s2": None if self.observer is None else self.flt.disturbance,
             },
         )
         if e is not None:

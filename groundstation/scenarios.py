@@ -351,6 +351,13 @@ def format_report(r: dict[str, object]) -> str:
     )
 
 
+def _disturbance(seen: np.ndarray | None, i: int) -> list[float] | None:
+    """The disturbance the filter predicted with on tick i (None: none)."""
+    if seen is None or not np.all(np.isfinite(seen[i])):
+        return None
+    return [float(v) for v in seen[i]]
+
+
 def write_log(sr: ScenarioRun, path: str | Path, name: str, what: str = "scenario") -> Path:
     """The scenario's flight as an MCAP log, the same channels `groundstation fly` records
     (its ticks are simulated time: written after the flight); what and name say what flew it
@@ -409,6 +416,7 @@ def write_log(sr: ScenarioRun, path: str | Path, name: str, what: str = "scenari
                 "n_constraints": None,
                 "filter_ms": 0.0,
                 "heading_rad": float(headings[i]),
+                "disturbance_m_s2": _disturbance(r.disturbance_seen, i),
             },
         )
         rec.record(

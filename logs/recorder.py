@@ -82,8 +82,10 @@ SCHEMAS: dict[str, tuple[str, dict[str, object]]] = {
                 "n_constraints": {"type": ["integer", "null"]},
                 "filter_ms": _NUM,
                 "heading_rad": _NUM,
+                "disturbance_m_s2": _OPT,
             },
-            "the safety filter's decision for the tick",
+            "the safety filter's decision for the tick (disturbance_m_s2: the model's error it "
+            "predicted with, world ENU, null without a disturbance observer)",
         ),
     ),
     "/state": (

@@ -2,7 +2,9 @@
 in order, through the filter the flight flew with (rebuilt from the log's `filter` metadata
 and its world), or with parameters changed; the report says how the decisions differ. With
 nothing changed the decisions are the recorded ones: the regression check for a change to
-the core.
+the core. A flight that predicted with a disturbance observer's estimate of the model's
+error recorded it each tick (`/decision`'s `disturbance_m_s2`): the replay predicts with the
+recorded value, as the flight did.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from avoidance import ArDroneModel, ArDroneParams, FilterConfig, SafetyFilter, VelocityModel, World
+from avoidance.errors import InvalidInputError
 from avoidance.models import VehicleModel, VelocityParams
 from logs.reader import LogContents, LogError, read_log
 
@@ -78,9 +81,16 @@ def filter_from_log(
 
 
 def replay(
-    path: str, tau_s: float | None = None, changes: dict[str, str] | None = None
+    path: str,
+    tau_s: float | None = None,
+    changes: dict[str, str] | None = None,
+    *,
+    disturbance: bool = True,
 ) -> dict[str, object]:
-    """Every tick whose filter was called, replayed in order; the differences reported."""
+    """Every tick whose filter was called, replayed in order; the differences reported.
+    disturbance: predict with the disturbance each tick recorded (False: the model alone,
+    what the flight would have decided without its observer); ticks_with_disturbance counts
+    the ticks that were replayed with one."""
     log = read_log(path)
     flt = filter_from_log(log, tau_s, changes)
     states = {round(m["t_s"], 9): m for m in log.topic("/state")}
@@ -96,12 +106,20 @@ def replay(
     largest = 0.0
     status_changes: dict[str, int] = {}
     flt.reset()
+    observed = 0
     for d in ticks:
         st = states.get(round(d["t_s"], 9))
         if st is None:
             continue
         x = np.asarray(st["x"], dtype=float)
         u = np.asarray(d["u_operator"], dtype=float)
+        acc = d.get("disturbance_m_s2") if disturbance else None
+        if acc is not None:
+            observed += 1
+        try:
+            flt.set_disturbance(acc)
+        except InvalidInputError as exc:
+            raise LogError(f"{path}: tick {d['t_s']:.3f} s: {exc}") from None
         got = flt(x, u, float(d.get("heading_rad") or 0.0))
         want = None if d.get("u_safe") is None else np.asarray(d["u_safe"], dtype=float)
         delta = math.inf if want is None else float(np.max(np.abs(got.u_safe - want) / span))
@@ -129,6 +147,7 @@ def replay(
         "identical": same,
         "differing": n - same,
         "largest_difference": round(largest, 6),
+        "ticks_with_disturbance": observed,
         "status_changes": status_changes,
         "first_differences": differ,
     }

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -313,6 +314,38 @@ def test_a_scenario_writes_a_log_that_replays_to_the_same_decisions(tmp_path: Pa
     assert i["min_clearance_m"] == pytest.approx(report["min_clearance_m"], abs=1e-3)
     same = replay(str(f))
     assert same["ticks"] > 400 and same["differing"] == 0
+
+
+def test_a_flight_with_the_disturbance_observer_replays_with_what_it_measured(
+    tmp_path: Path,
+) -> None:
+    """`groundstation scenario wall --seed 1 --disturbance --log FILE`: each tick's decision
+    records the disturbance the filter predicted with, and the log replays to the same
+    decisions with it; replayed without it (`--no-disturbance`, the model alone) most ticks
+    decide otherwise, so the record is what makes the replay exact."""
+    from logs.replay import replay
+
+    f = tmp_path / "wall-d.mcap"
+    r = _gs(
+        "scenario", "wall", "--seed", "1", "--disturbance", "--log", str(f), "--json", cwd=tmp_path
+    )
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["disturbance"] is True
+    recorded = [
+        m["disturbance_m_s2"]
+        for m in read_log(f).topic("/decision")
+        if m.get("disturbance_m_s2") is not None
+    ]
+    assert len(recorded) > 400
+    assert max(float(np.linalg.norm(d)) for d in recorded) > 0.01  # a disturbance, not zeros
+    same = replay(str(f))
+    assert same["ticks"] > 400 and same["differing"] == 0
+    assert same["ticks_with_disturbance"] == len(recorded)
+    alone = _gs("logs", "replay", str(f), "--no-disturbance", "--json", cwd=tmp_path)
+    assert alone.returncode == 0, alone.stderr
+    without = json.loads(alone.stdout)
+    assert without["ticks_with_disturbance"] == 0
+    assert without["differing"] > without["ticks"] // 4
 
 
 def test_a_campaign_keeps_the_logs_of_its_collisions_and_of_its_nearest_run(
