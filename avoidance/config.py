@@ -96,6 +96,14 @@ class FilterConfig:
     AVOID_ACCEL_MAX limits its own. Never
     from inside the clearance (a path that starts inside is not seen entering it), never a
     brake (an infeasible answer); 0: off (the thesis);
+    disturbance_one_sided_m: a disturbance the filter is told (SafetyFilter.set_disturbance)
+    is predicted with less each part of it that pushes the vehicle away from a triangle
+    within this distance of its centre, or farther by what the vehicle closes on it at its
+    speed over the horizon (nearest first, up to 8): only what tightens the constraints is
+    believed. A push away from a wall lets the vehicle approach it faster, and
+    a gust that reverses within the observer's time constant then finds it too fast (issue
+    12: a corner run of the lab's campaign kept 2.5 cm with the whole disturbance, 10 cm with
+    this part, 8.7 cm with none). 0: the whole disturbance;
     warm_start: when the operator's path is not clear, linearize the first halfspace at the
     last call's answer (if it was CONSTRAINED) rather than at the operator's input; that
     answer is on the boundary already, so one solve usually lands on it again (sliding along
@@ -126,6 +134,7 @@ class FilterConfig:
     refine_steps: int = 0
     scaled_start_steps: int = 5
     smooth_step: float = 0.1
+    disturbance_one_sided_m: float = 0.5
     warm_start: bool = True
     weight: FloatArray | None = field(default=None, compare=False)
 
@@ -165,6 +174,11 @@ class FilterConfig:
         if not (math.isfinite(self.smooth_step) and self.smooth_step >= 0):
             raise InvalidInputError(
                 f"filter config: smooth_step must be >= 0, got {self.smooth_step!r}"
+            )
+        if not (math.isfinite(self.disturbance_one_sided_m) and self.disturbance_one_sided_m >= 0):
+            raise InvalidInputError(
+                "filter config: disturbance_one_sided_m must be >= 0, "
+                f"got {self.disturbance_one_sided_m!r}"
             )
         if self.refine_steps < 0:
             raise InvalidInputError("filter config: refine_steps must be >= 0")

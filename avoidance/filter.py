@@ -126,6 +126,9 @@ class SafetyFilter:
         # the constant acceleration the predictions carry (set_disturbance), world ENU
         self._disturbance: FloatArray | None = None
         self._disturbance_slot: int | None = None
+        # its tightening part at the last state asked (_tightening_at)
+        self._tight_key: tuple[bytes, bytes, int] | None = None
+        self._tight = np.zeros(3)
         if isinstance(model, RK4Model):
             self._path_kernel = type(model)._path
             # the filter's own copy: a disturbance written here never reaches the model (which
@@ -228,6 +231,8 @@ class SafetyFilter:
         """(the state in the heading frame with p = 0, p, Rz(psi)): shared by every iterate."""
         rot = self._rotation(heading_rad)
         d = self._disturbance
+        if d is not None and self.config.disturbance_one_sided_m > 0:
+            d = self._tightening_at(np.asarray(x, dtype=float), d)
         if d is not None:  # into the heading frame the model runs in, for this call
             assert self._params is not None and self._disturbance_slot is not None
             k = self._disturbance_slot
@@ -240,6 +245,42 @@ class SafetyFilter:
         if heading_rad != 0.0:
             xh[3:6] = rot.T @ xh[3:6]
         return xh, p0, rot
+
+    def _tightening_at(self, x: FloatArray, d: FloatArray) -> FloatArray:
+        """_tightening for state x over this call's horizon; kept for the call's other
+        predictions from the same state (the search's, the bisection's)."""
+        key = (x[0:6].tobytes(), d.tobytes(), self._n_steps)
+        if self._tight_key != key:
+            self._tight = self._tightening(x[0:3], d, x[3:6], self._n_steps * self._step)
+            self._tight_key = key
+        return self._tight
+
+    def _tightening(
+        self, p: FloatArray, d: FloatArray, v: FloatArray | None = None, horizon_s: float = 0.0
+    ) -> FloatArray:
+        """The part of disturbance d (world ENU) that does not push the vehicle at p (moving
+        at v) away from an obstacle it can reach: a triangle within
+        FilterConfig.disturbance_one_sided_m, or farther by what the vehicle closes on it
+        over horizon_s at its speed toward it. Nearest first (up to 8), the component along
+        each one's outward direction (from its nearest point to p) is removed where it is
+        positive."""
+        reach = self.config.disturbance_one_sided_m
+        speed = 0.0 if v is None else float(np.linalg.norm(v))
+        _, dist, points = self.world.near(p, reach + speed * horizon_s, 8)
+        if len(dist) == 0:
+            return d
+        out = d.copy()
+        for k in range(len(dist)):
+            if dist[k] <= 1e-9:  # at the surface: no direction
+                continue
+            n = (p - points[k]) / dist[k]
+            closing = 0.0 if v is None else max(0.0, -float(v @ n))
+            if dist[k] > reach + closing * horizon_s:  # farther than it can fly in time
+                continue
+            away = float(out @ n)
+            if away > 0.0:
+                out -= away * n
+        return out
 
     def _predict_h(
         self, xh: FloatArray, p0: FloatArray, rot: FloatArray, u: FloatArray, level: bool

@@ -271,7 +271,7 @@ def fly_flight(
     gust_max_m_s2: float = GUST_MAX_M_S2,
     estimate: bool | str = True,
     loop: str = "closed",
-    disturbance: bool = False,
+    disturbance: bool = True,
 ) -> tuple[RunResult, ScenarioRun]:
     """One adversarial flight of a campaign and the flight itself (its arrays, model,
     filter and world: what a log is written from). tau_s None: the filter's default;
@@ -550,7 +550,7 @@ def run_campaign(
     estimate: bool | str = True,
     log_dir: str | Path | None = None,
     loop: str = "closed",
-    disturbance: bool = False,
+    disturbance: bool = True,
 ) -> dict[str, object]:
     """runs flights with seeds derived from seed; the report of the README (tau_s None: each
     filter's default horizon, default_tau; on_uncleared: see fly_one; speed_m_s, mismatch:
@@ -585,7 +585,7 @@ class Case:
     gust_max_m_s2: float = GUST_MAX_M_S2
     estimate: bool | str = True
     loop: str = "closed"
-    disturbance: bool = False
+    disturbance: bool = True
 
 
 def campaign_work(
@@ -787,7 +787,7 @@ def run_sweep(
     estimate: bool | str = True,
     log_dir: str | Path | None = None,
     loop: str = "closed",
-    disturbance: bool = False,
+    disturbance: bool = True,
 ) -> dict[str, object]:
     """Every combination of the axes (tau, speed, mismatch, gust; one not swept keeps the
     campaign's value) flown on the same `runs` seeds, all in one pool (or one Ray session):

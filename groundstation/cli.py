@@ -695,10 +695,12 @@ def _add_estimate(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--disturbance",
         dest="disturbance",
-        action="store_true",
-        help="the AR.Drone's filter predicts with the model's error as the disturbance "
-        "observer measures it from the estimate (estimation.disturbance; `fly`: "
-        "disturbance = true); off by default (README: The model's error)",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="the AR.Drone's filter predicts with the part of the model's error that tightens "
+        "its constraints, as the disturbance observer measures it from the estimate "
+        "(estimation.disturbance; `fly`: disturbance = false turns it off); on by default; "
+        "--no-disturbance: the model alone, the thesis (README: The model's error)",
     )
 
 

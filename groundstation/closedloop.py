@@ -168,7 +168,7 @@ def default_disturbance(
     model: VehicleModel, on: bool = True, estimate: bool | str = True
 ) -> DisturbanceConfig | None:
     """The disturbance observer a flight that asked for one (`on`: `fly`'s disturbance =
-    true, --disturbance; off by default) runs: DisturbanceConfig() for a model whose error
+    true, --disturbance; the default) runs: DisturbanceConfig() for a model whose error
     can be observed (VehicleModel.disturbance_observable: the AR.Drone's) flown on the
     kinematic estimate (estimate True); None for the others, when `on` is False, without an
     estimate (False: the raw pose sample) and with the estimate told the commands ("commands":

@@ -105,10 +105,11 @@ class FlyConfig:
     # the [vehicle] table: a velocity vehicle's profile (speed, climb, accel, time_constant,
     # yaw_rate), added to the vehicle URI's query where it does not name them itself
     profile: tuple[tuple[str, float], ...] = ()
-    # predict with the model's error as a disturbance observer measures it, where the model
-    # allows (groundstation.closedloop.default_disturbance: the AR.Drone's); off by default
-    # (README: "The model's error"): the model alone, as the thesis
-    disturbance: bool = False
+    # predict with the model's error as a disturbance observer measures it (its part that
+    # tightens the constraints: FilterConfig.disturbance_one_sided_m), where the model allows
+    # (groundstation.closedloop.default_disturbance: the AR.Drone's); false: the model alone,
+    # as the thesis (README: "The model's error")
+    disturbance: bool = True
 
     @property
     def vehicle_uri(self) -> str:

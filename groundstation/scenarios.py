@@ -208,14 +208,14 @@ def fly_scenario(
     start: tuple[float, float, float] | None = None,
     record: str | Path | None = None,
     estimate: bool | str = True,
-    disturbance: bool = False,
+    disturbance: bool = True,
 ) -> ScenarioRun:
     """Fly one scenario and report it (see the README for each key); `world` replaces the
     scenario's own lab (the start must then be in its free space); estimate: the filter is
     fed the state estimator's estimate (groundstation.campaign.estimator_for), as `fly` feeds
     it (False: the newest pose sample itself); disturbance: with the estimate, the filter
     predicts with the model's error as the disturbance observer measures it, as `fly` does
-    with `disturbance = true` (estimation.disturbance; an option, off by default)."""
+    with `disturbance = true` (estimation.disturbance; the default, the AR.Drone only)."""
     from drivers.sim import SimConfig
     from groundstation.campaign import (
         check_estimate,

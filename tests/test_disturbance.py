@@ -28,7 +28,8 @@ def test_a_disturbance_is_predicted_as_a_constant_acceleration(lab) -> None:
     v = d T (1 - exp(-t/T)) and p = d T (t - T (1 - exp(-t/T))): the filter's path, at a
     heading where the heading frame is turned, is that in the world, to RK4's accuracy."""
     model = VelocityModel()
-    flt = SafetyFilter(model, lab, FilterConfig(stop_margin_s=None))
+    # (the whole disturbance: one-sided, the floor below would take its climb)
+    flt = SafetyFilter(model, lab, FilterConfig(stop_margin_s=None, disturbance_one_sided_m=0))
     d = np.array([0.2, -0.15, 0.05])
     flt.set_disturbance(d)
     x = np.zeros(6)
@@ -60,20 +61,55 @@ def test_the_model_flown_as_a_plant_is_not_changed_by_its_filter(lab) -> None:
 
 
 def test_a_push_toward_the_wall_makes_the_answer_more_careful(lab) -> None:
-    """Full stick at the lab's +x wall from 1 m away at 1 m/s: told of a push toward the wall,
-    the filter lets less speed toward it than the model alone; told of one away, more."""
+    """Full stick at the lab's +x wall from 1 m away at 1.5 m/s: told of a push toward the
+    wall, the filter lets less speed toward it than the model alone. Told of one away, it
+    lets the same (one-sided, the default: only what tightens is believed; the wall is 1.2 m
+    away, beyond disturbance_one_sided_m, but the vehicle closes on it in the horizon) or,
+    with the whole disturbance (disturbance_one_sided_m = 0), more."""
     model = VelocityModel()
-    flt = SafetyFilter(model, lab)
     x = np.array([1.8, 0.0, 1.0, 1.5, 0.0, 0.0])
     u = np.array([2.0, 0.0, 0.0])
-    alone = flt(x, u).u_safe[0]
-    flt.reset()
-    flt.set_disturbance([0.5, 0.0, 0.0])
-    toward = flt(x, u).u_safe[0]
-    flt.reset()
-    flt.set_disturbance([-0.5, 0.0, 0.0])
-    away = flt(x, u).u_safe[0]
-    assert toward < alone - 0.05 < away - 0.1
+    answers = {}
+    for reach in (1.0, 0.0):
+        flt = SafetyFilter(model, lab, FilterConfig(disturbance_one_sided_m=reach))
+        alone = flt(x, u).u_safe[0]
+        for name, d in (("toward", [0.5, 0.0, 0.0]), ("away", [-0.5, 0.0, 0.0])):
+            flt.reset()
+            flt.set_disturbance(d)
+            answers[name, reach] = flt(x, u).u_safe[0]
+        assert answers["toward", reach] < alone - 0.05
+    assert answers["away", 1.0] == pytest.approx(alone, abs=1e-9)
+    assert answers["away", 0.0] > alone + 0.1
+
+
+def test_one_sided_keeps_what_pushes_toward_obstacles_and_drops_what_pushes_away(lab) -> None:
+    """The part of a disturbance the filter predicts with, one-sided: near a wall, a push
+    along it and toward it is kept, the part away from it is dropped; in a corner, away from
+    either wall is dropped; in the open (beyond disturbance_one_sided_m) all of it is kept,
+    unless the vehicle closes on a wall fast enough to reach it in the horizon."""
+    flt = SafetyFilter(VelocityModel(), lab)
+    lo, hi = lab.bounds()
+    d = np.array([0.3, 0.2, 0.0])
+    # 0.45 m in from the -x wall (within disturbance_one_sided_m), mid-height, mid-y: the
+    # wall's outward direction is +x
+    p = np.array([lo[0] + 0.45, 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])])
+    assert flt._tightening(p, d) == pytest.approx([0.0, 0.2, 0.0], abs=1e-9)
+    assert flt._tightening(p, -d) == pytest.approx(-d, abs=1e-9)
+    # 0.45 m from the -x wall and from the +y one (y = 2)
+    corner = np.array([lo[0] + 0.45, 1.55, p[2]])
+    assert lab.distance(corner, 1.0) == pytest.approx(0.45)
+    out = np.array([0.3, -0.2, 0.0])  # away from both
+    assert flt._tightening(corner, out) == pytest.approx([0.0, 0.0, 0.0], abs=1e-9)
+    assert flt._tightening(corner, -out) == pytest.approx(-out, abs=1e-9)
+    # and an obstacle the vehicle moves away from counts only within the reach
+    far = np.array([lo[0] + 1.5, 0.0, p[2]])
+    assert flt._tightening(far, d) == pytest.approx(d, abs=1e-12)
+    toward = np.array([-2.0, 0.0, 0.0])
+    assert flt._tightening(far, d, toward, 1.0) == pytest.approx([0.0, 0.2, 0.0], abs=1e-9)
+    assert flt._tightening(far, d, -toward, 1.0) == pytest.approx(d, abs=1e-12)
+    centre = 0.5 * (lo + hi)
+    assert lab.distance(centre, 2.0) > 1.0
+    assert flt._tightening(centre, d) == pytest.approx(d, abs=1e-12)
 
 
 def test_bad_disturbances_are_refused_with_a_clear_error(lab) -> None:
@@ -167,7 +203,7 @@ def test_a_steady_push_into_the_wall_stays_out_of_the_margin(lab, vehicle: str) 
 def test_the_observer_is_on_by_default_only_where_the_model_can_be_observed() -> None:
     """The AR.Drone's acceleration is its measured tilt: observed by default. The velocity
     vehicle's model lacks an autopilot's shaping delay (ArduCopter: 0.3-0.5 s), so its error
-    read in flight points away from a wall the vehicle is slow to brake for: off unless asked."""
+    read in flight points away from a wall the vehicle is slow to brake for: off for it."""
     from groundstation.closedloop import default_disturbance
 
     assert default_disturbance(ArDroneModel()) == DisturbanceConfig()
@@ -180,14 +216,14 @@ def test_the_observer_is_on_by_default_only_where_the_model_can_be_observed() ->
 
 
 def test_campaign_reports_say_whether_the_observer_flew() -> None:
-    """Off by default; asked for, it flies the AR.Drone on the kinematic estimate only."""
+    """On by default, for the AR.Drone on the kinematic estimate only; off when asked."""
     from groundstation.campaign import run_campaign
 
     def flew(**kw: object) -> object:
         return run_campaign("lab", 2, 5, jobs=1, duration_s=1.0, **kw)["disturbance"]  # type: ignore[arg-type]
 
-    assert flew() is False
-    assert flew(disturbance=True) is True
+    assert flew() is True
+    assert flew(disturbance=False) is False
     assert flew(disturbance=True, vehicle="velocity") is False
     assert flew(disturbance=True, estimate="commands") is False
     assert flew(disturbance=True, estimate=False) is False
