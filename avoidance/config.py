@@ -99,11 +99,11 @@ class FilterConfig:
     disturbance_one_sided_m: a disturbance the filter is told (SafetyFilter.set_disturbance)
     is predicted with less each part of it that pushes the vehicle away from a triangle
     within this distance of its centre, or farther by what the vehicle closes on it at its
-    speed over the horizon (nearest first, up to 8): only what tightens the constraints is
-    believed. A push away from a wall lets the vehicle approach it faster, and
-    a gust that reverses within the observer's time constant then finds it too fast (issue
-    12: a corner run of the lab's campaign kept 2.5 cm with the whole disturbance, 10 cm with
-    this part, 8.7 cm with none). 0: the whole disturbance;
+    speed over the horizon (up to 3 m farther; nearest first, up to 8): only what tightens the
+    constraints is believed. A push away from a wall lets the vehicle
+    approach it faster, and a gust that reverses within the observer's time constant then
+    finds it too fast (issue 12: a corner run of the lab's campaign kept 2.5 cm with the whole
+    disturbance). 0: the whole disturbance;
     warm_start: when the operator's path is not clear, linearize the first halfspace at the
     last call's answer (if it was CONSTRAINED) rather than at the operator's input; that
     answer is on the boundary already, so one solve usually lands on it again (sliding along

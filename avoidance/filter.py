@@ -72,6 +72,12 @@ def _rot_z(psi: float) -> FloatArray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+# how far beyond FilterConfig.disturbance_one_sided_m the one-sided use looks for the obstacles
+# the vehicle closes on (SafetyFilter._tightening): a world query's cost grows with its radius
+# (0.5 m: 8 us; 3.5 m: 75-170 us; 11 m, 7 m/s over 1.5 s in apex-30: 1.4 ms)
+ONE_SIDED_AHEAD_MAX_M = 3.0
+
+
 class SafetyFilter:
     """The collision-avoidance filter for one model, one world and one configuration."""
 
@@ -261,12 +267,14 @@ class SafetyFilter:
         """The part of disturbance d (world ENU) that does not push the vehicle at p (moving
         at v) away from an obstacle it can reach: a triangle within
         FilterConfig.disturbance_one_sided_m, or farther by what the vehicle closes on it
-        over horizon_s at its speed toward it. Nearest first (up to 8), the component along
-        each one's outward direction (from its nearest point to p) is removed where it is
-        positive."""
+        over horizon_s at its speed toward it (the query reaches at most
+        ONE_SIDED_AHEAD_MAX_M beyond the first: its cost grows with its radius). Nearest
+        first (up to 8), the component along each one's outward direction (from its nearest
+        point to p) is removed where it is positive."""
         reach = self.config.disturbance_one_sided_m
         speed = 0.0 if v is None else float(np.linalg.norm(v))
-        _, dist, points = self.world.near(p, reach + speed * horizon_s, 8)
+        ahead = min(speed * horizon_s, ONE_SIDED_AHEAD_MAX_M)
+        _, dist, points = self.world.near(p, reach + ahead, 8)
         if len(dist) == 0:
             return d
         out = d.copy()

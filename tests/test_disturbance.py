@@ -64,13 +64,13 @@ def test_a_push_toward_the_wall_makes_the_answer_more_careful(lab) -> None:
     """Full stick at the lab's +x wall from 1 m away at 1.5 m/s: told of a push toward the
     wall, the filter lets less speed toward it than the model alone. Told of one away, it
     lets the same (one-sided, the default: only what tightens is believed; the wall is 1.2 m
-    away, beyond disturbance_one_sided_m, but the vehicle closes on it in the horizon) or,
+    away, beyond disturbance_one_sided_m, but ahead of the vehicle within the horizon) or,
     with the whole disturbance (disturbance_one_sided_m = 0), more."""
     model = VelocityModel()
     x = np.array([1.8, 0.0, 1.0, 1.5, 0.0, 0.0])
     u = np.array([2.0, 0.0, 0.0])
     answers = {}
-    for reach in (1.0, 0.0):
+    for reach in (0.5, 0.0):
         flt = SafetyFilter(model, lab, FilterConfig(disturbance_one_sided_m=reach))
         alone = flt(x, u).u_safe[0]
         for name, d in (("toward", [0.5, 0.0, 0.0]), ("away", [-0.5, 0.0, 0.0])):
@@ -78,7 +78,7 @@ def test_a_push_toward_the_wall_makes_the_answer_more_careful(lab) -> None:
             flt.set_disturbance(d)
             answers[name, reach] = flt(x, u).u_safe[0]
         assert answers["toward", reach] < alone - 0.05
-    assert answers["away", 1.0] == pytest.approx(alone, abs=1e-9)
+    assert answers["away", 0.5] == pytest.approx(alone, abs=1e-9)
     assert answers["away", 0.0] > alone + 0.1
 
 
@@ -86,7 +86,7 @@ def test_one_sided_keeps_what_pushes_toward_obstacles_and_drops_what_pushes_away
     """The part of a disturbance the filter predicts with, one-sided: near a wall, a push
     along it and toward it is kept, the part away from it is dropped; in a corner, away from
     either wall is dropped; in the open (beyond disturbance_one_sided_m) all of it is kept,
-    unless the vehicle closes on a wall fast enough to reach it in the horizon."""
+    unless a wall is ahead of the vehicle, at its velocity within the horizon."""
     flt = SafetyFilter(VelocityModel(), lab)
     lo, hi = lab.bounds()
     d = np.array([0.3, 0.2, 0.0])
