@@ -275,16 +275,16 @@ class SafetyFilter:
         speed = 0.0 if v is None else float(np.linalg.norm(v))
         ahead = min(speed * horizon_s, ONE_SIDED_AHEAD_MAX_M)
         _, dist, points = self.world.near(p, reach + ahead, 8)
-        if len(dist) == 0:
+        on = dist > 1e-9  # (at the surface: no direction)
+        if not on.any():
             return d
+        dist = dist[on]
+        normals = (p - points[on]) / dist[:, None]
+        if v is not None:  # those farther than the vehicle can fly in time are left out
+            closing = np.maximum(0.0, -(normals @ v))
+            normals = normals[dist <= reach + closing * horizon_s]
         out = d.copy()
-        for k in range(len(dist)):
-            if dist[k] <= 1e-9:  # at the surface: no direction
-                continue
-            n = (p - points[k]) / dist[k]
-            closing = 0.0 if v is None else max(0.0, -float(v @ n))
-            if dist[k] > reach + closing * horizon_s:  # farther than it can fly in time
-                continue
+        for n in normals:
             away = float(out @ n)
             if away > 0.0:
                 out -= away * n
