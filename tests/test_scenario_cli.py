@@ -94,11 +94,14 @@ def test_out_of_range_arguments_are_refused_at_the_cli(
 def test_record_then_replay_flies_the_same(
     capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
+    # the replay flies in the recorded flight's world (`wall`'s is the lab without the bump
+    # and the post): the filter's one-sided disturbance looks at every obstacle near the
+    # vehicle, so another world flies another flight even where it never constrains
     rec = tmp_path / "wall.csv"
     a = _run(capsys, "wall", "--record", str(rec))
     header = rec.read_text().splitlines()[0]
     assert header == "t_s,vz_cmd_m_s,roll_rad,pitch_rad"
-    b = _run(capsys, "replay", "--replay", str(rec))
+    b = _run(capsys, "replay", "--replay", str(rec), "--world", "lab-empty")
     assert b["scenario"] == "replay" and b["duration_s"] == a["duration_s"]
     for key in ("min_clearance_m", "mean_override", "approach_s", "final_position_m"):
         assert b[key] == a[key], key
