@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from avoidance import iteration, search
+from avoidance import geometry, iteration, search
 from avoidance.config import (
     CONSTRAINT_SLACK_M,
     PROGRESS_TOLERANCE_M,
@@ -135,6 +135,15 @@ class SafetyFilter:
         # its tightening part at the last state asked (_tightening_at)
         self._tight_key: tuple[bytes, bytes, int] | None = None
         self._tight = np.zeros(3)
+        self._no_velocity = np.zeros(3)
+        # the world's query arrays, for the compiled one-sided part (geometry.one_sided_part)
+        self._near_args = (
+            world.triangles,
+            *world._grid(),
+            world._cell_spheres,
+            world._marks,
+            world._stamp,
+        )
         if isinstance(model, RK4Model):
             self._path_kernel = type(model)._path
             # the filter's own copy: a disturbance written here never reaches the model (which
@@ -270,7 +279,26 @@ class SafetyFilter:
         over horizon_s at its speed toward it (the query reaches at most
         ONE_SIDED_AHEAD_MAX_M beyond the first: its cost grows with its radius). Nearest
         first (up to 8), the component along each one's outward direction (from its nearest
-        point to p) is removed where it is positive."""
+        point to p) is removed where it is positive. Compiled (geometry.one_sided_part);
+        _tightening_python is its reference, step for step."""
+        world = self.world
+        if len(world) == 0:
+            return np.array(d, dtype=float)
+        return geometry.one_sided_part(
+            np.ascontiguousarray(p, dtype=float),
+            self._no_velocity if v is None else np.ascontiguousarray(v, dtype=float),
+            np.ascontiguousarray(d, dtype=float),
+            float(self.config.disturbance_one_sided_m),
+            float(horizon_s),
+            ONE_SIDED_AHEAD_MAX_M,
+            *self._near_args,
+            8,
+        )
+
+    def _tightening_python(
+        self, p: FloatArray, d: FloatArray, v: FloatArray | None = None, horizon_s: float = 0.0
+    ) -> FloatArray:
+        """_tightening in numpy: the reference the compiled one is tested against."""
         reach = self.config.disturbance_one_sided_m
         speed = 0.0 if v is None else float(np.linalg.norm(v))
         ahead = min(speed * horizon_s, ONE_SIDED_AHEAD_MAX_M)

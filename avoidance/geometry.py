@@ -491,6 +491,42 @@ def near_triangles(
 
 
 @njit(cache=True)
+def one_sided_part(
+    p, v, d, reach, horizon_s, ahead_max, tris, origin, h, dims, cell_start, cell_tris,
+    cell_spheres, marks, stamp, max_out
+):
+    """The part of the acceleration d (3,) that does not push a vehicle at p, moving at v,
+    away from an obstacle it can reach (avoidance.SafetyFilter._tightening, whose reference
+    this is): the triangles within reach of p, or farther by what the vehicle closes on them
+    over horizon_s (the query reaching at most ahead_max beyond reach), nearest first (at most
+    max_out); the component of d along each one's outward direction (from its nearest point
+    to p) is removed where it is positive. A new array (3,)."""
+    out = d.copy()
+    speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    ahead = min(speed * horizon_s, ahead_max)
+    _, dist, pts = near_triangles(
+        p, reach + ahead, tris, origin, h, dims, cell_start, cell_tris, cell_spheres, marks,
+        stamp, max_out,
+    )
+    for j in range(dist.shape[0]):
+        dd = dist[j]
+        if not dd > 1e-9:  # (at the surface: no direction)
+            continue
+        nx = (p[0] - pts[j, 0]) / dd
+        ny = (p[1] - pts[j, 1]) / dd
+        nz = (p[2] - pts[j, 2]) / dd
+        closing = max(0.0, -(nx * v[0] + ny * v[1] + nz * v[2]))
+        if not dd <= reach + closing * horizon_s:  # farther than it can fly in time
+            continue
+        away = out[0] * nx + out[1] * ny + out[2] * nz
+        if away > 0.0:
+            out[0] -= away * nx
+            out[1] -= away * ny
+            out[2] -= away * nz
+    return out
+
+
+@njit(cache=True)
 def segment_parameter(p0, dx, dy, dz, tri):
     """Moller-Trumbore: the parameter s at which p0 + s (dx, dy, dz) meets triangle tri, or
     -1.0 when the line misses it or runs parallel to it."""

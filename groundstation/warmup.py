@@ -116,6 +116,8 @@ def warm_up(flt: SafetyFilter, plant: VehicleModel | None = None) -> WarmUp:
     near_x[:3] = [2.8, 0.0, 1.5]
     probe.world.distance(near_x[:3], 1.0)
     flt.world.distance(np.zeros(3), 1.0)
+    # the one-sided part of a measured disturbance (an observer's flight), on the flight's world
+    flt._tightening(np.zeros(3), np.full(3, 0.1), np.zeros(3), 1.0)
     for method in ("swept", "offset"):  # the Python-level collision test, on the flight's world
         flt.world.first_contact(np.zeros((2, 3)), 1e-3, method)
     # (the campaign's inside-the-world test of a start)

@@ -112,6 +112,27 @@ def test_one_sided_keeps_what_pushes_toward_obstacles_and_drops_what_pushes_away
     assert flt._tightening(centre, d) == pytest.approx(d, abs=1e-12)
 
 
+def test_the_compiled_one_sided_part_is_its_reference_to_the_bit(lab) -> None:
+    """geometry.one_sided_part (what flies) against the numpy reference, on random states
+    about the lab's walls, corners and furniture, moving every way, at every horizon: the
+    same answer, bit for bit; and it did change some (so the comparison is not of d with
+    itself)."""
+    flt = SafetyFilter(ArDroneModel(), lab)
+    rng = np.random.default_rng(5)
+    lo, hi = lab.bounds()
+    changed = 0
+    for _ in range(3000):
+        p = rng.uniform(lo - 0.3, hi + 0.3)
+        v = rng.normal(0.0, 1.0, 3) if rng.random() < 0.8 else None
+        d = rng.normal(0.0, 0.5, 3)
+        horizon = float(rng.uniform(0.0, 3.5))
+        fast = flt._tightening(p, d, v, horizon)
+        ref = flt._tightening_python(p, d, v, horizon)
+        assert fast.tolist() == ref.tolist(), (p, v, d, horizon)
+        changed += fast.tolist() != d.tolist()
+    assert changed > 300
+
+
 def test_bad_disturbances_are_refused_with_a_clear_error(lab) -> None:
     flt = SafetyFilter(VelocityModel(), lab)
     for bad in ([math.nan, 0, 0], [1.0, 2.0], "up"):
