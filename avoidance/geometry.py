@@ -492,8 +492,22 @@ def near_triangles(
 
 @njit(cache=True)
 def one_sided_part(
-    p, v, d, reach, horizon_s, ahead_max, tris, origin, h, dims, cell_start, cell_tris,
-    cell_spheres, marks, stamp, max_out
+    p,
+    v,
+    d,
+    reach,
+    horizon_s,
+    ahead_max,
+    tris,
+    origin,
+    h,
+    dims,
+    cell_start,
+    cell_tris,
+    cell_spheres,
+    marks,
+    stamp,
+    max_out,
 ):
     """The part of the acceleration d (3,) that does not push a vehicle at p, moving at v,
     away from an obstacle it can reach (avoidance.SafetyFilter._tightening, whose reference
@@ -505,8 +519,18 @@ def one_sided_part(
     speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
     ahead = min(speed * horizon_s, ahead_max)
     _, dist, pts = near_triangles(
-        p, reach + ahead, tris, origin, h, dims, cell_start, cell_tris, cell_spheres, marks,
-        stamp, max_out,
+        p,
+        reach + ahead,
+        tris,
+        origin,
+        h,
+        dims,
+        cell_start,
+        cell_tris,
+        cell_spheres,
+        marks,
+        stamp,
+        max_out,
     )
     for j in range(dist.shape[0]):
         dd = dist[j]
