@@ -200,11 +200,12 @@ class SafetyFilter:
                 d = np.asarray(acceleration, dtype=float)
             except (TypeError, ValueError):
                 d = np.full(1, np.nan)
-            if d.shape != (3,) or not all_finite(d):
+            values = d.tolist() if d.shape == (3,) else None
+            if values is None or not all_finite(d):
                 raise InvalidInputError(
                     f"disturbance must be 3 finite accelerations (m/s^2), got {acceleration!r}"
                 )
-            if not d.any():
+            if not any(values):
                 self._disturbance = None
             elif not self.takes_disturbance:
                 raise InvalidInputError(

@@ -70,10 +70,10 @@ class VehicleModel(ABC):
         xh = np.array(x, dtype=float)
         xh[0:3] = 0.0
         c, s = math.cos(heading_rad), math.sin(heading_rad)
-        vx, vy = xh[3], xh[4]
+        vx, vy = xh[3:5].tolist()  # (Python floats: the same arithmetic, without numpy scalars)
         xh[3], xh[4] = c * vx + s * vy, -s * vx + c * vy
-        a = self.f(xh, np.asarray(u, dtype=float))[3:6]
-        return np.array([c * a[0] - s * a[1], s * a[0] + c * a[1], a[2]])
+        a0, a1, a2 = self.f(xh, np.asarray(u, dtype=float))[3:6].tolist()
+        return np.array([c * a0 - s * a1, s * a0 + c * a1, a2])
 
     def position(self, x: FloatArray) -> FloatArray:
         """p = c(x) (eq. 3.5): the first three states, metres."""

@@ -48,6 +48,12 @@ class DisturbanceConfig:
             raise EstimatorError(f"disturbance config: warmup_s must be a number >= 0, got {v!r}")
 
 
+def _finite(a: FloatArray) -> bool:
+    """Whether every element of the small float array a is finite: one Python sum (a NaN or
+    an inf, or an overflow, makes it not finite; then element by element)."""
+    return math.isfinite(sum(a.ravel().tolist())) or bool(np.isfinite(a).all())
+
+
 class DisturbanceObserver:
     """update() each tick with the estimate and the command in force; the output is the
     acceleration (3,), world ENU, that the model lacks. `skipped` counts updates whose inputs
@@ -60,7 +66,7 @@ class DisturbanceObserver:
         self.reset()
 
     def reset(self) -> None:
-        self._d = np.zeros(3)
+        self._d = [0.0, 0.0, 0.0]  # (plain floats: three numbers a tick, no array calls)
         self._t: float | None = None
         self._t0: float | None = None
 
@@ -69,7 +75,7 @@ class DisturbanceObserver:
         """The current output (a copy); zero before warmup_s."""
         if self._t is None or self._t0 is None or self._t - self._t0 < self.config.warmup_s:
             return np.zeros(3)
-        return self._d.copy()
+        return np.array(self._d)
 
     def update(
         self,
@@ -90,26 +96,32 @@ class DisturbanceObserver:
         if not (
             math.isfinite(t_s)
             and math.isfinite(heading_rad)
-            and np.isfinite(a).all()
-            and np.isfinite(xa).all()
-            and np.isfinite(ua).all()
+            and _finite(a)
+            and _finite(xa)
+            and _finite(ua)
         ):
             self.skipped += 1
             return self.value
-        r = a - self.model.world_acceleration(xa, ua, heading_rad)
-        if not np.isfinite(r).all():
+        r = (a - self.model.world_acceleration(xa, ua, heading_rad)).tolist()
+        if len(r) != 3 or not math.isfinite(sum(r)) and not all(map(math.isfinite, r)):
             self.skipped += 1
             return self.value
         if self._t is None:
             self._t0 = t_s
-            self._d = np.zeros(3)
+            self._d = [0.0, 0.0, 0.0]
         else:
             dt = t_s - self._t
             if dt <= 0.0:  # the same moment again (or an older one): nothing new
                 return self.value
-            self._d += (1.0 - math.exp(-dt / self.config.time_constant_s)) * (r - self._d)
-            n = float(np.linalg.norm(self._d))
-            if n > self.config.max_m_s2:
-                self._d *= self.config.max_m_s2 / n
+            k = 1.0 - math.exp(-dt / self.config.time_constant_s)
+            d = [di + k * (ri - di) for di, ri in zip(self._d, r, strict=True)]
+            top = self.config.max_m_s2
+            # the bound: numpy's norm (its own rounding) only where it can matter
+            if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] > top * top * (1.0 - 1e-9):
+                n = float(np.linalg.norm(np.array(d)))
+                if n > top:
+                    scale = top / n
+                    d = [di * scale for di in d]
+            self._d = d
         self._t = t_s
         return self.value
