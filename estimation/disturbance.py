@@ -103,7 +103,7 @@ class DisturbanceObserver:
             self.skipped += 1
             return self.value
         r = (a - self.model.world_acceleration(xa, ua, heading_rad)).tolist()
-        if len(r) != 3 or not math.isfinite(sum(r)) and not all(map(math.isfinite, r)):
+        if len(r) != 3 or (not math.isfinite(sum(r)) and not all(map(math.isfinite, r))):
             self.skipped += 1
             return self.value
         if self._t is None:

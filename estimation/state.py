@@ -113,16 +113,22 @@ def _heading_relative(
 ) -> tuple[float, tuple[float, float, float]]:
     """(yaw, r) with q = Rz(yaw) exp(r) and r_z = 0: the heading, and the attitude relative
     to the frame turned by it as a rotation vector (the AR.Drone model's r and the
-    simulator's split of its attitude). Found from the heading of the body's x axis by a
-    Newton step (r_z changes by about -1 per radian of yaw), then secant steps. Plain
-    arithmetic: it runs at every pose."""
+    simulator's split of its attitude). The twist about z, in closed form: Rz(-a) q has no z
+    part exactly where tan(a / 2) = z / w, so yaw = 2 atan2(z, w) (one answer, modulo a
+    turn); r is then the rotation vector of the rest. Where z and w both vanish (the body
+    upside down, turned about a level axis: no heading to speak of) the heading of the body's
+    x axis, refined by secant steps on r_z. Plain arithmetic: it runs at every pose."""
+    q = (x, y, z, w)
+    if z * z + w * w > 1e-12:
+        yaw = 2.0 * math.atan2(z, w)
+        r = _rotvec(_qmul((0.0, 0.0, -math.sin(0.5 * yaw), math.cos(0.5 * yaw)), q))
+        return math.remainder(yaw, math.tau), (r[0], r[1], 0.0)
     fx, fy = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z)
     if math.hypot(fx, fy) < 1e-6:  # pointing straight up or down: take the y axis
         lx, ly = 2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z)
         yaw = math.atan2(-lx, ly)
     else:
         yaw = math.atan2(fy, fx)
-    q = (x, y, z, w)
 
     def rel(a: float) -> tuple[float, float, float]:
         return _rotvec(_qmul((0.0, 0.0, -math.sin(a / 2.0), math.cos(a / 2.0)), q))

@@ -28,6 +28,21 @@ def test_heading_relative_takes_the_yaw_out() -> None:
         assert abs(r2[2]) < 5e-3
 
 
+def test_heading_relative_splits_every_attitude_exactly() -> None:
+    """Any attitude at all, upside down included (where the heading of the body's x axis is
+    a poor first guess: the secant steps once missed 0.2 % of random attitudes, by up to 0.02
+    rad of r_z): Rz(yaw) exp(r) is the attitude again, and r has no z part."""
+    qs = Rotation.random(20000, random_state=3).as_quat()
+    # and the body turned half a turn about level axes (no z and no w: the fallback)
+    qs = np.vstack([qs, [[1.0, 0.0, 0.0, 0.0], [0.6, 0.8, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0]]])
+    for q in qs:
+        yaw, r = heading_relative(q)
+        assert -math.pi <= yaw <= math.pi
+        assert abs(r[2]) < 1e-12, q
+        back = (Rotation.from_euler("z", yaw) * Rotation.from_rotvec(r)).as_quat()
+        assert min(np.abs(back - q).max(), np.abs(back + q).max()) < 1e-9, q
+
+
 def _flight(seed: int, delay_s: float, noise_rad: float, seconds: float = 6.0):  # type: ignore[no-untyped-def]
     """A simulated AR.Drone rocking its attitude (roll and pitch commands as sines) while
     turning; samples at 100 Hz delay_s late, position with 1 cm noise, attitude with
