@@ -137,13 +137,7 @@ class SafetyFilter:
         self._tight = np.zeros(3)
         self._no_velocity = np.zeros(3)
         # the world's query arrays, for the compiled one-sided part (geometry.one_sided_part)
-        self._near_args = (
-            world.triangles,
-            *world._grid(),
-            world._cell_spheres,
-            world._marks,
-            world._stamp,
-        )
+        self._near_args = world.near_args()
         if isinstance(model, RK4Model):
             self._path_kernel = type(model)._path
             # the filter's own copy: a disturbance written here never reaches the model (which

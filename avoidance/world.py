@@ -18,6 +18,21 @@ from avoidance.errors import NonFinitePathError, WorldError
 FloatArray = np.ndarray
 
 
+# what geometry.near_triangles takes after the point and the radius: the triangles, the grid
+# (origin, cell size, dims, cell starts, cell triangles), the cells' spheres, the query's marks
+NearArgs = tuple[
+    FloatArray,
+    FloatArray,
+    float,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+]
+
+
 @dataclass(frozen=True)
 class Contact:
     """Where a sphere moving along a path first touches an obstacle.
@@ -83,6 +98,7 @@ class World:
         ).reshape(-1, 4)
         for a in (self.triangles, self.normals, self.has_face, self.centers, self.radii):
             a.setflags(write=False)
+        self._near = (self.triangles, *self._grid(), self._cell_spheres, self._marks, self._stamp)
 
     def __len__(self) -> int:
         return len(self.triangles)
@@ -195,6 +211,13 @@ class World:
         center = pts[k] + s * (pts[k + 1] - pts[k])
         return Contact(int(k), float(s), int(t), center, q.copy(), _unit(center - q))
 
+    def near_args(self) -> NearArgs:
+        """The world's arrays as geometry.near_triangles takes them after the point and the
+        radius (and a compiled caller of it, geometry.one_sided_part): the triangles, the
+        grid, its cells' spheres and the query's marks. The arrays themselves, not copies: the
+        marks change with every query."""
+        return self._near
+
     def near(
         self, p: FloatArray, radius: float, max_count: int = 32
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -204,11 +227,7 @@ class World:
         return geometry.near_triangles(
             np.ascontiguousarray(p, dtype=float),
             float(radius),
-            self.triangles,
-            *self._grid(),
-            self._cell_spheres,
-            self._marks,
-            self._stamp,
+            *self._near,
             int(max_count),
         )
 
