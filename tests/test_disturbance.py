@@ -115,8 +115,9 @@ def test_one_sided_keeps_what_pushes_toward_obstacles_and_drops_what_pushes_away
 def test_the_compiled_one_sided_part_is_its_reference(lab) -> None:
     """geometry.one_sided_part (what flies) against the numpy reference, on random states
     about the lab's walls, corners and furniture, moving every way, at every horizon: the
-    same answer, bit for bit; and it did change some (so the comparison is not of d with
-    itself)."""
+    same answer to 1e-12 (not to the bit: numpy's three-element dot products go through the
+    BLAS, which fuses multiply-adds on some CPUs and the compiled loop does not: one ulp, seen
+    on an AMD EPYC); and it did change some (so the comparison is not of d with itself)."""
     flt = SafetyFilter(ArDroneModel(), lab)
     rng = np.random.default_rng(5)
     lo, hi = lab.bounds()
