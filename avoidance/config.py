@@ -93,9 +93,16 @@ class FilterConfig:
     moved less than this of each range since the last call): an input the
     operator moved is answered at once by the nearest clear input, and a FREE one is then the
     operator's own. The avoidance's own change is what is limited, as ArduPilot's
-    AVOID_ACCEL_MAX limits its own. Never
-    from inside the clearance (a path that starts inside is not seen entering it), never a
-    brake (an infeasible answer); 0: off (the thesis);
+    AVOID_ACCEL_MAX limits its own. Where the line toward the new answer leaves the clear
+    set, the nearest clear input to the operator's within one (then two) steps of the last
+    correction is solved for, the step's box as the bounds. A brake (an infeasible answer) is
+    eased the same way, by an input whose path is clear. Never from inside the clearance (a
+    path that starts inside is not seen entering it); 0: off (the thesis);
+    smooth_tolerance_m: what of the margin an eased input may spend when no input within its
+    step is clear: its path may come this far inside the clearance, or, easing a brake, no
+    deeper than the brake's own path, never to the radius (issue 17: near a wall a 1 cm
+    pose noise moved the clear set out of a step's reach, and the answer jumped across half
+    a range for the last centimetre of a margin of 10); 0: eased only onto clear paths;
     disturbance_one_sided_m: a disturbance the filter is told (SafetyFilter.set_disturbance)
     is predicted with less each part of it that pushes the vehicle away from a triangle
     within this distance of its centre, or farther by what the vehicle closes on it at its
@@ -134,6 +141,7 @@ class FilterConfig:
     refine_steps: int = 0
     scaled_start_steps: int = 5
     smooth_step: float = 0.1
+    smooth_tolerance_m: float = 0.01
     disturbance_one_sided_m: float = 0.5
     warm_start: bool = True
     weight: FloatArray | None = field(default=None, compare=False)
@@ -174,6 +182,10 @@ class FilterConfig:
         if not (math.isfinite(self.smooth_step) and self.smooth_step >= 0):
             raise InvalidInputError(
                 f"filter config: smooth_step must be >= 0, got {self.smooth_step!r}"
+            )
+        if not (math.isfinite(self.smooth_tolerance_m) and self.smooth_tolerance_m >= 0):
+            raise InvalidInputError(
+                f"filter config: smooth_tolerance_m must be >= 0, got {self.smooth_tolerance_m!r}"
             )
         if not (math.isfinite(self.disturbance_one_sided_m) and self.disturbance_one_sided_m >= 0):
             raise InvalidInputError(

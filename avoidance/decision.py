@@ -58,7 +58,9 @@ class Decision:
     p(t, du), Fig. 4.5); iterations: solves made; max_violation_m: the largest violation left
     (0 unless INFEASIBLE); searched: the answer came from a search on real paths rather than
     the halfspaces' solve; smoothed: the correction was eased toward the last call's
-    (FilterConfig.smooth_step), and u_safe is that eased input, its path clear.
+    (FilterConfig.smooth_step), and u_safe is that eased input, its path clear (or, where no
+    input within the step is, within FilterConfig.smooth_tolerance_m of the clearance, or no
+    deeper than the brake it replaced: the status is then CONSTRAINED).
     """
 
     u_operator: FloatArray

@@ -509,17 +509,28 @@ class SafetyFilter:
         smoothed = False
         if (
             cfg.smooth_step
-            and status.cleared
+            and (status.cleared or status == FilterStatus.INFEASIBLE)
             and not inside
             and self._last_delta is not None
             and self._operator_held(u0_list)
         ):
-            eased = self._eased(xh, p0, rot, level, u0, u0_list, u_safe, rho)
+            # a brake too: noise that moved the clear set out of a step's reach of the last
+            # answer drove the least violation across the bounds and back (issue 17); an eased
+            # input that clears is a better answer than one that does not
+            depth = 0.0
+            if status == FilterStatus.INFEASIBLE:
+                answer = self._predict_h(xh, p0, rot, u_safe, level).positions
+                depth = self._path_depth(answer, rho) if all_finite(answer) else math.inf
+            eased = self._eased(xh, p0, rot, level, u0, u0_list, u_safe, rho, depth)
             if eased is not None:
                 u_safe, safe = eased
                 smoothed = True
+                if status == FilterStatus.INFEASIBLE:
+                    violation = 0.0
                 if u_safe.tolist() != u_op_list:
                     status = FilterStatus.CONSTRAINED
+                elif status == FilterStatus.INFEASIBLE:
+                    status = FilterStatus.FREE
         self._last_delta = [a - b for a, b in zip(u_safe.tolist(), u0_list, strict=True)]
         self._last_u0 = u0_list
         return Decision(
@@ -556,11 +567,17 @@ class SafetyFilter:
         u0_list: list[float],
         u_safe: FloatArray,
         rho: float,
+        depth: float = 0.0,
     ) -> tuple[FloatArray, FloatArray] | None:
         """smooth_step: the cleared answer u_safe with its correction moved at most one (or
         two) steps from the last call's, as (input, path) if that input's path is clear; None
         when the correction moved less than a step, or no eased input is clear (u_safe is
-        then sent)."""
+        then sent).
+
+        The eased inputs tried: on the line from the last correction toward u_safe's, one step
+        (each input's share of its range) and then two; where noise moved the clear set so
+        that the line leaves it, the nearest clear input to u0 within one step (then two) of
+        the last correction, solved like any answer with the step's box as its bounds."""
         last = self._last_delta
         assert last is not None
         move = [a - b - c for a, b, c in zip(u_safe.tolist(), u0_list, last, strict=True)]
@@ -568,15 +585,80 @@ class SafetyFilter:
             return None  # the answer itself is within a step
         step = np.array(self._smooth)
         lo, hi = self.model.u_min, self.model.u_max
+        held = u0 + np.array(last)  # the last correction, on the operator's input now
+        within = 1.0
         for k in (1.0, 2.0):
             if k > 1.0 and all(abs(m) <= k * s for m, s in zip(move, self._smooth, strict=True)):
-                return None  # within two steps: the answer itself
-            v = u0 + np.array(last) + np.clip(move, -k * step, k * step)
+                within = 2.0  # within two steps: the answer itself, unless a 1-step box has one
+                break
+            v = held + np.clip(move, -k * step, k * step)
             v = np.minimum(np.maximum(v, lo), hi)
             path = self._predict_h(xh, p0, rot, v, level).positions
             if all_finite(path) and self._path_clear(path, rho):
                 return v, path
+        else:
+            within = 3.0
+        near: list[tuple[FloatArray, FloatArray]] = []
+        for k in (1.0, 2.0):
+            if k >= within:
+                break
+            found = self._nearest_within(xh, p0, rot, level, u0, held, k * step)
+            if found is not None:
+                if self._path_clear(found[1], rho):
+                    return found
+                near.append(found)
+        tol = self.config.smooth_tolerance_m
+        if tol <= 0.0 or not math.isfinite(depth):
+            return None
+        # the nearest within the step whose path keeps all but tol of the margin, or comes
+        # no deeper than the answer's own (depth: 0 for a cleared answer, a brake's), and
+        # never to the radius
+        keep = max(rho - max(depth, tol), self.config.radius_m + TOUCH_TOLERANCE_M)
+        for found in near:
+            if self._path_clear(found[1], keep):
+                return found
         return None
+
+    def _path_depth(self, positions: FloatArray, rho: float) -> float:
+        """How far a predicted path (K+1, 3) comes inside the clearance rho at its points
+        (0 when it stays out): a brake's, against which an eased input is weighed."""
+        path = positions if self._sample is None else positions[self._sample]
+        nearest = min(self.world.distance(p, rho) for p in path)
+        return max(0.0, rho - nearest)
+
+    def _nearest_within(
+        self,
+        xh: FloatArray,
+        p0: FloatArray,
+        rot: FloatArray,
+        level: bool,
+        u0: FloatArray,
+        center: FloatArray,
+        half: FloatArray,
+    ) -> tuple[FloatArray, FloatArray] | None:
+        """The nearest clear input to u0 in the box center ± half (within the input limits),
+        as (input, path), or None if its path is not finite: the filter's own iteration with
+        the box as its bounds, from u0 moved into the box, linearized first at the box's
+        center. Where the box holds no clear input it is the iteration's least violation: the
+        caller checks the path."""
+        model = self.model
+        lo = np.maximum(center - half, model.u_min)
+        hi = np.minimum(center + half, model.u_max)
+        if not (lo <= hi).all():
+            return None
+        start = np.minimum(np.maximum(u0, lo), hi)
+        warm = np.minimum(np.maximum(center, lo), hi)
+        if warm.tolist() == start.tolist():
+            warm_arg, lin = None, self._hover
+        else:
+            warm_arg, lin = warm, warm
+        iterate = self._iterate_compiled if self._loop is not None else self._iterate
+        r = iterate(xh, p0, rot, level, start, [], warm_arg, lin, (lo, hi))
+        if r.nonfinite:
+            return None
+        v = np.minimum(np.maximum(start + r.du, lo), hi)
+        path = self._predict_h(xh, p0, rot, v, level).positions
+        return (v, path) if all_finite(v) and all_finite(path) else None
 
     def _scaled_start(
         self,
@@ -798,10 +880,12 @@ class SafetyFilter:
         initial: list[tuple[FloatArray, FloatArray, float]],
         warm: FloatArray | None,
         lin: FloatArray,
+        bounds: tuple[FloatArray, FloatArray] | None = None,
     ) -> IterationResult:
         """_iterate in one compiled call (avoidance.fastloop): the same steps, no Python
         objects until the end."""
         model, cfg = self.model, self.config
+        u_lo, u_hi = (model.u_min, model.u_max) if bounds is None else bounds
         if initial:
             init_q = np.array([q for q, _, _ in initial])
             init_n = np.array([n for _, n, _ in initial])
@@ -816,8 +900,8 @@ class SafetyFilter:
             rot,
             level,
             u0,
-            model.u_min,
-            model.u_max,
+            u_lo,
+            u_hi,
             self._params,
             self._step,
             self._n_steps,

@@ -55,14 +55,16 @@ def iterate(
     initial: list[tuple[FloatArray, FloatArray, float]],
     warm: FloatArray | None,
     lin: FloatArray,
+    bounds: tuple[FloatArray, FloatArray] | None = None,
 ) -> IterationResult:
     """The iteration in Python (the reference for avoidance.fastloop, and the only one for
     the linear model): predict, find the first contact, add its halfspaces, solve,
     repeat. initial: the planes the vehicle overlaps at t = 0; warm: the last answer (the
     first contact's halfspaces are linearized there); lin: where the overlapped planes'
-    first halfspaces are linearized (the last answer, or hover)."""
+    first halfspaces are linearized (the last answer, or hover); bounds: (lo, hi) in place of
+    the model's input limits (a box within them: the smoothing's rate bound)."""
     model, cfg = self.model, self.config
-    u_lo, u_hi = model.u_min, model.u_max
+    u_lo, u_hi = (model.u_min, model.u_max) if bounds is None else bounds
     rho = cfg.clearance_m
     nominal = self._predict_h(xh, p0, rot, u0, level)
     m = model.n_u

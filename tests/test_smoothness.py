@@ -143,3 +143,93 @@ def test_fed_the_estimate_the_disturbed_edge_never_jumps_over_half() -> None:
     for a, b in zip(raw, est, strict=True):
         assert b["smoothness"]["mean_step"] < 0.7 * a["smoothness"]["mean_step"]  # type: ignore[index]
         assert not b["collided"]
+
+
+def _weighted(flt: SafetyFilter, v: np.ndarray, u0: np.ndarray) -> float:
+    w = np.asarray(flt.solver.weight)
+    return float((v - u0) @ w @ (v - u0))
+
+
+@pytest.mark.parametrize(
+    ("center", "share"),
+    [
+        ((0.0, 0.0, 0.0), 0.1),
+        ((0.0, 0.0, 0.0), 0.2),
+        ((-0.5, 0.3, 0.0), 0.2),
+        ((1.0, 0.5, 0.1), 0.1),
+    ],
+)
+def test_the_nearest_clear_input_within_a_step_is_found_in_its_box(
+    center: tuple[float, float, float], share: float
+) -> None:
+    # the easing's second try (issue 17): where the line toward the new answer leaves the
+    # clear set, the filter's own iteration with the step's box as its bounds. Against every
+    # input of a 9 x 9 x 9 grid over the box whose path is clear: none is nearer the
+    # operator's (in the filter's metric), and the answer is in the box, its path clear
+    flt = _room_filter()
+    span = flt.model.u_max - flt.model.u_min
+    xa = flt.model.check_state(NEAR)
+    xh, p0, rot = flt._heading_state(xa, math.pi / 2)
+    c, half = np.array(center), share * span
+    found = flt._nearest_within(xh, p0, rot, False, FULL_AHEAD, c, half)
+    assert found is not None
+    v, path = found
+    lo = np.maximum(c - half, flt.model.u_min)
+    hi = np.minimum(c + half, flt.model.u_max)
+    assert np.all(v >= lo - 1e-12) and np.all(v <= hi + 1e-12)
+    assert _clear(flt, path)
+    nearest = math.inf
+    for g in np.stack(np.meshgrid(*np.linspace(lo, hi, 9).T), axis=-1).reshape(-1, 3):
+        if _clear(flt, flt._predict_h(xh, p0, rot, g, False).positions):
+            nearest = min(nearest, _weighted(flt, g, FULL_AHEAD))
+    assert nearest < math.inf  # the box holds a clear input, so the check can fail
+    assert _weighted(flt, v, FULL_AHEAD) <= nearest + 1e-9
+
+
+def test_an_eased_answer_keeps_all_but_the_tolerance_and_never_goes_deeper_than_the_brake(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # every smoothed decision of the disturbed scenarios: its path keeps the clearance less
+    # smooth_tolerance_m, or (replacing a brake) comes no deeper than the brake's own path,
+    # and never to the vehicle's radius; and the tolerance is what removed the jumps
+    depths: list[float] = []
+    real_depth = SafetyFilter._path_depth
+    real_call = SafetyFilter.__call__
+    checked = {"smoothed": 0, "brakes": 0}
+
+    def depth(self: SafetyFilter, positions: np.ndarray, rho: float) -> float:
+        depths.append(real_depth(self, positions, rho))
+        return depths[-1]
+
+    def call(self: SafetyFilter, x: object, u: object, heading_rad: float = 0.0) -> object:
+        depths.clear()
+        d = real_call(self, x, u, heading_rad)
+        if d.smoothed:
+            cfg = self.config
+            deepest = max(depths[0] if depths else 0.0, cfg.smooth_tolerance_m)
+            keep = max(cfg.clearance_m - deepest, cfg.radius_m)
+            assert self.world.first_contact(d.safe_path, keep - 1e-6) is None
+            checked["smoothed"] += 1
+            checked["brakes"] += bool(depths)
+        return d
+
+    monkeypatch.setattr(SafetyFilter, "_path_depth", depth)
+    monkeypatch.setattr(SafetyFilter, "__call__", call)
+    eased = [fly_scenario(n, seed=s).report for n in ("edge", "angled-wall") for s in (1, 2, 3)]
+    assert checked["smoothed"] > 50 and checked["brakes"] > 0, checked
+    real_make_filter = campaign.make_filter
+
+    def strict(kind: str, model: object, world: object, tau_s: float | None = None) -> object:
+        flt = real_make_filter(kind, model, world, tau_s)  # type: ignore[arg-type]
+        cfg = dataclasses.replace(flt.config, smooth_tolerance_m=0.0)  # type: ignore[union-attr]
+        return SafetyFilter(flt.model, flt.world, cfg)  # type: ignore[union-attr]
+
+    monkeypatch.setattr(campaign, "make_filter", strict)
+    before = [fly_scenario(n, seed=s).report for n in ("edge", "angled-wall") for s in (1, 2, 3)]
+
+    def jumps(reports: list[dict[str, object]]) -> int:
+        return sum(r["smoothness"]["jumps_over_quarter"] for r in reports)  # type: ignore[index]
+
+    # README, Measured: Smoothness (edge and angled-wall, seeds 1-3: 13 to 1 in this code)
+    assert jumps(eased) <= 0.4 * jumps(before), (jumps(eased), jumps(before))
+    assert all(not r["collided"] for r in eased + before)
