@@ -96,6 +96,19 @@ def test_never_from_inside_the_clearance_and_off_in_the_thesis() -> None:
         FilterConfig(smooth_step=float("nan"))
 
 
+def _configured(monkeypatch: pytest.MonkeyPatch, **changes: float) -> None:
+    """Every filter the scenarios make from now on (campaign.make_filter) with these
+    FilterConfig fields changed."""
+    real_make_filter = campaign.make_filter
+
+    def changed(kind: str, model: object, world: object, tau_s: float | None = None) -> object:
+        flt = real_make_filter(kind, model, world, tau_s)  # type: ignore[arg-type]
+        cfg = dataclasses.replace(flt.config, **changes)  # type: ignore[union-attr]
+        return SafetyFilter(flt.model, flt.world, cfg)  # type: ignore[union-attr]
+
+    monkeypatch.setattr(campaign, "make_filter", changed)
+
+
 def _totals(monkeypatch: pytest.MonkeyPatch | None, name: str) -> tuple[int, float, float]:
     """(jumps over a quarter, the largest mean step, the smallest clearance) over seeds 1-3,
     the filter fed the newest pose sample (--raw-pose: the chatter at its worst)."""
@@ -116,14 +129,7 @@ def test_disturbed_scenarios_chatter_less_and_stay_clear(
     assert set(calm) == {"max_step", "mean_step", "jumps_over_half", "jumps_over_quarter"}  # type: ignore[arg-type]
     assert calm["jumps_over_half"] == 0  # type: ignore[index]
     eased = _totals(None, name)
-    real_make_filter = campaign.make_filter
-
-    def unsmoothed(kind: str, model: object, world: object, tau_s: float | None = None) -> object:
-        flt = real_make_filter(kind, model, world, tau_s)  # type: ignore[arg-type]
-        cfg = dataclasses.replace(flt.config, smooth_step=0.0)  # type: ignore[union-attr]
-        return SafetyFilter(flt.model, flt.world, cfg)  # type: ignore[union-attr]
-
-    monkeypatch.setattr(campaign, "make_filter", unsmoothed)
+    _configured(monkeypatch, smooth_step=0.0)
     before = _totals(monkeypatch, name)
     # issue 17: the same seeds (campaign disturbances, the newest pose sample) jump less often
     # and move less per tick, and touch nothing
@@ -217,14 +223,7 @@ def test_an_eased_answer_keeps_all_but_the_tolerance_and_never_goes_deeper_than_
     monkeypatch.setattr(SafetyFilter, "__call__", call)
     eased = [fly_scenario(n, seed=s).report for n in ("edge", "angled-wall") for s in (1, 2, 3)]
     assert checked["smoothed"] > 50 and checked["brakes"] > 0, checked
-    real_make_filter = campaign.make_filter
-
-    def strict(kind: str, model: object, world: object, tau_s: float | None = None) -> object:
-        flt = real_make_filter(kind, model, world, tau_s)  # type: ignore[arg-type]
-        cfg = dataclasses.replace(flt.config, smooth_tolerance_m=0.0)  # type: ignore[union-attr]
-        return SafetyFilter(flt.model, flt.world, cfg)  # type: ignore[union-attr]
-
-    monkeypatch.setattr(campaign, "make_filter", strict)
+    _configured(monkeypatch, smooth_tolerance_m=0.0)
     before = [fly_scenario(n, seed=s).report for n in ("edge", "angled-wall") for s in (1, 2, 3)]
 
     def jumps(reports: list[dict[str, object]]) -> int:
