@@ -107,3 +107,35 @@ def test_compiled_loop_in_an_empty_world_leaves_the_input_alone() -> None:
     x[3] = 3.0
     d = flt(x, np.array([0.0, 0.3, 0.3]))
     assert flt.compiled and not d.changed and d.iterations == 0
+
+
+@pytest.mark.parametrize("model_name", ["ardrone", "velocity"])
+def test_a_box_for_bounds_is_kept_by_both_loops(model_name: str) -> None:
+    # the easing's nearest input within a step (SafetyFilter._nearest_within) runs the
+    # iteration with a box inside the input limits as its bounds: both loops keep it, and
+    # agree on what they find in it
+    world = lab()
+    fast = SafetyFilter(make_model(model_name), world)
+    ref = SafetyFilter(make_model(model_name), world, compiled=False)
+    model = fast.model
+    span = model.u_max - model.u_min
+    rng = np.random.default_rng(3)
+    solved = 0
+    for x, u, psi in _states(model_name, world, 80, seed=11):
+        xa = model.check_state(x)
+        xh, p0, rot = fast._heading_state(xa, psi)
+        center = rng.uniform(model.u_min, model.u_max)
+        lo = np.maximum(center - 0.1 * span, model.u_min)
+        hi = np.minimum(center + 0.1 * span, model.u_max)
+        start = np.clip(u, lo, hi)
+        level = psi == 0.0
+        a = fast._iterate_compiled(xh, p0, rot, level, start, [], None, fast._hover, (lo, hi))
+        b = ref._iterate(xh, p0, rot, level, start, [], None, ref._hover, (lo, hi))
+        assert a.iterations == b.iterations and a.feasible == b.feasible
+        for r in (a, b):
+            v = start + r.du
+            assert np.all(v >= lo - 1e-9) and np.all(v <= hi + 1e-9)
+        if a.feasible and a.iterations:
+            np.testing.assert_allclose(a.du, b.du, atol=1e-7)
+            solved += 1
+    assert solved > 5  # some boxes did need a solve: the comparison is not of free paths
