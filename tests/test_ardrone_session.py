@@ -258,3 +258,29 @@ def test_uri_grammar() -> None:
         parse_uri("ardrone://1.2.3.4?at_port=abc")
     with pytest.raises(UriError, match="no host"):
         parse_uri("ardrone://")
+
+
+@pytest.mark.parametrize("stall_s", [0.02, 2.5])
+def test_a_stalled_emulator_still_stops_its_take_off_at_the_take_off_height(
+    stall_s: float,
+) -> None:
+    # the emulator advances on its process's clock: once (a cold compile, a loaded CI
+    # machine) 2.2 s passed between two calls during a take-off, and the whole interval was
+    # climbed at 0.7 m/s, 1.5 m past the take-off height toward the lab's ceiling. A real
+    # AR.Drone stops at its take-off height whatever the ground station's timing
+    plant = ArDroneModel(ArDroneParams(max_tilt_rad=0.52, max_vz_m_s=2.0))
+    vehicle = SimVehicle(plant, np.zeros(12), rng=np.random.default_rng(3))
+    core = ArDroneEmulatorCore(vehicle, EmulatorConfig(watchdog_s=10.0))
+    core.receive_at(codec.at_ref(1, takeoff=True), 0.0)
+    assert core.ctrl == CtrlState.TAKING_OFF
+    t = 0.0
+    while core.ctrl == CtrlState.TAKING_OFF and t < 1.0:  # part of the climb on time
+        t += 0.02
+        core.advance_to(t)
+    assert core.ctrl == CtrlState.TAKING_OFF and vehicle.state[2] < 0.8
+    core.advance_to(t + stall_s)  # then one call after the stall
+    core.advance_to(t + stall_s + 2.0)
+    assert core.ctrl == CtrlState.HOVERING
+    height = EmulatorConfig().takeoff_altitude_m
+    # (the climb rate decays after the switch to hover: about 15 cm on, with or without a stall)
+    assert height <= vehicle.state[2] < height + 0.25, vehicle.state[2]

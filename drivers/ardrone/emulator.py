@@ -272,6 +272,17 @@ class ArDroneEmulatorCore:
         )
         if airborne:
             self.battery_pct = max(0.0, self.battery_pct - cfg.battery_drain_pct_s * dt)
+        if self.ctrl == CtrlState.TAKING_OFF:
+            # a frame at a time up to the take-off height: a long interval (the emulator's
+            # process stalled: a cold compile, a loaded machine) must not carry the climb on
+            # past it, as a real AR.Drone stops there whatever the ground station's timing
+            # (a 2 s stall once took the vehicle 1.5 m higher, toward the lab's ceiling)
+            while self.ctrl == CtrlState.TAKING_OFF and v.t_s + v.config.frame_s <= now + 1e-9:
+                v.command(self._input(), v.t_s, self._yaw_rate())
+                v.advance_to(v.t_s + v.config.frame_s)
+                if v.state[2] - (v.config.floor_z_m or 0.0) >= cfg.takeoff_altitude_m:
+                    self._set_ctrl(CtrlState.HOVERING)
+                    self._pcmd = None
         v.command(self._input(), v.t_s, self._yaw_rate())
         v.advance_to(now)
         if self.ctrl in (CtrlState.FLYING, CtrlState.HOVERING):
