@@ -586,22 +586,18 @@ class SafetyFilter:
         step = np.array(self._smooth)
         lo, hi = self.model.u_min, self.model.u_max
         held = u0 + np.array(last)  # the last correction, on the operator's input now
-        within = 1.0
+        boxes: tuple[float, ...] = (1.0, 2.0)
         for k in (1.0, 2.0):
             if k > 1.0 and all(abs(m) <= k * s for m, s in zip(move, self._smooth, strict=True)):
-                within = 2.0  # within two steps: the answer itself, unless a 1-step box has one
+                boxes = (1.0,)  # within two steps: the answer itself, unless a 1-step box has one
                 break
             v = held + np.clip(move, -k * step, k * step)
             v = np.minimum(np.maximum(v, lo), hi)
             path = self._predict_h(xh, p0, rot, v, level).positions
             if all_finite(path) and self._path_clear(path, rho):
                 return v, path
-        else:
-            within = 3.0
         near: list[tuple[FloatArray, FloatArray]] = []
-        for k in (1.0, 2.0):
-            if k >= within:
-                break
+        for k in boxes:
             found = self._nearest_within(xh, p0, rot, level, u0, held, k * step)
             if found is not None:
                 if self._path_clear(found[1], rho):
