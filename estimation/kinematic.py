@@ -113,9 +113,11 @@ class EstimatorConfig:
 
 
 class Estimate(NamedTuple):
-    """The state predicted to t_s: position, velocity, acceleration (3,) each, world ENU;
-    covariance (6, 6) of (position, velocity); position_age_s and velocity_age_s: how long
-    before t_s the newest fused position (velocity) was captured (None: none yet)."""
+    """The state predicted to t_s: position, velocity, acceleration (3,) each, world ENU (the
+    acceleration is dv/dt: the random walk's state plus the acceleration of the command in
+    force, add_acceleration, when the estimator is told them); covariance (6, 6) of
+    (position, velocity); position_age_s and velocity_age_s: how long before t_s the newest
+    fused position (velocity) was captured (None: none yet)."""
 
     t_s: float
     position: FloatArray
@@ -309,6 +311,12 @@ class KinematicEstimator:
         if now_s > s.t_s:
             x, p = self._advance(x, p, s.t_s, now_s)
         pp, pv, _, vv, _, _ = p
+        acc = x[6:9]
+        acc_t = self._acc_t
+        if acc_t and now_s >= acc_t[0] and s.t_s >= acc_t[0]:
+            # dv/dt: the random walk's part plus the command's in force at now_s
+            k = self._acc[bisect.bisect_right(acc_t, now_s) - 1]
+            acc = (acc[0] + k[0], acc[1] + k[1], acc[2] + k[2])
         cov = np.zeros((6, 6))
         for i in range(3):
             cov[i, i], cov[i + 3, i + 3] = pp, vv
@@ -317,7 +325,7 @@ class KinematicEstimator:
             float(now_s),
             np.array(x[0:3]),
             np.array(x[3:6]),
-            np.array(x[6:9]),
+            np.array(acc),
             cov,
             float(now_s - s.last_position_t),
             None if s.last_velocity_t is None else float(now_s - s.last_velocity_t),

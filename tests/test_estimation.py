@@ -316,6 +316,10 @@ def test_known_accelerations_are_integrated_exactly() -> None:
         np.testing.assert_allclose(e.position, p, atol=1e-9)
         np.testing.assert_allclose(e.velocity, v, atol=1e-9)
         assert float(np.linalg.norm(b.velocity - v)) > 0.01
+        # and its acceleration is dv/dt: the command's in force, nothing left to the random
+        # walk (what a disturbance observer compares with the model's)
+        in_force = [a for t_i, a in switches if t_i <= now][-1]
+        np.testing.assert_allclose(e.acceleration, in_force, atol=1e-6)
 
 
 def test_commands_take_out_the_lag_and_the_noise_of_the_velocity() -> None:
