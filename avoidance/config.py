@@ -103,6 +103,16 @@ class FilterConfig:
     deeper than the brake's own path, never to the radius (issue 17: near a wall a 1 cm
     pose noise moved the clear set out of a step's reach, and the answer jumped across half
     a range for the last centimetre of a margin of 10); 0: eased only onto clear paths;
+    smooth_hold: while the operator holds the sticks, a `constrained` answer whose
+    correction moved less than this fraction of every input's range from the last call's is
+    not sent if the last correction, on the operator's input now, still has a clear path:
+    that is sent instead (the same input to the bit), until the answer moves further or the
+    last correction's path is no longer clear (issue 17: the state's noise moved the nearest
+    clear input a few hundredths of a range from tick to tick, most of the mean step of a
+    disturbed flight). The input sent is then within this of the nearest clear input, on
+    the careful side in practice: a correction the state no longer needs is still clear,
+    one it needs more of is not. Never from inside the clearance, and only with
+    smooth_step on; 0: off (the thesis);
     disturbance_one_sided_m: a disturbance the filter is told (SafetyFilter.set_disturbance)
     is predicted with less each part of it that pushes the vehicle away from a triangle
     within this distance of its centre, or farther by what the vehicle closes on it at its
@@ -142,6 +152,7 @@ class FilterConfig:
     scaled_start_steps: int = 5
     smooth_step: float = 0.1
     smooth_tolerance_m: float = 0.01
+    smooth_hold: float = 0.05
     disturbance_one_sided_m: float = 0.5
     warm_start: bool = True
     weight: FloatArray | None = field(default=None, compare=False)
@@ -183,6 +194,10 @@ class FilterConfig:
             raise InvalidInputError(
                 f"filter config: smooth_step must be >= 0, got {self.smooth_step!r}"
             )
+        if not (math.isfinite(self.smooth_hold) and self.smooth_hold >= 0):
+            raise InvalidInputError(
+                f"filter config: smooth_hold must be >= 0, got {self.smooth_hold!r}"
+            )
         if not (math.isfinite(self.smooth_tolerance_m) and self.smooth_tolerance_m >= 0):
             raise InvalidInputError(
                 f"filter config: smooth_tolerance_m must be >= 0, got {self.smooth_tolerance_m!r}"
@@ -223,6 +238,7 @@ class FilterConfig:
             "refine_steps": 0,
             "scaled_start_steps": 0,
             "smooth_step": 0.0,
+            "smooth_hold": 0.0,
             "warm_start": False,
         }
         base.update(overrides)

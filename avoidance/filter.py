@@ -111,6 +111,7 @@ class SafetyFilter:
         self._last_delta: list[float] | None = None
         self._last_u0: list[float] | None = None  # and the operator's input it corrected
         self._smooth = (self.config.smooth_step * (model.u_max - model.u_min)).tolist()
+        self._hold = (self.config.smooth_hold * (model.u_max - model.u_min)).tolist()
         self._box_rows = box_constraints(model.u_min, model.u_max)[0]
         self._hover = np.minimum(np.maximum(model.hover_input(), model.u_min), model.u_max)
         self._times, _, _ = model.predict_path(
@@ -531,6 +532,11 @@ class SafetyFilter:
                     status = FilterStatus.CONSTRAINED
                 elif status == FilterStatus.INFEASIBLE:
                     status = FilterStatus.FREE
+            elif status == FilterStatus.CONSTRAINED and cfg.smooth_hold:
+                kept = self._held(xh, p0, rot, level, u0, u0_list, u_safe, rho)
+                if kept is not None:
+                    u_safe, safe = kept
+                    smoothed = True
         self._last_delta = [a - b for a, b in zip(u_safe.tolist(), u0_list, strict=True)]
         self._last_u0 = u0_list
         return Decision(
@@ -613,6 +619,34 @@ class SafetyFilter:
         for found in near:
             if self._path_clear(found[1], keep):
                 return found
+        return None
+
+    def _held(
+        self,
+        xh: FloatArray,
+        p0: FloatArray,
+        rot: FloatArray,
+        level: bool,
+        u0: FloatArray,
+        u0_list: list[float],
+        u_safe: FloatArray,
+        rho: float,
+    ) -> tuple[FloatArray, FloatArray] | None:
+        """smooth_hold: the last correction kept, as (input, path), when the new answer u_safe
+        moved it by less than the hold band on every input and its path is still clear; None
+        otherwise (u_safe is sent)."""
+        last = self._last_delta
+        assert last is not None
+        move = [a - b - c for a, b, c in zip(u_safe.tolist(), u0_list, last, strict=True)]
+        if not any(move) or any(abs(m) > h for m, h in zip(move, self._hold, strict=True)):
+            return None
+        if not any(last):
+            return None
+        lo, hi = self.model.u_min, self.model.u_max
+        v = np.minimum(np.maximum(u0 + np.array(last), lo), hi)
+        path = self._predict_h(xh, p0, rot, v, level).positions
+        if all_finite(path) and self._path_clear(path, rho):
+            return v, path
         return None
 
     def _path_depth(self, positions: FloatArray, rho: float) -> float:

@@ -232,3 +232,60 @@ def test_an_eased_answer_keeps_all_but_the_tolerance_and_never_goes_deeper_than_
     # README, Measured: Smoothness (edge and angled-wall, seeds 1-3: 13 to 1 in this code)
     assert jumps(eased) <= 0.4 * jumps(before), (jumps(eased), jumps(before))
     assert all(not r["collided"] for r in eased + before)
+
+
+def test_a_correction_within_the_hold_band_is_held_while_its_path_is_clear() -> None:
+    # at the wall, then the vehicle 2 cm farther back: the nearest clear input asks a little
+    # less braking, within smooth_hold of every range; the last correction is still clear,
+    # so it is kept (the same input to the bit). 2 cm nearer and a little faster instead:
+    # the last correction's path is not clear any more, and the nearest clear input is sent
+    flt = _room_filter()
+    heading = math.pi / 2
+    first = flt(NEAR, FULL_AHEAD, heading)
+    assert first.status is FilterStatus.CONSTRAINED
+    back = NEAR + np.array([0.0, -0.02, 0.0, 0.0, 0.0, 0.0])
+    nearest = _room_filter(smooth_hold=0.0)
+    nearest(NEAR, FULL_AHEAD, heading)
+    free_answer = nearest(back, FULL_AHEAD, heading)
+    span = flt.model.u_max - flt.model.u_min
+    moved = np.abs(free_answer.u_safe - first.u_safe) / span
+    assert 0.0 < moved.max() <= flt.config.smooth_hold  # the band's case, and it can fail
+    held = flt(back, FULL_AHEAD, heading)
+    assert held.smoothed and held.status is FilterStatus.CONSTRAINED
+    assert held.u_safe.tolist() == first.u_safe.tolist()
+    assert _clear(flt, held.safe_path)
+    closer = NEAR + np.array([0.0, 0.02, 0.0, 0.0, 0.05, 0.0])
+    d = flt(closer, FULL_AHEAD, heading)
+    assert d.u_safe.tolist() != first.u_safe.tolist()
+    assert not _clear(flt, flt.predict(closer, first.u_safe, heading).positions)
+    assert _clear(flt, d.safe_path)
+    with pytest.raises(InvalidInputError, match="smooth_hold"):
+        FilterConfig(smooth_hold=-0.01)
+    assert FilterConfig.thesis().smooth_hold == 0.0
+
+
+def test_the_hold_band_takes_out_the_noise_and_every_held_path_is_clear(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # the disturbed scenarios (campaign noise, the estimate as `fly` feeds it): every
+    # correction held has a clear path, and holding them moves the sent input less per tick
+    # than answering every tick's noise (README, Measured: Smoothness)
+    held = {"n": 0}
+    real_held = SafetyFilter._held
+
+    def spy(self: SafetyFilter, *args: object) -> object:
+        got = real_held(self, *args)  # type: ignore[arg-type]
+        if got is not None:
+            assert _clear(self, got[1])
+            held["n"] += 1
+        return got
+
+    monkeypatch.setattr(SafetyFilter, "_held", spy)
+    names = ("edge", "angled-wall")
+    with_hold = [fly_scenario(n, seed=s).report for n in names for s in (1, 2, 3)]
+    assert held["n"] > 100, held
+    _configured(monkeypatch, smooth_hold=0.0)
+    without = [fly_scenario(n, seed=s).report for n in names for s in (1, 2, 3)]
+    for a, b in zip(with_hold, without, strict=True):
+        assert a["smoothness"]["mean_step"] < 0.85 * b["smoothness"]["mean_step"], (a, b)  # type: ignore[index]
+        assert not a["collided"] and not b["collided"]
