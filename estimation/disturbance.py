@@ -4,10 +4,11 @@ The safety filter predicts with its model. Where the air pushes steadily (a drau
 that lasts) or the vehicle's gains differ from the model's, every prediction is wrong the same
 way, and a vehicle held against a wall creeps into the margin a few centimetres a second while
 every tick's prediction says it stops in time (issue 12: 6 cm into the 10 cm margin in the
-campaigns). The observer compares the acceleration the state estimator sees (its acceleration
-state: estimation.kinematic) with the one the model gives for the same state and the command
-in force (VehicleModel.world_acceleration), low-passes the difference with `time_constant_s`
-(the estimator's acceleration is noisy) and bounds its norm by `max_m_s2`. The filter then
+campaigns). The observer compares the acceleration the state estimator sees (its dv/dt,
+estimation.kinematic's Estimate.acceleration) with the one the model gives for the same
+state and the command in force (VehicleModel.world_acceleration), low-passes the difference
+with `time_constant_s` (the estimator's acceleration is noisy) and bounds its norm by
+`max_m_s2`. The filter then
 predicts with it (avoidance.SafetyFilter.set_disturbance): the model plus a constant
 acceleration, so the creep is seen in the prediction before it is seen in the position.
 

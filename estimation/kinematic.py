@@ -63,10 +63,12 @@ class EstimatorConfig:
     (larger follows manoeuvres faster, smooths less); commanded_jerk_psd: the same once the
     commands' accelerations are known (add_acceleration): the jerk left to the random walk is
     then the model's error and the air's, not the manoeuvres (chosen on campaign flights: see
-    the README); use_commands: add_acceleration is taken only when this is True (off by
-    default: smoother, but leaning on the model's accelerations the estimate hides the model's
-    own error from the filter, and a 10,000-run campaign collided once where the kinematic
-    estimate did not: the README's "The commands in the prediction"); gate_probability: the
+    the README); use_commands: add_acceleration is taken only when this is True (the default
+    since 2026-12-20: the velocity's error falls by 40 % in the campaigns; leaning on the
+    model's accelerations, the estimate hides the model's own error from the filter, so flown
+    with a disturbance observer that measures it: alone it collided once in a 10,000-run
+    campaign where the kinematic estimate did not, the README's "The commands in the
+    prediction"; False: the kinematic estimate); gate_probability: the
     chance that a good measurement is rejected as an outlier; reset_after: outlying positions
     in a row after which the filter restarts at the newest; history_s: how late a measurement
     may arrive and still be fused in order; initial_velocity_m_s, initial_accel_m_s2: the
@@ -77,7 +79,7 @@ class EstimatorConfig:
     velocity_noise_m_s: float = 0.1
     jerk_psd: float = 3.0
     commanded_jerk_psd: float = 0.3
-    use_commands: bool = False
+    use_commands: bool = True
     gate_probability: float = 1e-6
     reset_after: int = 5
     history_s: float = 0.5

@@ -37,7 +37,13 @@ from avoidance.stopslide import StopSlideFilter
 from drivers.sim import SimConfig
 from estimation import EstimatorConfig
 from estimation.disturbance import DisturbanceConfig
-from groundstation.closedloop import ClosedLoopRun, Filter, default_disturbance, run_closed_loop
+from groundstation.closedloop import (
+    ClosedLoopRun,
+    Filter,
+    default_disturbance,
+    run_closed_loop,
+    told_commands,
+)
 
 if TYPE_CHECKING:
     from groundstation.scenarios import ScenarioRun
@@ -278,8 +284,9 @@ def fly_flight(
     on_uncleared: the command policy's choice for decisions it cannot send as cleared
     (avoidance.policy); speed_m_s, mismatch: see make_vehicle; gust_max_m_s2: see
     draw_disturbances; estimate: the filter is fed the state estimator's estimate
-    (estimator_for), as `fly` feeds it (False: the newest pose sample itself; "commands":
-    the estimate of an estimator told the commands' accelerations too). loop:
+    (estimator_for), told each command's acceleration, as `fly` feeds it (False: the
+    newest pose sample itself; "commands": the same as True; "kinematic": the estimate of
+    an estimator not told the commands, the default until 2026-12-20). loop:
     "closed" flies groundstation.closedloop; "fly" flies `groundstation fly`'s own loop
     (groundstation.fly.Flight over the sim:// driver, in simulated time, with the estimate:
     the same flight, tick for tick, as "closed" with estimate; tests/test_one_simulator.py).
@@ -317,7 +324,7 @@ def fly_flight(
             rng,
             policy_cfg,
             filter_kind,
-            commands=estimate == "commands",
+            commands=told_commands(estimate),
             disturbance=dcfg,
         )
     elif loop == "closed":
@@ -332,7 +339,7 @@ def fly_flight(
             sim=dist,
             rng=rng,
             policy=policy_cfg,
-            estimator=estimator_for(dist, estimate == "commands") if estimate else None,
+            estimator=estimator_for(dist, told_commands(estimate)) if estimate else None,
             disturbance=dcfg,
         )
     else:
@@ -491,22 +498,24 @@ def write_logs(
     return paths
 
 
-ESTIMATES = (True, False, "commands")
+ESTIMATES = (True, False, "commands", "kinematic")
 
 
 def check_estimate(estimate: object) -> None:
     """ValueError naming the choices for what a flight feeds its filter."""
     if not any(estimate is e or (isinstance(e, str) and estimate == e) for e in ESTIMATES):
         raise ValueError(
-            f"estimate must be True (the estimate), False (the newest pose sample) or "
-            f"'commands' (the estimate told the commands), got {estimate!r}"
+            f"estimate must be True (the estimate, told the commands), False (the newest pose "
+            f"sample), 'commands' (the same as True) or 'kinematic' (the estimate not told "
+            f"the commands), got {estimate!r}"
         )
 
 
-def estimator_for(sim: SimConfig, commands: bool = False) -> EstimatorConfig:
+def estimator_for(sim: SimConfig, commands: bool = True) -> EstimatorConfig:
     """The estimator a flight with these disturbances is flown with: told the pose sensor's
     noise (as a user sets it for theirs), with a floor for a noiseless one; commands: told
-    the commands' accelerations too (EstimatorConfig.use_commands; --estimate-commands)."""
+    the commands' accelerations too (EstimatorConfig.use_commands, the default; False:
+    --estimate-kinematic)."""
     noise = max(sim.pose_noise_m, 1e-3)
     return EstimatorConfig(
         position_noise_m=noise, velocity_noise_m_s=noise / 0.1, use_commands=commands

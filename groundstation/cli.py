@@ -681,15 +681,25 @@ def _add_estimate(parser: argparse.ArgumentParser) -> None:
         dest="estimate",
         action="store_true",
         help="feed the filter the state estimator's estimate (estimation.KinematicEstimator: "
-        "the pose samples fused and predicted to the tick), as `fly` does: the default",
+        "the pose samples fused and predicted to the tick, told each command's acceleration "
+        "where the model predicts it: the AR.Drone's), as `fly` does: the default",
     )
     group.add_argument(
         "--estimate-commands",
         dest="estimate",
         action="store_const",
         const="commands",
-        help="the estimate, its estimator told each command's acceleration too (the AR.Drone's: "
-        "EstimatorConfig.use_commands, off by default; see the README)",
+        help="the same as --estimate (EstimatorConfig.use_commands, the default since "
+        "2026-12-20; see the README)",
+    )
+    group.add_argument(
+        "--estimate-kinematic",
+        dest="estimate",
+        action="store_const",
+        const="kinematic",
+        help="the estimate of an estimator not told the commands (the random walk follows "
+        "every manoeuvre; the default until 2026-12-20), its disturbance observer's low-pass "
+        "1 s",
     )
     parser.set_defaults(estimate=True)
     parser.add_argument(

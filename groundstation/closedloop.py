@@ -164,21 +164,36 @@ def takes_disturbance(flt: object) -> bool:
     return bool(getattr(flt, "takes_disturbance", False))
 
 
+# The observer's low-pass on an estimator told the commands: that estimator's acceleration
+# less the model's is its random walk's part, already the model's error smoothed by the
+# estimator (commanded_jerk_psd), so the observer need not smooth it for a second; 1 s on top
+# made the pair slow to see a gust (README, "The model's error")
+TOLD_COMMANDS_TIME_CONSTANT_S = 0.1
+
+
+def told_commands(estimate: bool | str) -> bool:
+    """Whether a flight's choice of state (True: the estimate, the default; "commands": the
+    same; "kinematic": the estimate not told the commands; False: the raw pose sample) is an
+    estimator told each command's acceleration."""
+    return estimate is True or estimate == "commands"
+
+
 def default_disturbance(
     model: VehicleModel, on: bool = True, estimate: bool | str = True
 ) -> DisturbanceConfig | None:
     """The disturbance observer a flight that asked for one (`on`: `fly`'s disturbance =
-    true, --disturbance; the default) runs: DisturbanceConfig() for a model whose error
-    can be observed (VehicleModel.disturbance_observable: the AR.Drone's) flown on the
-    kinematic estimate (estimate True); None for the others, when `on` is False, without an
-    estimate (False: the raw pose sample) and with the estimate told the commands ("commands":
-    an acceleration that leans on the model hides its error from the observer, and the two
-    together collided in 7 of 1,200 campaign flights where either alone collided in none:
-    README, "The model's error"). The campaign, the scenarios and `fly` all ask this, so
-    they fly the same thing."""
-    if on and estimate is True and getattr(model, "disturbance_observable", False):
-        return DisturbanceConfig()
-    return None
+    true, --disturbance; the default) runs, for a model whose error can be observed
+    (VehicleModel.disturbance_observable: the AR.Drone's) flown on an estimate: on the
+    estimate told the commands (estimate True or "commands", the default) with the low-pass
+    TOLD_COMMANDS_TIME_CONSTANT_S, on the kinematic estimate ("kinematic") with
+    DisturbanceConfig()'s; None for the other models, when `on` is False and without an
+    estimate (False: the raw pose sample). The campaign, the scenarios and `fly` all ask
+    this, so they fly the same thing."""
+    if not (on and estimate is not False and getattr(model, "disturbance_observable", False)):
+        return None
+    if told_commands(estimate):
+        return DisturbanceConfig(time_constant_s=TOLD_COMMANDS_TIME_CONSTANT_S)
+    return DisturbanceConfig()
 
 
 def observe_disturbance(

@@ -110,6 +110,11 @@ class FlyConfig:
     # (groundstation.closedloop.default_disturbance: the AR.Drone's); false: the model alone,
     # as the thesis (README: "The model's error")
     disturbance: bool = True
+    # the state estimator: "commands" (the default), told what each command asks of the
+    # vehicle where the model predicts it (the AR.Drone's: EstimatorConfig.use_commands);
+    # "kinematic": not told, the random walk follows every manoeuvre (README, "The commands
+    # in the prediction")
+    estimate: str = "commands"
 
     @property
     def vehicle_uri(self) -> str:
@@ -150,6 +155,8 @@ class FlyConfig:
                 raise FlyConfigError(f"{name} must be a number > 0, got {v!r}")
         if not isinstance(self.disturbance, bool):
             raise FlyConfigError(f"disturbance must be true or false, got {self.disturbance!r}")
+        if self.estimate not in ("commands", "kinematic"):
+            raise FlyConfigError(f"estimate must be commands or kinematic, got {self.estimate!r}")
         if self.tick not in ("clock", "pose"):
             raise FlyConfigError(f"tick must be clock or pose, got {self.tick!r}")
         if self.takeoff not in ("auto", "button"):
@@ -511,12 +518,17 @@ class Flight:
         self.own_pose = cfg.pose is None or cfg.pose.startswith("vehicle:")
         self.pose: PoseSource | None = None if self.own_pose else open_pose(cfg.pose or "")
         self.assembler = StateAssembler(
-            12 if self.model.n_x == 12 else 6, inj.estimator if inj is not None else None
+            12 if self.model.n_x == 12 else 6,
+            inj.estimator
+            if inj is not None
+            else EstimatorConfig(use_commands=cfg.estimate == "commands"),
         )
         # the model's error, measured each tick and predicted with (takes_disturbance: the
         # filter's model takes one)
         dcfg = (
-            inj.disturbance if inj is not None else default_disturbance(self.model, cfg.disturbance)
+            inj.disturbance
+            if inj is not None
+            else default_disturbance(self.model, cfg.disturbance, cfg.estimate)
         )
         self.observer = (
             DisturbanceObserver(self.model, dcfg)

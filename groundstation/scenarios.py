@@ -22,7 +22,12 @@ import numpy as np
 
 from avoidance import ArDroneModel, SafetyFilter, World, lab
 from avoidance.models import VehicleModel
-from groundstation.closedloop import ClosedLoopRun, default_disturbance, run_closed_loop
+from groundstation.closedloop import (
+    ClosedLoopRun,
+    default_disturbance,
+    run_closed_loop,
+    told_commands,
+)
 from groundstation.warmup import warm_up
 
 FloatArray = np.ndarray
@@ -278,7 +283,7 @@ def fly_scenario(
             rng=gen,
             policy=flight_policy(),  # fly's bounds
             estimator=(
-                estimator_for(dist or SimConfig(), estimate == "commands") if estimate else None
+                estimator_for(dist or SimConfig(), told_commands(estimate)) if estimate else None
             ),
             disturbance=default_disturbance(model, disturbance, estimate),
         )

@@ -228,19 +228,24 @@ def test_the_observer_is_on_by_default_only_where_the_model_can_be_observed() ->
     """The AR.Drone's acceleration is its measured tilt: observed by default. The velocity
     vehicle's model lacks an autopilot's shaping delay (ArduCopter: 0.3-0.5 s), so its error
     read in flight points away from a wall the vehicle is slow to brake for: off for it."""
-    from groundstation.closedloop import default_disturbance
+    from groundstation.closedloop import TOLD_COMMANDS_TIME_CONSTANT_S, default_disturbance
 
-    assert default_disturbance(ArDroneModel()) == DisturbanceConfig()
+    # on the estimate told the commands (the default) the estimator has smoothed the error
+    # already: a short low-pass; on the kinematic estimate the observer's own second
+    told = DisturbanceConfig(time_constant_s=TOLD_COMMANDS_TIME_CONSTANT_S)
+    assert TOLD_COMMANDS_TIME_CONSTANT_S < DisturbanceConfig().time_constant_s
+    assert default_disturbance(ArDroneModel()) == told
+    assert default_disturbance(ArDroneModel(), estimate="commands") == told
+    assert default_disturbance(ArDroneModel(), estimate="kinematic") == DisturbanceConfig()
     assert default_disturbance(ArDroneModel(), on=False) is None
     assert default_disturbance(VelocityModel()) is None
     assert default_disturbance(linear_ardrone_model()) is None
-    # and not on the raw sample, nor on an estimate told the commands (they collided together)
+    # and not on the raw sample
     assert default_disturbance(ArDroneModel(), estimate=False) is None
-    assert default_disturbance(ArDroneModel(), estimate="commands") is None
 
 
 def test_campaign_reports_say_whether_the_observer_flew() -> None:
-    """On by default, for the AR.Drone on the kinematic estimate only; off when asked."""
+    """On by default, for the AR.Drone on an estimate; off when asked."""
     from groundstation.campaign import run_campaign
 
     def flew(**kw: object) -> object:
@@ -249,5 +254,43 @@ def test_campaign_reports_say_whether_the_observer_flew() -> None:
     assert flew() is True
     assert flew(disturbance=False) is False
     assert flew(disturbance=True, vehicle="velocity") is False
-    assert flew(disturbance=True, estimate="commands") is False
+    assert flew(disturbance=True, estimate="commands") is True
+    assert flew(disturbance=True, estimate="kinematic") is True
     assert flew(disturbance=True, estimate=False) is False
+
+
+@pytest.mark.parametrize("estimate", ["commands", "kinematic"])
+def test_the_observer_measures_the_push_on_either_estimate(lab, estimate: str) -> None:
+    """A steady 0.3 m/s^2 the model does not know pushes an AR.Drone in hover along +x (the
+    lab's middle, no wall within reach): on the estimate told the commands (the default) and
+    on the kinematic one, the observer, configured as every flight configures it
+    (default_disturbance), measures that push and nothing else. Told the commands, the
+    estimate's acceleration is dv/dt, the command's part and the random walk's together:
+    before 2026-12-20 it lacked the command's part, and the observer read the drag the model
+    predicts as a push too (0.52 m/s^2 here, not 0.3)."""
+    from groundstation.closedloop import default_disturbance
+
+    model, plant = ArDroneModel(), ArDroneModel()
+    assert plant.disturbance_slot is not None
+    plant._params[plant.disturbance_slot] = 0.3
+    flt = SafetyFilter(model, lab, FilterConfig())
+    x0 = np.zeros(model.n_x)
+    x0[:3] = (-1.5, 0.0, 1.0)
+    run = run_closed_loop(
+        flt,
+        x0,
+        lambda t, x: np.zeros(3),
+        3.0,
+        plant=plant,
+        sim=SimConfig(floor_z_m=None, pose_noise_m=0.01),
+        rng=np.random.default_rng(2),
+        estimator=EstimatorConfig(use_commands=estimate == "commands"),
+        disturbance=default_disturbance(model, estimate=estimate),
+    )
+    assert run.disturbance_seen is not None
+    assert set(run.status) == {"free"}  # nothing near: the hover was flown as asked
+    assert run.x[-1, 3] > 0.3  # the push did move it: the model's drag came into play
+    seen = run.disturbance_seen[-50:].mean(axis=0)  # the last second
+    # measured 0.31 (commands), 0.27 (kinematic), each within 0.04 of the rest of the push
+    assert 0.25 < seen[0] < 0.36, seen
+    assert abs(seen[1]) < 0.15 and abs(seen[2]) < 0.15, seen  # noise, not a push

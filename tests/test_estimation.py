@@ -271,7 +271,8 @@ def test_the_campaign_report_says_what_the_filter_was_fed() -> None:
 
 # ---- the commands' accelerations (add_acceleration) ------------------------------------------
 
-TOLD = EstimatorConfig(use_commands=True)  # (off by default: see the last tests)
+TOLD = EstimatorConfig(use_commands=True)  # (the default since 2026-12-20)
+KINEMATIC = EstimatorConfig(use_commands=False)
 
 
 def _piecewise(t: float, switches: list[tuple[float, np.ndarray]], p0, v0):  # type: ignore[no-untyped-def]
@@ -298,7 +299,7 @@ def test_known_accelerations_are_integrated_exactly() -> None:
     for k in range(1, 40):
         switches.append((0.05 * k + 0.013, rng.uniform(-2.0, 2.0, 3)))
     p0, v0 = [0.5, -1.0, 1.2], [0.3, 0.0, -0.1]
-    told, blind = KinematicEstimator(TOLD), KinematicEstimator()
+    told, blind = KinematicEstimator(TOLD), KinematicEstimator(KINEMATIC)
     events = [(t, "acc", a) for t, a in switches]
     events += [(0.02 * i, "meas", None) for i in range(100)]
     events.sort(key=lambda e: (e[0], e[1] == "meas"))  # (a command at a sample's instant first)
@@ -329,7 +330,7 @@ def test_commands_take_out_the_lag_and_the_noise_of_the_velocity() -> None:
     # from tick to tick than the kinematic model's alone
     def fly(told: bool) -> tuple[float, float]:
         rng = np.random.default_rng(3)
-        est = KinematicEstimator(TOLD if told else None)
+        est = KinematicEstimator(TOLD if told else KINEMATIC)
         errs = []
         for i in range(1500):
             now = 0.02 * i
@@ -386,8 +387,8 @@ def test_a_bad_acceleration_is_counted_and_use_commands_off_ignores_them() -> No
     assert not est.add_acceleration(math.inf, [0.0, 0.0, 0.0])
     assert est.counts["nonfinite"] == 2
     before = est.estimate(0.5)
-    off = KinematicEstimator()  # the default
-    assert off.config.use_commands is False
+    assert KinematicEstimator().config.use_commands is True  # the default
+    off = KinematicEstimator(KINEMATIC)
     off.add(0.0, position=[0.0, 0.0, 1.0], velocity=[0.0, 0.0, 0.0])
     assert not off.add_acceleration(0.0, [3.0, 0.0, 0.0])
     still = off.estimate(0.5)
@@ -406,12 +407,13 @@ def test_a_bad_acceleration_is_counted_and_use_commands_off_ignores_them() -> No
 
 def test_the_campaign_flown_with_the_commands_known() -> None:
     # the campaign's flights (noise, delay, dropouts, gusts, a plant 30 % off its model) with
-    # the estimator told each command's acceleration (--estimate-commands) or not (the
-    # default): nearer the truth's velocity, a smoother command, and no collision either way
-    # in these; the README has why it is not the default (a 10,000-run campaign)
+    # the estimator told each command's acceleration (the default) or not
+    # (--estimate-kinematic): nearer the truth's velocity, a smoother command, and no
+    # collision either way in these (README, "The commands in the prediction")
     seeds = (3, 4, 5, 6)
-    told = [fly_one("lab", "best", s, estimate="commands") for s in seeds]
-    blind = [fly_one("lab", "best", s) for s in seeds]
+    told = [fly_one("lab", "best", s) for s in seeds]
+    assert told == [fly_one("lab", "best", s, estimate="commands") for s in seeds]
+    blind = [fly_one("lab", "best", s, estimate="kinematic") for s in seeds]
     assert not any(r.collided for r in told + blind)
     # measured: 0.23 against 0.37 m/s summed over the 4 flights; mean step 0.031 against 0.047
     assert sum(r.velocity_error_m_s for r in told) < 0.8 * sum(r.velocity_error_m_s for r in blind)
@@ -423,11 +425,11 @@ def test_an_unknown_choice_of_state_is_named(bad: object) -> None:
     from groundstation.campaign import run_campaign
     from groundstation.scenarios import fly_scenario
 
-    with pytest.raises(ValueError, match="'commands'"):
+    with pytest.raises(ValueError, match=r"'commands'.*'kinematic'"):
         fly_one("lab", "best", 3, estimate=bad)  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="'commands'"):
+    with pytest.raises(ValueError, match=r"'commands'.*'kinematic'"):
         fly_scenario("wall", estimate=bad)  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="'commands'"):
+    with pytest.raises(ValueError, match=r"'commands'.*'kinematic'"):
         run_campaign("lab", 2, 1, jobs=1, estimate=bad)  # type: ignore[arg-type]
 
 

@@ -404,6 +404,7 @@ def test_not_ready_to_arm_says_what_it_waits_for() -> None:
         ("[fly]\nrate_hz = 0\n", "rate_hz must be a number > 0"),
         ("[fly]\ntakeoff = 'now'\n", "takeoff must be auto or button"),
         ("[fly]\ntick = 'often'\n", "fly.tick must be clock or pose"),
+        ("[fly]\nestimate = 'raw'\n", "fly.estimate must be commands or kinematic"),
         ("[fly]\nlive = 'here'\n", "fly.live: --live 'here': give [HOST:]PORT"),
         ("[flight]\n", "unknown table [flight]"),
         ("[gamepad]\nland = 'q'\n", "gamepad.land 'q' is not a button"),
