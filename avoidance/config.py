@@ -105,14 +105,21 @@ class FilterConfig:
     a range for the last centimetre of a margin of 10); 0: eased only onto clear paths;
     smooth_hold: while the operator holds the sticks, a `constrained` answer whose
     correction moved less than this fraction of every input's range from the last call's is
-    not sent if the last correction, on the operator's input now, still has a clear path:
-    that is sent instead (the same input to the bit), until the answer moves further or the
-    last correction's path is no longer clear (issue 17: the state's noise moved the nearest
-    clear input a few hundredths of a range from tick to tick, most of the mean step of a
-    disturbed flight). The input sent is then within this of the nearest clear input, on
-    the careful side in practice: a correction the state no longer needs is still clear,
-    one it needs more of is not. Never from inside the clearance, and only with
-    smooth_step on; 0: off (the thesis);
+    not sent if the last correction, on the operator's input now, is no nearer the
+    operator's input than the answer (in the solve's metric) and still has a clear path:
+    that is sent instead (the same input to the bit), until the answer moves further, asks
+    for more correction, or the last correction's path is no longer clear (issue 17: the
+    state's noise moved the nearest clear input a few hundredths of a range from tick to
+    tick, most of the mean step of a disturbed flight). So only a correction's easing off is
+    delayed, never its growth, and the input sent is within this of the nearest clear
+    input. Never from inside the clearance, and only with smooth_step on; 0: off (the
+    thesis);
+    smooth_hold_calls: the most calls in a row that hold the last correction (10: 0.2 s at
+    50 Hz); the next call sends its answer, and the hold may start again from there. Held
+    without a bound, a correction the vehicle needs less and less of was still clear and
+    stayed: at rest short of a wall, with full stick toward it, the vehicle stayed 9-13 cm
+    short of the offset wall (tests/test_scenarios.py), the tilt that would let it on being
+    within the band;
     disturbance_one_sided_m: a disturbance the filter is told (SafetyFilter.set_disturbance)
     is predicted with less each part of it that pushes the vehicle away from a triangle
     within this distance of its centre, or farther by what the vehicle closes on it at its
@@ -153,6 +160,7 @@ class FilterConfig:
     smooth_step: float = 0.1
     smooth_tolerance_m: float = 0.01
     smooth_hold: float = 0.05
+    smooth_hold_calls: int = 10
     disturbance_one_sided_m: float = 0.5
     warm_start: bool = True
     weight: FloatArray | None = field(default=None, compare=False)
@@ -197,6 +205,15 @@ class FilterConfig:
         if not (math.isfinite(self.smooth_hold) and self.smooth_hold >= 0):
             raise InvalidInputError(
                 f"filter config: smooth_hold must be >= 0, got {self.smooth_hold!r}"
+            )
+        if not (
+            isinstance(self.smooth_hold_calls, int)
+            and not isinstance(self.smooth_hold_calls, bool)
+            and self.smooth_hold_calls >= 1
+        ):
+            raise InvalidInputError(
+                "filter config: smooth_hold_calls must be an integer >= 1, "
+                f"got {self.smooth_hold_calls!r}"
             )
         if not (math.isfinite(self.smooth_tolerance_m) and self.smooth_tolerance_m >= 0):
             raise InvalidInputError(

@@ -112,6 +112,7 @@ class SafetyFilter:
         self._last_u0: list[float] | None = None  # and the operator's input it corrected
         self._smooth = (self.config.smooth_step * (model.u_max - model.u_min)).tolist()
         self._hold = (self.config.smooth_hold * (model.u_max - model.u_min)).tolist()
+        self._held_calls = 0  # the calls in a row that held the last correction
         self._box_rows = box_constraints(model.u_min, model.u_max)[0]
         self._hover = np.minimum(np.maximum(model.hover_input(), model.u_min), model.u_max)
         self._times, _, _ = model.predict_path(
@@ -221,6 +222,7 @@ class SafetyFilter:
         self._warm = None
         self._last_delta = None
         self._last_u0 = None
+        self._held_calls = 0
 
     # ---- prediction in the world frame ----------------------------------------------------
 
@@ -507,7 +509,7 @@ class SafetyFilter:
         if not (all_finite(u_safe) and all_finite(safe)):
             return self._not_finite(u_op, clipped, constraints, nominal, safe, iterations)
         self._warm = u_safe if status == FilterStatus.CONSTRAINED else None
-        smoothed = False
+        smoothed = held_now = False
         if (
             cfg.smooth_step
             and (status.cleared or status == FilterStatus.INFEASIBLE)
@@ -532,11 +534,16 @@ class SafetyFilter:
                     status = FilterStatus.CONSTRAINED
                 elif status == FilterStatus.INFEASIBLE:
                     status = FilterStatus.FREE
-            elif status == FilterStatus.CONSTRAINED and cfg.smooth_hold:
+            elif (
+                status == FilterStatus.CONSTRAINED
+                and cfg.smooth_hold
+                and self._held_calls < cfg.smooth_hold_calls
+            ):
                 kept = self._held(xh, p0, rot, level, u0, u0_list, u_safe, rho)
                 if kept is not None:
                     u_safe, safe = kept
-                    smoothed = True
+                    smoothed = held_now = True
+        self._held_calls = self._held_calls + 1 if held_now else 0
         self._last_delta = [a - b for a, b in zip(u_safe.tolist(), u0_list, strict=True)]
         self._last_u0 = u0_list
         return Decision(
@@ -633,8 +640,10 @@ class SafetyFilter:
         rho: float,
     ) -> tuple[FloatArray, FloatArray] | None:
         """smooth_hold: the last correction kept, as (input, path), when the new answer u_safe
-        moved it by less than the hold band on every input and its path is still clear; None
-        otherwise (u_safe is sent)."""
+        moved it by less than the hold band on every input, it is no nearer the operator's
+        input u0 than u_safe is (in the solve's metric) and its path is still clear; None
+        otherwise (u_safe is sent). The caller holds no more than smooth_hold_calls calls in
+        a row."""
         last = self._last_delta
         assert last is not None
         move = [a - b - c for a, b, c in zip(u_safe.tolist(), u0_list, last, strict=True)]
@@ -644,6 +653,10 @@ class SafetyFilter:
             return None
         lo, hi = self.model.u_min, self.model.u_max
         v = np.minimum(np.maximum(u0 + np.array(last), lo), hi)
+        w = self.solver.weight
+        dv, da = v - u0, u_safe - u0
+        if float(dv @ w @ dv) < float(da @ w @ da):
+            return None  # nearer the operator's input than the answer: the state needs more
         path = self._predict_h(xh, p0, rot, v, level).positions
         if all_finite(path) and self._path_clear(path, rho):
             return v, path

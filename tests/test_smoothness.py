@@ -236,9 +236,10 @@ def test_an_eased_answer_keeps_all_but_the_tolerance_and_never_goes_deeper_than_
 
 def test_a_correction_within_the_hold_band_is_held_while_its_path_is_clear() -> None:
     # at the wall, then the vehicle 2 cm farther back: the nearest clear input asks a little
-    # less braking, within smooth_hold of every range; the last correction is still clear,
-    # so it is kept (the same input to the bit). 2 cm nearer and a little faster instead:
-    # the last correction's path is not clear any more, and the nearest clear input is sent
+    # less braking, within smooth_hold of every range; the last correction is still clear
+    # and no nearer the operator's input, so it is kept (the same input to the bit). 2 cm
+    # nearer and a little faster instead: the last correction's path is not clear any more,
+    # and the nearest clear input is sent
     flt = _room_filter()
     heading = math.pi / 2
     first = flt(NEAR, FULL_AHEAD, heading)
@@ -254,6 +255,17 @@ def test_a_correction_within_the_hold_band_is_held_while_its_path_is_clear() -> 
     assert held.smoothed and held.status is FilterStatus.CONSTRAINED
     assert held.u_safe.tolist() == first.u_safe.tolist()
     assert _clear(flt, held.safe_path)
+    # backing off 2 mm a call: held for smooth_hold_calls calls in a row at most, then the
+    # answer itself is sent (a correction the vehicle needs less of is not held for ever)
+    n = flt.config.smooth_hold_calls
+    more = [
+        flt(back + np.array([0.0, -0.002 * k, 0.0, 0.0, 0.0, 0.0]), FULL_AHEAD, heading)
+        for k in range(1, n + 1)
+    ]
+    assert all(d.u_safe.tolist() == first.u_safe.tolist() and d.smoothed for d in more[:-1])
+    assert more[-1].u_safe[0] > first.u_safe[0] and not more[-1].smoothed
+    flt.reset()
+    flt(NEAR, FULL_AHEAD, heading)
     closer = NEAR + np.array([0.0, 0.02, 0.0, 0.0, 0.05, 0.0])
     d = flt(closer, FULL_AHEAD, heading)
     assert d.u_safe.tolist() != first.u_safe.tolist()
@@ -261,6 +273,8 @@ def test_a_correction_within_the_hold_band_is_held_while_its_path_is_clear() -> 
     assert _clear(flt, d.safe_path)
     with pytest.raises(InvalidInputError, match="smooth_hold"):
         FilterConfig(smooth_hold=-0.01)
+    with pytest.raises(InvalidInputError, match="smooth_hold_calls"):
+        FilterConfig(smooth_hold_calls=0)
     assert FilterConfig.thesis().smooth_hold == 0.0
 
 
