@@ -8,9 +8,9 @@ campaigns). The observer compares the acceleration the state estimator sees (its
 estimation.kinematic's Estimate.acceleration) with the one the model gives for the same
 state and the command in force (VehicleModel.world_acceleration), low-passes the difference
 with `time_constant_s` (the estimator's acceleration is noisy) and bounds its norm by
-`max_m_s2`. The filter then
-predicts with it (avoidance.SafetyFilter.set_disturbance): the model plus a constant
-acceleration, so the creep is seen in the prediction before it is seen in the position.
+`max_m_s2`. The filter then predicts with it (avoidance.SafetyFilter.set_disturbance): the
+model plus a constant acceleration, so the creep is seen in the prediction before it is seen
+in the position.
 
 Pure: time is an argument; the same inputs give the same output.
 """

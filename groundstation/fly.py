@@ -57,7 +57,12 @@ from drivers.types import PoseSample, Telemetry
 from estimation import EstimatorConfig, StateAssembler, quaternion_from
 from estimation.disturbance import DisturbanceConfig, DisturbanceObserver
 from groundstation import virtualtime
-from groundstation.closedloop import default_disturbance, observe_disturbance, takes_disturbance
+from groundstation.closedloop import (
+    default_disturbance,
+    observe_disturbance,
+    takes_disturbance,
+    told_commands,
+)
 from groundstation.sticks import LoiterMapping, Sticks, TiltMapping
 from logs.foxglove import frame_transform, vehicle_scene
 
@@ -521,7 +526,7 @@ class Flight:
             12 if self.model.n_x == 12 else 6,
             inj.estimator
             if inj is not None
-            else EstimatorConfig(use_commands=cfg.estimate == "commands"),
+            else EstimatorConfig(use_commands=told_commands(cfg.estimate)),
         )
         # the model's error, measured each tick and predicted with (takes_disturbance: the
         # filter's model takes one)
