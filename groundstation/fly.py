@@ -30,6 +30,7 @@ import signal
 import sys
 import time
 import tomllib
+from collections import deque
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, TextIO
@@ -74,6 +75,12 @@ FloatArray = np.ndarray
 SCENE_EVERY = 5
 # the loop wakes this early on asyncio's timer and sleeps the rest precisely (blocking)
 PRECISE_WAKE_S = 0.0015
+# a rehearsal (FlyConfig.rehearse) is given the longest of its last this many durations,
+# plus REHEARSAL_SPARE_S, before the precise wake; never more than REHEARSAL_MAX_S (a
+# rehearsal that took longer is not run again)
+REHEARSAL_WINDOW = 50
+REHEARSAL_SPARE_S = 0.0003
+REHEARSAL_MAX_S = 0.005
 
 
 class FlyConfigError(ValueError):
@@ -120,6 +127,11 @@ class FlyConfig:
     # "kinematic": not told, the random walk follows every manoeuvre (README, "The commands
     # in the prediction")
     estimate: str = "commands"
+    # before each tick, in the time the loop waits for it, a twin of the filter (its model,
+    # world and configuration; its answer thrown away) is called on the last tick's state and
+    # input: the caches and branch predictors are then warm for the tick's own call, which a
+    # 20 ms idle leaves 2-4 times slower (README: "The rehearsal"); false: the loop only waits
+    rehearse: bool = True
 
     @property
     def vehicle_uri(self) -> str:
@@ -158,8 +170,9 @@ class FlyConfig:
                 or not (math.isfinite(v) and v > 0)
             ):
                 raise FlyConfigError(f"{name} must be a number > 0, got {v!r}")
-        if not isinstance(self.disturbance, bool):
-            raise FlyConfigError(f"disturbance must be true or false, got {self.disturbance!r}")
+        for name in ("disturbance", "rehearse"):
+            if not isinstance(getattr(self, name), bool):
+                raise FlyConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.estimate not in ("commands", "kinematic"):
             raise FlyConfigError(f"estimate must be commands or kinematic, got {self.estimate!r}")
         if self.tick not in ("clock", "pose"):
@@ -410,6 +423,12 @@ class Flight:
         self.trace: FlightTrace | None = None
         self._input_t: float | None = None
         self.recorder: Any = None
+        # the rehearsal (FlyConfig.rehearse): the twin filter, what it is called with (the
+        # last tick's state, input and heading), and how long its calls took
+        self._twin: SafetyFilter | None = None
+        self._rehearsal_in: tuple[FloatArray, FloatArray, float] | None = None
+        self._rehearsal_s: deque[float] = deque(maxlen=REHEARSAL_WINDOW)
+        self.rehearsal_ms: list[float] = []
 
     # -- events ------------------------------------------------------------------------------
 
@@ -510,6 +529,16 @@ class Flight:
             compiled=warm.compiled,
             loaded=warm.loaded,
         )
+        flt = self.flt
+        if (
+            cfg.rehearse
+            and self.avoidance
+            and isinstance(flt, SafetyFilter)
+            and not virtualtime.is_virtual(loop)  # (simulated time waits for nothing)
+        ):
+            self._twin = await asyncio.to_thread(
+                SafetyFilter, flt.model, flt.world, flt.config, flt.compiled
+            )
         self.policy = CommandPolicy(
             self.model.u_min,
             self.model.u_max,
@@ -753,8 +782,14 @@ class Flight:
                 await sleep_until(t_next)  # exactly then: the campaign's instants
             else:
                 delay = t_next - loop.time()
-                if delay > PRECISE_WAKE_S:
-                    await asyncio.sleep(delay - PRECISE_WAKE_S)
+                lead = self._rehearsal_lead()
+                if delay > PRECISE_WAKE_S + lead:
+                    await asyncio.sleep(delay - PRECISE_WAKE_S - lead)
+                if lead and t_next - loop.time() > lead - REHEARSAL_SPARE_S:
+                    self._rehearse(loop.time())
+                    # what arrived meanwhile (a pose) is taken in before the tick
+                    rest = t_next - loop.time()
+                    await asyncio.sleep(max(0.0, rest - PRECISE_WAKE_S))
                 rest = t_next - loop.time()
                 if 0.0 < rest <= PRECISE_WAKE_S:
                     # asyncio's timers wake up to a millisecond late (epoll counts
@@ -786,6 +821,38 @@ class Flight:
             self.trace.final = self.driver.vehicle.state
         self.finished_reason = "interrupted" if self.interrupted else self.finished_reason
         self._freeze_true_clearance()
+
+    def _rehearsal_lead(self) -> float:
+        """How long before the precise wake a rehearsal is given: the longest of its last
+        REHEARSAL_WINDOW calls and REHEARSAL_SPARE_S; 0 when there is none to run."""
+        if self._twin is None or self._rehearsal_in is None:
+            return 0.0
+        longest = max(self._rehearsal_s) if self._rehearsal_s else PRECISE_WAKE_S
+        return longest + REHEARSAL_SPARE_S
+
+    def _rehearse(self, now: float) -> None:
+        """The twin filter called on the last tick's state, input and heading with the
+        filter's disturbance now; its answer is thrown away (nothing it does reaches the
+        vehicle or the filter: the twin has its own warm start, and follows the filter's one
+        tick behind). A rehearsal that fails or takes longer than REHEARSAL_MAX_S ends them
+        (an event)."""
+        twin, given = self._twin, self._rehearsal_in
+        if twin is None or given is None:
+            return
+        t0 = time.perf_counter()
+        try:
+            twin.set_disturbance(self.flt.disturbance)
+            twin(*given)
+        except Exception as exc:  # it flies nothing: the tick's own call is as before
+            self._twin = None
+            self.event("rehearsal_off", now, reason=f"{type(exc).__name__}: {exc}")
+            return
+        took = time.perf_counter() - t0
+        self._rehearsal_s.append(took)
+        self.rehearsal_ms.append(1e3 * took)
+        if took > REHEARSAL_MAX_S and len(self.rehearsal_ms) > 1:  # (the first may allocate)
+            self._twin = None
+            self.event("rehearsal_off", now, reason=f"took {1e3 * took:.1f} ms")
 
     async def _wait_for_pose(self, t_next: float, period: float, last_tick: float) -> bool:
         """--tick pose: return True when a pose arrives (after the last tick) from half a
@@ -883,6 +950,8 @@ class Flight:
             status = "error"
         filter_s = time.perf_counter() - t_f
         self.filter_ms.append(1e3 * filter_s)
+        if self._twin is not None and x is not None and bool(np.isfinite(u_op).all()):
+            self._rehearsal_in = (x, u_op, heading)
         # (in simulated time the vehicle waits for the answer: no call overruns there)
         if (
             self.avoidance
@@ -1218,6 +1287,9 @@ class Flight:
             "mean_override": round(self.override_sum / max(1, self.overridden), 4),
             "jitter_ms": _percentiles(self.jitter_ms),
             "filter_ms": _percentiles(self.filter_ms),
+            # the rehearsals' own calls (FlyConfig.rehearse; none when it is off)
+            "rehearsals": len(self.rehearsal_ms),
+            "rehearsal_ms": _percentiles(self.rehearsal_ms),
             # from the newest pose's arrival to the command sent: its wait for the tick (up to a
             # pose period) and the tick's own work (processing: tick start to command sent)
             "added_latency_ms": _percentiles(self.latency_ms),
@@ -1304,7 +1376,8 @@ def format_summary(s: dict[str, Any]) -> str:
         f"{s['mean_override']}",
         f"loop jitter p50 {j['p50']} p99 {j['p99']} ms; filter p50 {f['p50']} p99 {f['p99']} "
         f"ms; added latency p50 {a['p50']} p99 {a['p99']} ms (of it processing p99 "
-        f"{s['processing_ms']['p99']} ms); warm-up {s['warmup_s']} s",
+        f"{s['processing_ms']['p99']} ms); warm-up {s['warmup_s']} s; rehearsals "
+        f"{s['rehearsals']} (p99 {s['rehearsal_ms']['p99']} ms)",
         f"failsafes: {len(s['failsafes'])}"
         + "".join(
             f"\n  {e['t_s']} s {e.get('kind', e['event'])}: {e.get('reason', '')}"

@@ -75,8 +75,12 @@ def test_fly_the_simulated_ardrone_with_a_script_into_the_walls() -> None:
     assert kinds[:5] == ["recording", "warmed_up", "armed", "takeoff", "airborne"]
     assert s["collided"] is False and s["true_min_clearance_m"] > 0
     assert s["overridden_share"] > 0.2  # it tried to fly into the walls
-    assert s["failsafes"] == []
+    # (the whole summary on a failure: the loop's timing tells a stall from a real failsafe)
+    assert s["failsafes"] == [], s
     assert s["warmup_s"] < 60 and s["filter_ms"]["p99"] is not None
+    # the twin filter was called before ticks (FlyConfig.rehearse, on by default)
+    assert s["rehearsals"] > 0 and s["rehearsal_ms"]["p50"] is not None
+    assert not [e for e in events if e["event"] == "rehearsal_off"]
     _accounted(s)
 
 
@@ -405,6 +409,7 @@ def test_not_ready_to_arm_says_what_it_waits_for() -> None:
         ("[fly]\ntakeoff = 'now'\n", "takeoff must be auto or button"),
         ("[fly]\ntick = 'often'\n", "fly.tick must be clock or pose"),
         ("[fly]\nestimate = 'raw'\n", "fly.estimate must be commands or kinematic"),
+        ("[fly]\nrehearse = 'yes'\n", "fly.rehearse must be true or false"),
         ("[fly]\nlive = 'here'\n", "fly.live: --live 'here': give [HOST:]PORT"),
         ("[flight]\n", "unknown table [flight]"),
         ("[gamepad]\nland = 'q'\n", "gamepad.land 'q' is not a button"),
@@ -433,7 +438,49 @@ def test_the_config_file_flies_and_flags_override_it(tmp_path: Path) -> None:
     assert s["world"] == "corridor" and s["rate_hz"] == 40 and s["input"] == "script://diagonal"
     assert s["flight_s"] == pytest.approx(3.0, abs=0.1)  # the flag, not the file's 30
     assert s["published"] is False  # zenoh = 'off' in the file
+    assert s["rehearsals"] > 0  # the default
     _accounted(s)
+    f.write_text("[fly]\nrehearse = false\nzenoh = 'off'\n")
+    code, _events, s = _fly("--config", str(f), "--input", "script://forward", "--duration", "2")
+    assert code == 0 and s["rehearsals"] == 0 and s["rehearsal_ms"]["p50"] is None
+    _accounted(s)
+
+
+def test_a_rehearsal_changes_nothing_the_filter_answers() -> None:
+    """The rehearsal's twin (its own filter on the same model, world and configuration, called
+    one tick behind) leaves the flight's filter answering exactly as alone: the world's
+    query scratch they share and the kernels carry nothing from one filter to the other."""
+    import numpy as np
+
+    from avoidance import ArDroneModel, SafetyFilter, lab
+
+    world, model = lab(), ArDroneModel()
+    calls = []
+    for i in range(60):  # toward the wall at x = 3 m at full forward stick, then along it
+        x = np.zeros(model.n_x)
+        x[:3] = [0.05 * i, -1.0 + 0.02 * i, 1.2]
+        x[3], x[4] = 1.2 - 0.015 * i, 0.3
+        x[6] = 0.05 * np.sin(i)  # some roll
+        u = np.array([0.0, 0.25 if i % 7 else -0.1, 0.7])
+        calls.append((x, u, 0.4 if i >= 30 else 0.0, [0.0, 0.1 * (i % 3), 0.0]))
+
+    def answers(rehearse: bool) -> list[tuple[object, ...]]:
+        flt = SafetyFilter(model, world)
+        twin = SafetyFilter(model, world, flt.config, flt.compiled)
+        out = []
+        for i, (x, u, heading, d) in enumerate(calls):
+            if rehearse and i > 0:
+                px, pu, ph, pd = calls[i - 1]
+                twin.set_disturbance(pd)
+                twin(px, pu, ph)
+            flt.set_disturbance(d)
+            r = flt(x, u, heading)
+            out.append((r.status, r.u_safe.tobytes(), r.safe_path.tobytes(), r.iterations))
+        return out
+
+    alone = answers(False)
+    assert len({a[0] for a in alone}) >= 2  # constrained and infeasible answers both met
+    assert answers(True) == alone
 
 
 def test_watch_shows_a_flight_from_another_process() -> None:
