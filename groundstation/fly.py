@@ -30,7 +30,6 @@ import signal
 import sys
 import time
 import tomllib
-from collections import deque
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, TextIO
@@ -39,6 +38,7 @@ import numpy as np
 
 from avoidance import ArDroneModel, ArDroneParams, VelocityModel
 from avoidance.filter import SafetyFilter
+from avoidance.finite import all_finite
 from avoidance.models import VehicleModel
 from avoidance.policy import (
     Action,
@@ -76,8 +76,8 @@ SCENE_EVERY = 5
 # the loop wakes this early on asyncio's timer and sleeps the rest precisely (blocking)
 PRECISE_WAKE_S = 0.0015
 # a rehearsal (FlyConfig.rehearse) is given the longest of its last this many durations,
-# plus REHEARSAL_SPARE_S, before the precise wake; never more than REHEARSAL_MAX_S (a
-# rehearsal that took longer is not run again)
+# plus REHEARSAL_SPARE_S, before the precise wake; one that takes longer than
+# REHEARSAL_MAX_S ends the rehearsals
 REHEARSAL_WINDOW = 50
 REHEARSAL_SPARE_S = 0.0003
 REHEARSAL_MAX_S = 0.005
@@ -424,10 +424,9 @@ class Flight:
         self._input_t: float | None = None
         self.recorder: Any = None
         # the rehearsal (FlyConfig.rehearse): the twin filter, what it is called with (the
-        # last tick's state, input and heading), and how long its calls took
+        # last tick's state, input and heading), and how long each of its calls took
         self._twin: SafetyFilter | None = None
         self._rehearsal_in: tuple[FloatArray, FloatArray, float] | None = None
-        self._rehearsal_s: deque[float] = deque(maxlen=REHEARSAL_WINDOW)
         self.rehearsal_ms: list[float] = []
 
     # -- events ------------------------------------------------------------------------------
@@ -824,10 +823,12 @@ class Flight:
 
     def _rehearsal_lead(self) -> float:
         """How long before the precise wake a rehearsal is given: the longest of its last
-        REHEARSAL_WINDOW calls and REHEARSAL_SPARE_S; 0 when there is none to run."""
+        REHEARSAL_WINDOW calls (PRECISE_WAKE_S before the first) plus REHEARSAL_SPARE_S; 0
+        when there is none to run."""
         if self._twin is None or self._rehearsal_in is None:
             return 0.0
-        longest = max(self._rehearsal_s) if self._rehearsal_s else PRECISE_WAKE_S
+        recent = self.rehearsal_ms[-REHEARSAL_WINDOW:]
+        longest = 1e-3 * max(recent) if recent else PRECISE_WAKE_S
         return longest + REHEARSAL_SPARE_S
 
     def _rehearse(self, now: float) -> None:
@@ -848,7 +849,6 @@ class Flight:
             self.event("rehearsal_off", now, reason=f"{type(exc).__name__}: {exc}")
             return
         took = time.perf_counter() - t0
-        self._rehearsal_s.append(took)
         self.rehearsal_ms.append(1e3 * took)
         if took > REHEARSAL_MAX_S and len(self.rehearsal_ms) > 1:  # (the first may allocate)
             self._twin = None
@@ -950,7 +950,7 @@ class Flight:
             status = "error"
         filter_s = time.perf_counter() - t_f
         self.filter_ms.append(1e3 * filter_s)
-        if self._twin is not None and x is not None and bool(np.isfinite(u_op).all()):
+        if self._twin is not None and x is not None and all_finite(u_op):
             self._rehearsal_in = (x, u_op, heading)
         # (in simulated time the vehicle waits for the answer: no call overruns there)
         if (
