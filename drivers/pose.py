@@ -46,6 +46,13 @@ class PoseSource(ABC):
         for listener in self.listeners:
             listener(sample)
 
+    def rehearse(self) -> None:
+        """Take the newest datagram through the decoding once more, with nothing kept: a
+        warm-up just before a pose is expected (`fly --tick pose` calls it; a decode made
+        after the loop idled for a pose interval was 9 times slower than one made warm on
+        the 2-core machine). This default does nothing."""
+        return None
+
     async def next_pose(self, timeout_s: float) -> PoseSample:
         """The next sample after this call; LinkLost naming the source and what it dropped
         after timeout_s."""

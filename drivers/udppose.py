@@ -227,6 +227,9 @@ class UdpPoseSource(PoseSource):
         self.address = parse_uri(uri)
         self.stream = PoseStream("udp")
         self.counts = self.stream.counts
+        # rehearse(): the newest pose's datagram, taken again by a stream of its own
+        self._last_pose: bytes | None = None
+        self._rehearsal = PoseStream("udp")
         self._transport: asyncio.DatagramTransport | None = None
         self.port: int | None = None
         self.senders: Counter[str] = Counter()
@@ -254,7 +257,13 @@ class UdpPoseSource(PoseSource):
         self.senders[sender] += 1
         sample = self.stream.take(data, asyncio.get_running_loop().time())
         if sample is not None:
+            self._last_pose = data
             self._deliver(sample)
+
+    def rehearse(self) -> None:
+        if self._last_pose is not None:
+            self._rehearsal.last_seq = None  # (its own sequence order: every one is new)
+            self._rehearsal.take(self._last_pose, asyncio.get_running_loop().time())
 
     async def close(self) -> None:
         if self._transport is not None:

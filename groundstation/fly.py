@@ -81,6 +81,9 @@ PRECISE_WAKE_S = 0.0015
 REHEARSAL_WINDOW = 50
 REHEARSAL_SPARE_S = 0.0003
 REHEARSAL_MAX_S = 0.005
+# before a --tick pose tick the rehearsal is woken on asyncio's timer this much before its
+# lead (epoll counts whole milliseconds: up to one late), so that it ends before the pose
+POSE_WAKE_S = 0.001
 
 
 class FlyConfigError(ValueError):
@@ -831,17 +834,20 @@ class Flight:
         longest = 1e-3 * max(recent) if recent else PRECISE_WAKE_S
         return longest + REHEARSAL_SPARE_S
 
-    def _rehearse(self, now: float) -> None:
+    def _rehearse(self, now: float, pose: bool = False) -> None:
         """The twin filter called on the last tick's state, input and heading with the
         filter's disturbance now; its answer is thrown away (nothing it does reaches the
         vehicle or the filter: the twin has its own warm start, and follows the filter's one
-        tick behind). A rehearsal that fails or takes longer than REHEARSAL_MAX_S ends them
-        (an event)."""
+        tick behind). Before a pose that starts a tick (pose), the pose source's decoding
+        of its newest datagram first (PoseSource.rehearse). A rehearsal that fails or takes
+        longer than REHEARSAL_MAX_S ends them (an event)."""
         twin, given = self._twin, self._rehearsal_in
         if twin is None or given is None:
             return
         t0 = time.perf_counter()
         try:
+            if pose and self.pose is not None:
+                self.pose.rehearse()
             twin.set_disturbance(self.flt.disturbance)
             twin(*given)
         except Exception as exc:  # it flies nothing: the tick's own call is as before
@@ -858,22 +864,50 @@ class Flight:
         """--tick pose: return True when a pose arrives (after the last tick) from half a
         pose interval before t_next on (at most half a period early), or False at t_next +
         period if none has: the tick then runs on the clock, its pose older (the policy's
-        failsafes judge it)."""
+        failsafes judge it). With the rehearsal on, it runs once before the pose that is
+        expected to start the tick (_pose_due), as before a clock tick."""
         loop = asyncio.get_running_loop()
+        rehearsed = False
         while True:
             lead = min(0.5 * self._pose_interval, 0.5 * period)
             newest = self._newest_pose
             if newest is not None and newest.t_s > last_tick and newest.t_s >= t_next - lead:
                 return True
-            remaining = t_next + period - loop.time()
+            now = loop.time()
+            remaining = t_next + period - now
             if remaining <= 0.0:
                 return False
+            wait, rehearse_at = remaining, None
+            due = None if rehearsed else self._pose_due(t_next - lead)
+            if due is not None:
+                r_lead = self._rehearsal_lead()
+                if r_lead and due - now > r_lead - REHEARSAL_SPARE_S:
+                    # woken up to asyncio's millisecond early, never late (POSE_WAKE_S)
+                    rehearse_at = due - r_lead - POSE_WAKE_S
+                    if rehearse_at <= now:
+                        rehearsed = True
+                        self._rehearse(now, pose=True)
+                        continue  # (a pose that came meanwhile is taken in by the wait)
+                    wait = min(wait, rehearse_at - now)
+                else:
+                    rehearsed = True  # too late for this tick's: none
             self._pose_event.clear()
             try:
-                async with asyncio.timeout(remaining):
+                async with asyncio.timeout(wait):
                     await self._pose_event.wait()
             except TimeoutError:
-                return False
+                if rehearse_at is None:
+                    return False
+                # (the loop's next turn rehearses, or returns False past the deadline)
+
+    def _pose_due(self, after: float) -> float | None:
+        """When the first pose at or after `after` is expected (loop time): the newest one's
+        arrival plus whole mean intervals; None before the stream has an interval."""
+        newest, interval = self._newest_pose, self._pose_interval
+        if newest is None or not interval > 0.0:
+            return None
+        k = max(1, math.ceil((after - newest.t_s) / interval))
+        return newest.t_s + k * interval
 
     def _freeze_true_clearance(self) -> None:
         """The simulator's smallest clearance of the flight proper, before any landing."""

@@ -141,9 +141,9 @@ def test_fly_the_ardrone_emulator_with_natnet_and_a_virtual_pad() -> None:
 def test_ticks_on_the_mocaps_poses_keep_the_rate() -> None:
     """--tick pose with the AR.Drone emulator's NatNet at 120 Hz: nearly every tick is
     started by a pose's arrival, and the ticks still come at the control rate (50 Hz), none
-    skipped, none missing."""
+    skipped, none missing; the rehearsal runs before the pose expected to start a tick."""
     with _ardrone_emulator() as (emu, vehicle, ready):
-        code, _events, s = _fly(
+        code, events, s = _fly(
             "--vehicle",
             vehicle,
             "--pose",
@@ -161,6 +161,9 @@ def test_ticks_on_the_mocaps_poses_keep_the_rate() -> None:
         emu.communicate(timeout=30)
     assert code == 0 and s["tick"] == "pose" and s["failsafes"] == []
     assert s["pose_ticks"] >= 0.95 * s["ticks"], s
+    # (a tick whose pose is due too soon for one has none: most have one)
+    assert s["rehearsals"] > 0.5 * s["ticks"], s
+    assert not [e for e in events if e["event"] == "rehearsal_off"]
     _accounted(s)
 
 

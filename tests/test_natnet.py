@@ -578,6 +578,40 @@ async def test_client_and_server_unicast(version: str) -> None:
 
 
 @pytest.mark.asyncio
+async def test_a_rehearsal_decodes_the_newest_frame_and_keeps_nothing() -> None:
+    """PoseSource.rehearse (before a `fly --tick pose` tick): the newest frame's datagram
+    through a session of its own; the source's pose, counts and frame order are untouched
+    and no listener hears of it."""
+    core = NatNetServerCore(
+        {3: "Drone"}, circle_poses(3, (1.0, 2.0, 1.5)), version=Version(4, 1), multicast=None
+    )
+    server, port = await _serve(core)
+    heard: list[object] = []
+    try:
+        async with NatNetPoseSource(
+            f"natnet://127.0.0.1?command_port={port}&body=Drone&multicast=off"
+        ) as src:
+            src.rehearse()  # before any frame: nothing to decode
+            assert src._rehearsal.counts["packets"] == 0
+            await src.next_pose(5.0)
+            src.listeners.append(heard.append)
+            for _ in range(3):
+                # (no await between: no datagram is taken in meanwhile)
+                latest, counts, last = src.latest, dict(src.counts), src.session.last_frame
+                n_heard = len(heard)
+                src.rehearse()
+                assert src.latest is latest and dict(src.counts) == counts
+                assert len(heard) == n_heard
+                assert src.session.last_frame == last
+                await src.next_pose(5.0)
+    finally:
+        await server.close()
+    assert src._rehearsal.counts["packets"] == 3  # it decoded, each time
+    assert src._rehearsal.last_frame is not None  # a frame with the body: a pose made
+    assert len(heard) >= 3  # the real poses
+
+
+@pytest.mark.asyncio
 async def test_client_and_server_multicast() -> None:
     if not _can_join_multicast_on_loopback():
         pytest.skip("this kernel does not join multicast groups on the loopback interface")

@@ -155,6 +155,29 @@ async def test_udp_poses_on_loopback() -> None:
 
 
 @pytest.mark.asyncio
+async def test_a_rehearsal_takes_the_newest_pose_again_and_keeps_nothing() -> None:
+    """PoseSource.rehearse (before a `fly --tick pose` tick): the newest pose's datagram
+    through a stream of its own; the source's pose, counts and sequence are untouched."""
+    heard: list[object] = []
+    async with pose_source("udp://127.0.0.1:0") as src:
+        port = src.port  # type: ignore[attr-defined]
+        src.rehearse()  # before any pose: nothing to take
+        _send(port, [encode(wire_pose(7, (1.0, 2.0, 3.0), (0, 0, 0, 1)))])
+        first = await src.next_pose(2.0)
+        src.listeners.append(heard.append)
+        counts = dict(src.counts)
+        for _ in range(2):
+            src.rehearse()  # (the same datagram twice: no duplicate counted, anywhere)
+        assert src.latest is first and dict(src.counts) == counts and heard == []
+        assert src.stream.last_seq == 7  # type: ignore[attr-defined]
+        rehearsal = src._rehearsal  # type: ignore[attr-defined]
+        assert rehearsal.counts["packets"] == 2 and rehearsal.counts["duplicate"] == 0
+        _send(port, [encode(wire_pose(8, (1.5, 2.0, 3.0)))])
+        second = await src.next_pose(2.0)  # the next real one is taken as before
+    assert second.seq == 8 and len(heard) == 1
+
+
+@pytest.mark.asyncio
 async def test_a_sender_outside_the_allow_list_is_rejected_and_counted() -> None:
     async with pose_source("udp://0.0.0.0:0?allow=127.0.0.1") as src:
         port = src.port  # type: ignore[attr-defined]

@@ -44,6 +44,9 @@ class NatNetPoseSource(PoseSource):
         self.address: NatNetAddress = parse_uri(uri)
         self.session = NatNetSession(self.address)
         self.counts = self.session.counts
+        # rehearse(): the newest frame's datagram, decoded again by a session of its own
+        self._last_frame: bytes | None = None
+        self._rehearsal = NatNetSession(self.address)
         self._command: asyncio.DatagramTransport | None = None
         self._data: asyncio.DatagramTransport | None = None
         self._task: asyncio.Task[None] | None = None
@@ -80,7 +83,18 @@ class NatNetPoseSource(PoseSource):
     def _datagram(self, data: bytes, addr: tuple[str | int, ...]) -> None:
         sample = self.session.on_packet(data, asyncio.get_running_loop().time())
         if sample is not None:
+            self._last_frame = data
             self._deliver(sample)
+
+    def rehearse(self) -> None:
+        data = self._last_frame
+        if data is None:
+            return
+        twin, session = self._rehearsal, self.session
+        # what decoding a frame reads of the session; its counts and frame order its own
+        twin.server, twin.version, twin.models = session.server, session.version, session.models
+        twin.body_id, twin.last_frame = session.body_id, None
+        twin.on_packet(data, asyncio.get_running_loop().time())
 
     def _tick(self) -> None:
         now = asyncio.get_running_loop().time()
