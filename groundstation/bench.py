@@ -23,6 +23,7 @@ from avoidance import (
 from avoidance.qp import MinNormSolver, box_constraints, solve_du
 from avoidance.scenes import indoor_scene
 from groundstation.closedloop import run_closed_loop
+from groundstation.fly import PRECISE_WAKE_S, REHEARSAL_SPARE_S, REHEARSAL_WINDOW
 from groundstation.scenarios import SCENARIOS, run_scenario
 
 Sample = tuple[np.ndarray, np.ndarray, float]  # state, operator input, heading
@@ -107,13 +108,20 @@ def _time_calls(
     decisions: list[Decision] | None = None,
     reset_each: bool = True,
     spacing_s: float = 0.0,
+    twin: SafetyFilter | None = None,
 ) -> CaseResult:
+    """Time `calls` filter calls on samples (cycled), after 50 warm-up calls. spacing_s: idle
+    that long before each (as a loop's tick does); twin: with it, `fly`'s rehearsal in that
+    idle time (FlyConfig.rehearse: a second filter called on the previous sample, given the
+    longest of its last REHEARSAL_WINDOW durations plus REHEARSAL_SPARE_S before the precise
+    wake, PRECISE_WAKE_S before the call)."""
     for x, u, psi in samples[: min(50, len(samples))]:  # warm the compiled kernels
         flt(x, u, psi)
     flt.reset()
     times = np.empty(calls)
     iters = np.empty(calls, dtype=np.int64)
     statuses: dict[str, int] = {}
+    rehearsals: list[float] = []
     gc_was = gc.isenabled()
     gc.disable()
     try:
@@ -122,7 +130,19 @@ def _time_calls(
             if reset_each:  # each sample stands alone: no warm start from an unrelated state
                 flt.reset()
             if spacing_s:  # idle between calls, as a control loop's tick does
-                time.sleep(spacing_s)
+                due = time.perf_counter() + spacing_s
+                if twin is not None and i > 0:
+                    recent = rehearsals[-REHEARSAL_WINDOW:]
+                    lead = (max(recent) if recent else PRECISE_WAKE_S) + REHEARSAL_SPARE_S
+                    time.sleep(max(0.0, spacing_s - PRECISE_WAKE_S - lead))
+                    if reset_each:
+                        twin.reset()
+                    t_r = time.perf_counter()
+                    twin(*samples[(i - 1) % len(samples)])
+                    rehearsals.append(time.perf_counter() - t_r)
+                rest = due - time.perf_counter()
+                if rest > 0.0:
+                    time.sleep(rest)
             t0 = time.perf_counter_ns()
             d = flt(x, u, psi)
             times[i] = (time.perf_counter_ns() - t0) * 1e-9
@@ -291,6 +311,13 @@ def run_bench(quick: bool = False, seed: int = 0) -> dict[str, object]:
     cases.append(_time_calls(flt_lin, lin_samples, calls, "lab-ardrone-linear"))
     # the same calls 20 ms apart, as a 50 Hz loop makes them: the caches go cold in between
     cases.append(_time_calls(flt_nl, lab_samples, 300, "lab-ardrone-spaced-20ms", spacing_s=0.02))
+    # and with fly's rehearsal in each idle time: a twin filter called on the call before
+    twin = SafetyFilter(ardrone, world_lab, flt_nl.config, flt_nl.compiled)
+    cases.append(
+        _time_calls(
+            flt_nl, lab_samples, 300, "lab-ardrone-spaced-20ms-rehearsed", spacing_s=0.02, twin=twin
+        )
+    )
 
     cases.append(
         _time_calls(

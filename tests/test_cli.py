@@ -55,6 +55,15 @@ def test_bench_times_the_python_loop_and_the_scenarios(bench_json: dict[str, obj
     assert all(v > 0 for v in speeds.values())  # type: ignore[attr-defined]
 
 
+def test_bench_rehearses_as_fly_does(bench_json: dict[str, object]) -> None:
+    """The spaced calls once more with fly's rehearsal before each (a twin filter): the same
+    300 calls, so the same steps and statuses (the twin changes nothing the filter answers)."""
+    cases = {c["name"]: c for c in bench_json["cases"]}  # type: ignore[attr-defined]
+    spaced, rehearsed = cases["lab-ardrone-spaced-20ms"], cases["lab-ardrone-spaced-20ms-rehearsed"]
+    assert rehearsed["statuses"] == spaced["statuses"]
+    assert rehearsed["iterations"] == spaced["iterations"]
+
+
 def test_bench_times_the_state_estimation(bench_json: dict[str, object]) -> None:
     est = bench_json["estimator"]
     assert set(est) == {  # type: ignore[arg-type]
