@@ -284,11 +284,15 @@ async def identify_vehicle(uri: str) -> tuple[VelocityFit, AssistedFlight]:
     return fit_velocity_response(run.t_s, u_world, run.velocity_m_s), run
 
 
-def with_speed(uri: str, speed_m_s: float | None) -> str:
-    """The URI with the profile's full-stick speed set, unless it sets one already."""
-    if speed_m_s is None or "speed=" in uri.partition("?")[2]:
-        return uri
-    return f"{uri}{'&' if '?' in uri else '?'}speed={speed_m_s:g}"
+def with_profile(uri: str, speed_m_s: float | None, time_constant_s: float | None = None) -> str:
+    """The URI with the profile's full-stick speed and time constant set (`speed`,
+    `time_constant`), each unless the URI sets it already."""
+    for key, value in (("speed", speed_m_s), ("time_constant", time_constant_s)):
+        query = uri.partition("?")[2]
+        if value is None or any(p.partition("=")[0] == key for p in query.split("&")):
+            continue
+        uri = f"{uri}{'&' if '?' in uri else '?'}{key}={value:g}"
+    return uri
 
 
 async def on_vehicle(
@@ -298,16 +302,18 @@ async def on_vehicle(
     binary: Path | None = None,
     defaults: Path | None = None,
     speed_m_s: float | None = None,
+    time_constant_s: float | None = None,
 ) -> tuple[str, _T]:
     """Run job(uri) on the vehicle at uri, or on ArduCopter SITL started from binary; the
-    URI flown (with the profile's speed) and the job's result."""
+    URI flown (with the profile's speed and time constant, with_profile) and the job's
+    result."""
     if uri is not None:
-        flown = with_speed(uri, speed_m_s)
+        flown = with_profile(uri, speed_m_s, time_constant_s)
         return flown, await job(flown)
     if binary is None:
         raise ValueError("name a vehicle URI or an arducopter binary")
     async with arducopter(binary, defaults) as sitl:
-        flown = with_speed(sitl, speed_m_s)
+        flown = with_profile(sitl, speed_m_s, time_constant_s)
         return f"arducopter SITL, {flown}", await job(flown)
 
 
@@ -319,6 +325,7 @@ async def run_trial(
     binary: Path | None = None,
     defaults: Path | None = None,
     speed_m_s: float | None = None,
+    time_constant_s: float | None = None,
 ) -> dict[str, object]:
     """Fly the trial at uri, or start ArduCopter SITL from binary (with its defaults) and fly
     it there; the report (see summarize), with the URI flown."""
@@ -327,7 +334,12 @@ async def run_trial(
         return (await fly_trial(flown, world, trial))[0]
 
     where, report = await on_vehicle(
-        job, uri=uri, binary=binary, defaults=defaults, speed_m_s=speed_m_s
+        job,
+        uri=uri,
+        binary=binary,
+        defaults=defaults,
+        speed_m_s=speed_m_s,
+        time_constant_s=time_constant_s,
     )
     return {"vehicle": where, **report}
 

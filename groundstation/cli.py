@@ -496,7 +496,7 @@ def _vehicle_or_sitl(args: argparse.Namespace, command: str) -> dict[str, object
 
     from groundstation.arducopter import defaults_for, find_arducopter
 
-    where: dict[str, object] = {"speed_m_s": args.speed}
+    where: dict[str, object] = {"speed_m_s": args.speed, "time_constant_s": args.time_constant}
     if args.vehicle is not None:
         return {**where, "uri": args.vehicle}
     binary = Path(args.arducopter) if args.arducopter else find_arducopter()
@@ -1134,6 +1134,13 @@ def _vehicle_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--speed", type=_positive_speed, default=None, help="full-stick speed, m/s (profile)"
+    )
+    p.add_argument(
+        "--time-constant",
+        type=_positive,
+        default=None,
+        metavar="S",
+        help="the velocity loop's time constant the filter's model assumes, s (profile)",
     )
 
 

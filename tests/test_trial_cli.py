@@ -8,6 +8,7 @@ import json
 
 import pytest
 
+from groundstation.arducopter import with_profile
 from groundstation.cli import main
 
 # the vehicle 3 m short of square-20's east wall, facing it (the sim's heading is east)
@@ -28,6 +29,28 @@ def test_trial_on_the_simulated_vehicle(filtered: bool, capsys: pytest.CaptureFi
         assert r["hover_tick_fraction"] == 0.0
     else:
         assert code == 1 and r["breached"] and r["max_into_clearance_m"] > 0.7
+
+
+def test_the_profiles_time_constant_reaches_the_uri_flown(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """--time-constant sets the profile's `time_constant` in the URI flown (the filter's model
+    and the driver read it there), unless the URI names one itself."""
+    assert with_profile("mavlink:tcp:127.0.0.1:5760", 7.0, 0.8) == (
+        "mavlink:tcp:127.0.0.1:5760?speed=7&time_constant=0.8"
+    )
+    assert with_profile("sim://lab?time_constant=0.5&speed=2", 7.0, 0.8) == (
+        "sim://lab?time_constant=0.5&speed=2"
+    )
+    assert with_profile("sim://lab?max_speed=1", None, None) == "sim://lab?max_speed=1"
+    args = ["trial", "--vehicle", SIM, "--world", "square-20", "--clearance", "1.0"]
+    code = main([*args, "--duration", "2", "--time-constant", "0.8", "--json"])
+    r = json.loads(capsys.readouterr().out)
+    assert code == 0 and r["vehicle"] == SIM + "&time_constant=0.8" and not r["breached"]
+    with pytest.raises(SystemExit) as exited:
+        main([*args, "--time-constant", "0"])
+    assert exited.value.code == 2
+    assert "--time-constant: must be a finite number of seconds > 0" in capsys.readouterr().err
 
 
 def test_trial_names_what_is_missing(
