@@ -23,7 +23,7 @@ from avoidance import (
 from avoidance.qp import MinNormSolver, box_constraints, solve_du
 from avoidance.scenes import indoor_scene
 from groundstation.closedloop import run_closed_loop
-from groundstation.fly import PRECISE_WAKE_S, REHEARSAL_SPARE_S, REHEARSAL_WINDOW
+from groundstation.fly import PRECISE_WAKE_S, rehearsal_lead
 from groundstation.scenarios import SCENARIOS, run_scenario
 
 Sample = tuple[np.ndarray, np.ndarray, float]  # state, operator input, heading
@@ -112,16 +112,15 @@ def _time_calls(
 ) -> CaseResult:
     """Time `calls` filter calls on samples (cycled), after 50 warm-up calls. spacing_s: idle
     that long before each (as a loop's tick does); twin: with it, `fly`'s rehearsal in that
-    idle time (FlyConfig.rehearse: a second filter called on the previous sample, given the
-    longest of its last REHEARSAL_WINDOW durations plus REHEARSAL_SPARE_S before the precise
-    wake, PRECISE_WAKE_S before the call)."""
+    idle time (FlyConfig.rehearse: a second filter called on the previous sample, given
+    fly.rehearsal_lead before the precise wake, PRECISE_WAKE_S before the call)."""
     for x, u, psi in samples[: min(50, len(samples))]:  # warm the compiled kernels
         flt(x, u, psi)
     flt.reset()
     times = np.empty(calls)
     iters = np.empty(calls, dtype=np.int64)
     statuses: dict[str, int] = {}
-    rehearsals: list[float] = []
+    rehearsals_ms: list[float] = []
     gc_was = gc.isenabled()
     gc.disable()
     try:
@@ -132,14 +131,13 @@ def _time_calls(
             if spacing_s:  # idle between calls, as a control loop's tick does
                 due = time.perf_counter() + spacing_s
                 if twin is not None and i > 0:
-                    recent = rehearsals[-REHEARSAL_WINDOW:]
-                    lead = (max(recent) if recent else PRECISE_WAKE_S) + REHEARSAL_SPARE_S
+                    lead = rehearsal_lead(rehearsals_ms)
                     time.sleep(max(0.0, spacing_s - PRECISE_WAKE_S - lead))
                     if reset_each:
                         twin.reset()
                     t_r = time.perf_counter()
                     twin(*samples[(i - 1) % len(samples)])
-                    rehearsals.append(time.perf_counter() - t_r)
+                    rehearsals_ms.append(1e3 * (time.perf_counter() - t_r))
                 rest = due - time.perf_counter()
                 if rest > 0.0:
                     time.sleep(rest)

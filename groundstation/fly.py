@@ -86,6 +86,14 @@ REHEARSAL_MAX_S = 0.005
 POSE_WAKE_S = 0.001
 
 
+def rehearsal_lead(durations_ms: list[float]) -> float:
+    """How long before the precise wake a rehearsal is given (s): the longest of the last
+    REHEARSAL_WINDOW rehearsals' durations (ms), PRECISE_WAKE_S before the first, plus
+    REHEARSAL_SPARE_S."""
+    recent = durations_ms[-REHEARSAL_WINDOW:]
+    return (1e-3 * max(recent) if recent else PRECISE_WAKE_S) + REHEARSAL_SPARE_S
+
+
 class FlyConfigError(ValueError):
     """A bad flight configuration: the message names the file (or flag) and the key."""
 
@@ -830,9 +838,7 @@ class Flight:
         when there is none to run."""
         if self._twin is None or self._rehearsal_in is None:
             return 0.0
-        recent = self.rehearsal_ms[-REHEARSAL_WINDOW:]
-        longest = 1e-3 * max(recent) if recent else PRECISE_WAKE_S
-        return longest + REHEARSAL_SPARE_S
+        return rehearsal_lead(self.rehearsal_ms)
 
     def _rehearse(self, now: float, pose: bool = False) -> None:
         """The twin filter called on the last tick's state, input and heading with the
