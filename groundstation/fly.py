@@ -77,10 +77,12 @@ SCENE_EVERY = 5
 PRECISE_WAKE_S = 0.0015
 # a rehearsal (FlyConfig.rehearse) is given the longest of its last this many durations,
 # plus REHEARSAL_SPARE_S, before the precise wake; one that takes longer than
-# REHEARSAL_MAX_S ends the rehearsals
+# REHEARSAL_MAX_S is slow: left out of that window (a preemption or a collection, not the
+# call's own cost), and REHEARSAL_STRIKES slow ones in a row end the rehearsals
 REHEARSAL_WINDOW = 50
 REHEARSAL_SPARE_S = 0.0003
 REHEARSAL_MAX_S = 0.005
+REHEARSAL_STRIKES = 3
 # before a --tick pose tick the rehearsal is woken on asyncio's timer this much before its
 # lead (epoll counts whole milliseconds: up to one late), so that it ends before the pose
 POSE_WAKE_S = 0.001
@@ -92,6 +94,40 @@ def rehearsal_lead(durations_ms: list[float]) -> float:
     REHEARSAL_SPARE_S."""
     recent = durations_ms[-REHEARSAL_WINDOW:]
     return (1e-3 * max(recent) if recent else PRECISE_WAKE_S) + REHEARSAL_SPARE_S
+
+
+class RehearsalTimes:
+    """The rehearsals' durations and what they decide: every duration (`all_ms`, the
+    summary's), the lead (the longest of the last REHEARSAL_WINDOW durations within
+    REHEARSAL_MAX_S, rehearsal_lead), and when they end: REHEARSAL_STRIKES slow ones in a
+    row (the first rehearsal, which may allocate, is never a strike). One slow rehearsal
+    alone (the process preempted, a collection) neither ends them nor, in the lead, keeps
+    the next 50 from running."""
+
+    def __init__(self) -> None:
+        self.all_ms: list[float] = []
+        self.slow = 0  # slow rehearsals in all
+        self._fast_ms: list[float] = []
+        self._in_a_row = 0
+
+    def lead(self) -> float:
+        """How long before the precise wake the next rehearsal is given (s)."""
+        return rehearsal_lead(self._fast_ms)
+
+    def record(self, took_s: float) -> str | None:
+        """Count one rehearsal that took took_s: None, "slow" (over REHEARSAL_MAX_S), or
+        "off" (the REHEARSAL_STRIKES-th slow one in a row: the rehearsals end)."""
+        self.all_ms.append(1e3 * took_s)
+        if took_s <= REHEARSAL_MAX_S:
+            self._fast_ms.append(1e3 * took_s)
+            del self._fast_ms[:-REHEARSAL_WINDOW]
+            self._in_a_row = 0
+            return None
+        if len(self.all_ms) == 1:
+            return None
+        self.slow += 1
+        self._in_a_row += 1
+        return "off" if self._in_a_row >= REHEARSAL_STRIKES else "slow"
 
 
 class FlyConfigError(ValueError):
@@ -438,7 +474,7 @@ class Flight:
         # last tick's state, input and heading), and how long each of its calls took
         self._twin: SafetyFilter | None = None
         self._rehearsal_in: tuple[FloatArray, FloatArray, float] | None = None
-        self.rehearsal_ms: list[float] = []
+        self.rehearsals = RehearsalTimes()
 
     # -- events ------------------------------------------------------------------------------
 
@@ -838,15 +874,16 @@ class Flight:
         when there is none to run."""
         if self._twin is None or self._rehearsal_in is None:
             return 0.0
-        return rehearsal_lead(self.rehearsal_ms)
+        return self.rehearsals.lead()
 
     def _rehearse(self, now: float, pose: bool = False) -> None:
         """The twin filter called on the last tick's state, input and heading with the
         filter's disturbance now; its answer is thrown away (nothing it does reaches the
         vehicle or the filter: the twin has its own warm start, and follows the filter's one
         tick behind). Before a pose that starts a tick (pose), the pose source's decoding
-        of its newest datagram first (PoseSource.rehearse). A rehearsal that fails or takes
-        longer than REHEARSAL_MAX_S ends them (an event)."""
+        of its newest datagram first (PoseSource.rehearse). A rehearsal that fails ends them
+        (an event); one that takes longer than REHEARSAL_MAX_S is an event, and
+        REHEARSAL_STRIKES of those in a row end them (RehearsalTimes)."""
         twin, given = self._twin, self._rehearsal_in
         if twin is None or given is None:
             return
@@ -861,10 +898,17 @@ class Flight:
             self.event("rehearsal_off", now, reason=f"{type(exc).__name__}: {exc}")
             return
         took = time.perf_counter() - t0
-        self.rehearsal_ms.append(1e3 * took)
-        if took > REHEARSAL_MAX_S and len(self.rehearsal_ms) > 1:  # (the first may allocate)
+        verdict = self.rehearsals.record(took)
+        if verdict == "slow":
+            self.event("rehearsal_slow", now, took_ms=round(1e3 * took, 2))
+        elif verdict == "off":
             self._twin = None
-            self.event("rehearsal_off", now, reason=f"took {1e3 * took:.1f} ms")
+            self.event(
+                "rehearsal_off",
+                now,
+                reason=f"took {1e3 * took:.1f} ms, {REHEARSAL_STRIKES} in a row over "
+                f"{1e3 * REHEARSAL_MAX_S:g} ms",
+            )
 
     async def _wait_for_pose(self, t_next: float, period: float, last_tick: float) -> bool:
         """--tick pose: return True when a pose arrives (after the last tick) from half a
@@ -1328,8 +1372,9 @@ class Flight:
             "jitter_ms": _percentiles(self.jitter_ms),
             "filter_ms": _percentiles(self.filter_ms),
             # the rehearsals' own calls (FlyConfig.rehearse; none when it is off)
-            "rehearsals": len(self.rehearsal_ms),
-            "rehearsal_ms": _percentiles(self.rehearsal_ms),
+            "rehearsals": len(self.rehearsals.all_ms),
+            "rehearsal_ms": _percentiles(self.rehearsals.all_ms),
+            "rehearsals_slow": self.rehearsals.slow,
             # from the newest pose's arrival to the command sent: its wait for the tick (up to a
             # pose period) and the tick's own work (processing: tick start to command sent)
             "added_latency_ms": _percentiles(self.latency_ms),

@@ -449,6 +449,36 @@ def test_the_config_file_flies_and_flags_override_it(tmp_path: Path) -> None:
     _accounted(s)
 
 
+def test_one_slow_rehearsal_neither_ends_them_nor_stretches_the_lead() -> None:
+    """A rehearsal over REHEARSAL_MAX_S (the process preempted, a collection) is counted and
+    left out of the lead; only REHEARSAL_STRIKES of them in a row end the rehearsals. Before,
+    one slow call under load ended them for the rest of the flight."""
+    from groundstation.fly import (
+        REHEARSAL_MAX_S,
+        REHEARSAL_SPARE_S,
+        REHEARSAL_STRIKES,
+        RehearsalTimes,
+    )
+
+    r = RehearsalTimes()
+    assert r.record(0.012) is None  # the first may allocate: never a strike
+    for _ in range(10):
+        assert r.record(0.0004) is None
+    assert r.lead() == pytest.approx(0.0004 + REHEARSAL_SPARE_S)
+    slow = 4 * REHEARSAL_MAX_S
+    for _ in range(REHEARSAL_STRIKES - 1):
+        assert r.record(slow) == "slow"
+    # the slow ones are not the call's cost: the lead stays that of the fast ones
+    assert r.lead() == pytest.approx(0.0004 + REHEARSAL_SPARE_S)
+    assert r.record(0.0005) is None  # a fast one between: the count starts again
+    for _ in range(REHEARSAL_STRIKES - 1):
+        assert r.record(slow) == "slow"
+    assert r.record(slow) == "off"
+    assert r.slow == 2 * REHEARSAL_STRIKES - 1
+    assert len(r.all_ms) == 1 + 10 + 2 * REHEARSAL_STRIKES  # every one timed for the summary
+    assert max(r.all_ms) == pytest.approx(1e3 * slow)
+
+
 def test_a_rehearsal_changes_nothing_the_filter_answers() -> None:
     """The rehearsal's twin (its own filter on the same model, world and configuration, called
     one tick behind) leaves the flight's filter answering exactly as alone: the world's
