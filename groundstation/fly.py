@@ -83,6 +83,11 @@ REHEARSAL_WINDOW = 50
 REHEARSAL_SPARE_S = 0.0003
 REHEARSAL_MAX_S = 0.005
 REHEARSAL_STRIKES = 3
+# at the flight's end a vehicle still airborne brakes (hovers) until slower than this, at
+# most SETTLE_S, then lands, given LAND_TIMEOUT_S to be on the ground
+SETTLE_SPEED_M_S = 0.2
+SETTLE_S = 2.0
+LAND_TIMEOUT_S = 45.0
 # before a --tick pose tick the rehearsal is woken on asyncio's timer this much before its
 # lead (epoll counts whole milliseconds: up to one late), so that it ends before the pose
 POSE_WAKE_S = 0.001
@@ -470,6 +475,8 @@ class Flight:
         self.trace: FlightTrace | None = None
         self._input_t: float | None = None
         self.recorder: Any = None
+        # the landing after the flight's end (_land_at_end): landed, seconds, error
+        self.landing: dict[str, object] | None = None
         # the rehearsal (FlyConfig.rehearse): the twin filter, what it is called with (the
         # last tick's state, input and heading), and how long each of its calls took
         self._twin: SafetyFilter | None = None
@@ -629,9 +636,12 @@ class Flight:
             opened.append(self.input)
             if cfg.zenoh:
                 self._zenoh = await asyncio.to_thread(_open_publisher, cfg.zenoh)
-            return await self._fly()
+            summary = await self._fly()
         finally:
             await self._close(opened)
+        # the landing after the flight (None: it ended on the ground)
+        summary["landing"] = self.landing
+        return summary
 
     def _record_pose(self, s: PoseSample) -> None:
         if self.recorder is not None:
@@ -707,6 +717,7 @@ class Flight:
             with contextlib.suppress(Exception):
                 if thing is self.driver:
                     self.driver.hover()
+                    await self._land_at_end()
                     await asyncio.wait_for(self.driver.close(), 30.0)
                 else:
                     await thing.close()
@@ -1262,6 +1273,35 @@ class Flight:
             return True
         return False
 
+    async def _land_at_end(self) -> None:
+        """The flight over (its duration, Ctrl-C, an error) with the vehicle still airborne:
+        brake (hover until it moves slower than SETTLE_SPEED_M_S, at most SETTLE_S), then land,
+        each step an event (`landing`, then `landed` or `land_unconfirmed`) and the outcome
+        the summary's `landing`. A vehicle already on the ground (landed by a failsafe or the
+        operator) is left alone."""
+        tel = self.driver.telemetry
+        if tel is None or not tel.flight_state.airborne:
+            return
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        self.event("landing", t0, reason=self.finished_reason)
+        self.driver.hover()
+        while loop.time() - t0 < SETTLE_S:
+            t = self.driver.telemetry
+            v = None if t is None else t.velocity_m_s
+            if v is None or math.hypot(float(v[0]), float(v[1])) < SETTLE_SPEED_M_S:
+                break
+            await asyncio.sleep(0.05)
+        try:
+            await asyncio.wait_for(self.driver.land(), LAND_TIMEOUT_S)
+        except (DriverError, TimeoutError) as exc:
+            err = str(exc) or f"not on the ground within {LAND_TIMEOUT_S:g} s"
+            self.landing = {"landed": False, "seconds": round(loop.time() - t0, 2), "error": err}
+            self.event("land_unconfirmed", loop.time(), error=err)
+            return
+        self.landing = {"landed": True, "seconds": round(loop.time() - t0, 2)}
+        self.event("landed", loop.time(), seconds=self.landing["seconds"])
+
     async def _land(self) -> None:
         """Land; a vehicle that does not confirm (a lost link) is reported, its own failsafe
         then has it."""
@@ -1469,6 +1509,13 @@ def format_summary(s: dict[str, Any]) -> str:
             for e in s["failsafes"]
         ),
     ]
+    landing = s.get("landing")
+    if landing:
+        lines.append(
+            f"landed {landing['seconds']} s after the flight's end"
+            if landing["landed"]
+            else f"landing not confirmed after {landing['seconds']} s: {landing['error']}"
+        )
     if s.get("log"):
         lines.append(
             f"log: {s['log']}" + (f" ({s['log_dropped']} dropped)" if s.get("log_dropped") else "")

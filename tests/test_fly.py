@@ -81,6 +81,10 @@ def test_fly_the_simulated_ardrone_with_a_script_into_the_walls() -> None:
     # the twin filter was called before ticks (FlyConfig.rehearse, on by default)
     assert s["rehearsals"] > 0 and s["rehearsal_ms"]["p50"] is not None
     assert not [e for e in events if e["event"] == "rehearsal_off"]
+    # after its duration the vehicle still flew: it was landed, each step an event
+    assert kinds[-2:] == ["landing", "landed"], kinds[-6:]
+    assert events[-2]["reason"] == "duration" and s["landing"]["landed"] is True
+    assert 0 < s["landing"]["seconds"] == events[-1]["seconds"] < 20
     _accounted(s)
 
 
@@ -113,7 +117,7 @@ def test_fly_the_ardrone_emulator_with_natnet_and_a_virtual_pad() -> None:
     (the NatNet emulator inside the AR.Drone emulator), the operator an SDL virtual pad held
     at full forward stick. The emulator's own record says the drone never touched a wall."""
     with _ardrone_emulator() as (emu, vehicle, ready):
-        code, _events, s = _fly(
+        code, events, s = _fly(
             "--vehicle",
             vehicle,
             "--pose",
@@ -131,6 +135,7 @@ def test_fly_the_ardrone_emulator_with_natnet_and_a_virtual_pad() -> None:
     assert code == 0, s
     assert s["pose"].startswith("natnet://") and s["input"] == "virtual://forward"
     assert emulator["pcmd"] > 100  # the filtered commands reached the drone
+    assert _kinds(events)[-2:] == ["landing", "landed"] and s["landing"]["landed"] is True
     assert emulator["min_flying_clearance_m"] is not None
     assert emulator["min_flying_clearance_m"] > 0.0  # it never touched the wall
     assert s["overridden_share"] > 0.2
@@ -196,6 +201,8 @@ def test_fly_the_mavlink_sitl_vehicle(transport: str) -> None:
     vehicle = json.loads(out.strip().splitlines()[-1])
     assert code == 0, (events, s)
     assert vehicle["velocity_targets"] > 100
+    # landed over MAVLink (LAND, then disarmed on the ground) before the link closed
+    assert _kinds(events)[-2:] == ["landing", "landed"] and s["landing"]["landed"] is True
     assert vehicle["min_flying_clearance_m"] is not None
     assert vehicle["min_flying_clearance_m"] > 0.0
     _accounted(s)

@@ -69,12 +69,18 @@ def test_the_log_is_a_complete_mcap_file_the_mcap_library_reads(
             body = json.loads(message.data)
             assert channel.message_encoding == "json"
             assert body["action"] in ("send", "hover", "land")
+        events = [
+            json.loads(m.data)["event"] for _s, _c, m in reader.iter_messages(topics=["/events"])
+        ]
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         attachments = {a.name: a.data for a in reader.iter_attachments()}
     ticks = s["ticks"]
     for topic in ("/operator", "/command", "/decision", "/health"):
         assert counts[topic] == ticks  # every tick recorded
     assert counts["/summary"] == 1 and counts["/telemetry"] > ticks / 2
+    # the landing after the flight's end is in the log, and the summary says how it went
+    assert events[-2:] == ["landing", "landed"], events
+    assert s["landing"]["landed"] is True
     assert meta["config"]["vehicle"] == "sim://lab" and meta["flight"]["world"] == "lab"
     world = json.loads(attachments["world.json"])
     assert world["name"] == "lab" and len(world["triangles"]) > 10  # self-contained
