@@ -335,6 +335,17 @@ def _logs_info(args: argparse.Namespace) -> int:
         f"failsafes: {len(fs)}"
         + "".join(f"\n  {e['t_s']} s {e.get('kind')}: {e.get('reason')}" for e in fs)
     )
+    landing = r["landing"]
+    if landing is None:
+        print("landing: none in the log")
+    else:
+        outcome = {True: "landed", False: "not confirmed", None: "the log ends while landing"}
+        print(
+            f"landing: at {landing['t_s']} s ({landing['reason']}), "
+            f"{outcome[landing['landed']]}"
+            + (f" at {landing['end_t_s']} s" if landing.get("end_t_s") is not None else "")
+            + (f": {landing['error']}" if landing.get("error") else "")
+        )
     return 0
 
 

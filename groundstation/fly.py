@@ -475,7 +475,8 @@ class Flight:
         self.trace: FlightTrace | None = None
         self._input_t: float | None = None
         self.recorder: Any = None
-        # the landing after the flight's end (_land_at_end): landed, seconds, error
+        # the flight's landing (_land: a failsafe's, the operator's, or after its end):
+        # landed, seconds, error
         self.landing: dict[str, object] | None = None
         # the rehearsal (FlyConfig.rehearse): the twin filter, what it is called with (the
         # last tick's state, input and heading), and how long each of its calls took
@@ -639,7 +640,7 @@ class Flight:
             summary = await self._fly()
         finally:
             await self._close(opened)
-        # the landing after the flight (None: it ended on the ground)
+        # the landing (None: the vehicle never flew)
         summary["landing"] = self.landing
         return summary
 
@@ -1276,9 +1277,8 @@ class Flight:
     async def _land_at_end(self) -> None:
         """The flight over (its duration, Ctrl-C, an error) with the vehicle still airborne:
         brake (hover until it moves slower than SETTLE_SPEED_M_S, at most SETTLE_S), then land,
-        each step an event (`landing`, then `landed` or `land_unconfirmed`) and the outcome
-        the summary's `landing`. A vehicle already on the ground (landed by a failsafe or the
-        operator) is left alone."""
+        each step an event (`landing`, then `landed` or `land_unconfirmed`: _land). A vehicle
+        already on the ground (landed by a failsafe or the operator) is left alone."""
         tel = self.driver.telemetry
         if tel is None or not tel.flight_state.airborne:
             return
@@ -1292,6 +1292,15 @@ class Flight:
             if v is None or math.hypot(float(v[0]), float(v[1])) < SETTLE_SPEED_M_S:
                 break
             await asyncio.sleep(0.05)
+        await self._land(t0)
+
+    async def _land(self, t0: float | None = None) -> None:
+        """Land (given LAND_TIMEOUT_S): the event `landed` with the seconds since t0 (the
+        landing's start; now when None), or `land_unconfirmed` with the driver's error where
+        the vehicle does not confirm it (a lost link: its own failsafe then has it); the
+        outcome is the summary's `landing`."""
+        loop = asyncio.get_running_loop()
+        t0 = loop.time() if t0 is None else t0
         try:
             await asyncio.wait_for(self.driver.land(), LAND_TIMEOUT_S)
         except (DriverError, TimeoutError) as exc:
@@ -1301,14 +1310,6 @@ class Flight:
             return
         self.landing = {"landed": True, "seconds": round(loop.time() - t0, 2)}
         self.event("landed", loop.time(), seconds=self.landing["seconds"])
-
-    async def _land(self) -> None:
-        """Land; a vehicle that does not confirm (a lost link) is reported, its own failsafe
-        then has it."""
-        try:
-            await self.driver.land()
-        except DriverError as exc:
-            self.event("land_unconfirmed", asyncio.get_running_loop().time(), error=str(exc))
 
     def _failsafe_events(self, reason: str, action: Action, now: float) -> None:
         kind = None
@@ -1512,7 +1513,7 @@ def format_summary(s: dict[str, Any]) -> str:
     landing = s.get("landing")
     if landing:
         lines.append(
-            f"landed {landing['seconds']} s after the flight's end"
+            f"landed in {landing['seconds']} s"
             if landing["landed"]
             else f"landing not confirmed after {landing['seconds']} s: {landing['error']}"
         )

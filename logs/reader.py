@@ -160,9 +160,38 @@ def info(path: str | Path) -> dict[str, object]:
         "overridden_share": round(share, 4),
         "mean_override": round(mean, 4),
         "failsafes": [e for e in events if e.get("event") == "failsafe"],
+        "landing": _landing(events),
         "events": Counter(e.get("event") for e in events),
         "undecodable": log.undecodable,
     }
+
+
+def _landing(events: list[dict[str, Any]]) -> dict[str, object] | None:
+    """How the flight's last landing went, from its events: landed (True, False: not
+    confirmed, None: the log ends while it lands), when it began and ended (the flight's
+    clock, s), the reason or the error; None where the log has no landing."""
+    start = next(
+        (
+            i
+            for i in range(len(events) - 1, -1, -1)
+            if events[i].get("event") in ("landing", "land")
+        ),
+        None,
+    )
+    if start is None:
+        return None
+    began = events[start]
+    out: dict[str, object] = {
+        "landed": None,
+        "t_s": began.get("t_s"),
+        "reason": began.get("reason") or began.get("by"),
+    }
+    for e in events[start + 1 :]:
+        if e.get("event") == "landed":
+            out.update(landed=True, end_t_s=e.get("t_s"))
+        elif e.get("event") == "land_unconfirmed":
+            out.update(landed=False, end_t_s=e.get("t_s"), error=e.get("error"))
+    return out
 
 
 def _flatten(prefix: str, v: Any, row: dict[str, Any]) -> None:

@@ -224,7 +224,7 @@ def test_a_lost_gamepad_hovers_then_lands() -> None:
     kinds = _kinds(events)
     assert "input_lost" in kinds
     assert _failsafes(events)[:2] == ["input_lost", "input_lost_land"]
-    assert kinds[-1] == "landing"
+    assert kinds[-2:] == ["landing", "landed"] and s["landing"]["landed"] is True
     assert s["finished"].startswith("failsafe: stale input")
     assert s["actions"]["hover"] >= 0.9 * (1.5 - 0.2) * 50  # hovered until the land bound
     assert code == 0 and s["collided"] is False
@@ -307,7 +307,10 @@ def test_sigterm_lands_and_exits_130() -> None:
 
     log = read_log(s["log"])
     assert log.complete and log.topic("/summary")[-1]["finished"] == "interrupted"
-    assert [e["event"] for e in log.topic("/events")][-1] in ("airborne", "input_connected")
+    # it landed before the log closed: the landing's events are in it, and its summary
+    events = log.topic("/events")
+    assert [e["event"] for e in events][-2:] == ["landing", "landed"], events[-4:]
+    assert events[-2]["reason"] == "interrupted" and s["landing"]["landed"] is True
 
 
 def test_avoidance_off_needs_the_held_chord_and_is_reported() -> None:

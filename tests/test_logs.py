@@ -100,6 +100,11 @@ def test_logs_info_gives_the_flights_safety_summary(flight: tuple[Path, dict[str
     assert cli.returncode == 0 and json.loads(cli.stdout)["channels"]["/state"] == s["ticks"]
     text = _gs("logs", "info", str(f), cwd=f.parent)
     assert "collided: False" in text.stdout and "smallest clearance" in text.stdout
+    # the landing after the flight's duration, read back from the log's events
+    landing = r["landing"]
+    assert landing["landed"] is True and landing["reason"] == "duration"
+    assert landing["t_s"] < landing["end_t_s"] <= landing["t_s"] + s["landing"]["seconds"] + 0.1
+    assert "landing: at " in text.stdout and "(duration), landed at " in text.stdout
 
 
 def test_logs_export_writes_csv_tables(flight: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
@@ -472,3 +477,30 @@ def test_fly_live_serves_the_logs_channels_to_a_foxglove_websocket_client() -> N
     scenes = [m for _, m in got["/scene"]]
     # the world is sent again every second for a viewer that joins late: its triangles too
     assert any(e["id"] == "world" for m in scenes for e in m["entities"]), scenes[:1]
+
+
+def test_the_landing_is_read_from_the_events_however_it_ended() -> None:
+    """logs info's landing: the last landing's start and outcome, from the events a flight
+    records (landed, not confirmed with the driver's error, or cut off by the log's end)."""
+    from logs.reader import _landing
+
+    ok = [
+        {"event": "armed", "t_s": 1.0},
+        {"event": "landing", "t_s": 9.0, "reason": "duration"},
+        {"event": "landed", "t_s": 13.5, "seconds": 4.5},
+    ]
+    assert _landing(ok) == {"landed": True, "t_s": 9.0, "reason": "duration", "end_t_s": 13.5}
+    lost = [
+        {"event": "land", "t_s": 4.0, "by": "operator"},
+        {"event": "land_unconfirmed", "t_s": 14.0, "error": "mavlink: no LAND ack"},
+    ]
+    assert _landing(lost) == {
+        "landed": False,
+        "t_s": 4.0,
+        "reason": "operator",
+        "end_t_s": 14.0,
+        "error": "mavlink: no LAND ack",
+    }
+    cut = [{"event": "landing", "t_s": 7.0, "reason": "interrupted"}]
+    assert _landing(cut) == {"landed": None, "t_s": 7.0, "reason": "interrupted"}
+    assert _landing([{"event": "armed", "t_s": 1.0}]) is None
