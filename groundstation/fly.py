@@ -742,6 +742,10 @@ class Flight:
             except (DriverError, FlyConfigError) as exc:
                 error = exc  # raised after the group, as itself (not in an ExceptionGroup)
             finally:
+                # landed while the telemetry, the display and the log still run, so the
+                # landing is shown and recorded (the close lands again only if this failed)
+                with contextlib.suppress(Exception):
+                    await self._land_at_end()
                 self.feed_stop.set()
                 for t in (feed, publisher, display):
                     t.cancel()

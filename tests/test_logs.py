@@ -72,6 +72,8 @@ def test_the_log_is_a_complete_mcap_file_the_mcap_library_reads(
         events = [
             json.loads(m.data)["event"] for _s, _c, m in reader.iter_messages(topics=["/events"])
         ]
+        *_, (_s, _c, last) = reader.iter_messages(topics=["/telemetry"])
+        last_telemetry = json.loads(last.data)
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         attachments = {a.name: a.data for a in reader.iter_attachments()}
     ticks = s["ticks"]
@@ -81,6 +83,8 @@ def test_the_log_is_a_complete_mcap_file_the_mcap_library_reads(
     # the landing after the flight's end is in the log, and the summary says how it went
     assert events[-2:] == ["landing", "landed"], events
     assert s["landing"]["landed"] is True
+    # and the vehicle's own reports down to the ground (the telemetry recorded while it lands)
+    assert last_telemetry["flight_state"] == "landed", last_telemetry
     assert meta["config"]["vehicle"] == "sim://lab" and meta["flight"]["world"] == "lab"
     world = json.loads(attachments["world.json"])
     assert world["name"] == "lab" and len(world["triangles"]) > 10  # self-contained
