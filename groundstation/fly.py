@@ -478,6 +478,7 @@ class Flight:
         # the flight's landing (_land: a failsafe's, the operator's, or after its end):
         # landed, seconds, error
         self.landing: dict[str, object] | None = None
+        self._landing_reason: str | None = None  # set when a landing begins (the display's)
         # the rehearsal (FlyConfig.rehearse): the twin filter, what it is called with (the
         # last tick's state, input and heading), and how long each of its calls took
         self._twin: SafetyFilter | None = None
@@ -1143,6 +1144,7 @@ class Flight:
             self._freeze_true_clearance()
             self.event("landing", now, reason=cmd.reason)
             self.finished_reason = f"failsafe: {cmd.reason}"
+            self._landing_reason = self.finished_reason
             await self._land()
             return True
         return False
@@ -1267,6 +1269,7 @@ class Flight:
         elif kind == "land":
             self._freeze_true_clearance()
             self.event("land", now, by="operator")
+            self._landing_reason = "the operator's land button"
             await self._land()
             self.finished_reason = "landed by the operator"
             return True
@@ -1289,6 +1292,7 @@ class Flight:
         loop = asyncio.get_running_loop()
         t0 = loop.time()
         self.event("landing", t0, reason=self.finished_reason)
+        self._landing_reason = self.finished_reason
         self.driver.hover()
         while loop.time() - t0 < SETTLE_S:
             t = self.driver.telemetry
@@ -1358,8 +1362,17 @@ class Flight:
         av = "ON" if self.avoidance else "OFF (deliberately: y turns it back on)"
         jit = _percentiles(self.jitter_ms[-250:])
         flt = _percentiles(self.filter_ms[-250:])
+        first = f"t {s['t_s']:7.1f} s   avoidance {av}   {s['action']}: {s['reason']}"
+        if self._landing_reason is not None:  # the ticks are over: what the vehicle does now
+            state = "-" if tel is None else tel.flight_state.value
+            height = (
+                ""
+                if tel is None or tel.position_m is None
+                else f"   height {float(tel.position_m[2]):.2f} m"
+            )
+            first = f"LANDING ({self._landing_reason})   vehicle {state}{height}"
         return [
-            f"t {s['t_s']:7.1f} s   avoidance {av}   {s['action']}: {s['reason']}",
+            first,
             f"operator {s['operator']}   sent {s['sent']}",
             f"position {s['position_m']}   clearance {s['clearance_m']} m",
             f"pose age {s['pose_age_ms']} ms   input age {s['input_age_ms']} ms   link {link}"

@@ -639,3 +639,49 @@ def test_a_tcp_link_that_drops_is_dialled_again() -> None:
             sitl.kill()
         sitl.communicate(timeout=30)
     assert "link_lost" in kinds and "link_restored" in kinds, kinds
+
+
+def test_the_status_display_redraws_in_place_on_a_terminal_and_shows_the_landing() -> None:
+    """On a terminal (a real pseudo-terminal here) `fly` shows no event lines but a status
+    of five lines redrawn in place (cursor up, line cleared): operator against sent input,
+    clearance, pose and link health, loop timing; after the flight's duration, the landing,
+    then the summary."""
+    import os
+    import pty
+    import sys
+
+    from tests.processes import ENV
+
+    master, slave = pty.openpty()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "groundstation", "fly", "--duration", "3", "--zenoh", "off"],
+        stdin=subprocess.DEVNULL,
+        stdout=slave,
+        stderr=subprocess.PIPE,
+        cwd=RUN_DIR,
+        env=ENV,
+    )
+    os.close(slave)
+    chunks: list[bytes] = []
+    deadline = time.monotonic() + 90
+    try:
+        while time.monotonic() < deadline:
+            try:
+                data = os.read(master, 65536)
+            except OSError:  # EIO: the process closed the terminal
+                break
+            if not data:
+                break
+            chunks.append(data)
+        code = proc.wait(timeout=30)
+    finally:
+        proc.kill()
+        os.close(master)
+    text = b"".join(chunks).decode("utf-8", "replace")
+    assert code == 0, (text[-2000:], proc.stderr.read() if proc.stderr else "")
+    assert "\x1b[5A" in text and "\r\x1b[K" in text  # five lines, redrawn in place
+    assert "operator " in text and "   sent " in text and "clearance " in text
+    assert "pose age " in text and "link ok" in text and "loop jitter p99" in text
+    assert "LANDING (duration)   vehicle " in text  # the ticks over, the vehicle landing
+    assert "  armed  " not in text  # the event lines are for pipes, not for the terminal
+    assert "collided: False" in text and "landed in " in text  # the summary after it
