@@ -146,3 +146,5 @@ async def test_groundstation_fly_on_real_arducopter(tmp_path: Path) -> None:
     assert s["min_clearance_m"] > -0.02, s  # ArduPilot's own position, against the walls
     assert s["min_clearance_m"] < 1.0, s  # it flew up to the wall, not stopped far off
     assert s["failsafes"] == [], s
+    # after its 25 s ArduPilot landed it (LAND, disarmed on the ground) before the link closed
+    assert s["landing"] is not None and s["landing"]["landed"] is True, s["landing"]
