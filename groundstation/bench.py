@@ -7,6 +7,7 @@ import gc
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -359,6 +360,7 @@ def run_bench(quick: bool = False, seed: int = 0) -> dict[str, object]:
             # large geometry and a long horizon (issues 12 point 5, 14)
             "apex-30-velocity-7_p99_s": 1e-3,
             "apex-30-velocity-7-flown_p99_s": 1e-3,
+            "apex-30-arducopter_p99_s": 1e-3,
             "scenario_realtime_factor": 100.0,
         },
         "quick": quick,
@@ -389,7 +391,26 @@ def _large_geometry(quick: bool, calls: int) -> list[CaseResult]:
     reset = _time_calls(flt, _flights(flt, *flights), calls, "apex-30-velocity-7")
     ticks = _flights(flt, *flights, every_tick=True)
     flown = _time_calls(flt, ticks, calls, "apex-30-velocity-7-flown", reset_each=False)
-    return [reset, flown]
+    real_ticks = arducopter_ticks()  # every one, --quick too: its slowest come late (at the apex)
+    real = _time_calls(flt, real_ticks, len(real_ticks), "apex-30-arducopter", reset_each=False)
+    return [reset, flown, real]
+
+
+# one flight of real ArduCopter SITL (ArduPilot 90700977, `--model +`): `groundstation fly
+# --vehicle "mavlink:tcp:127.0.0.1:5760?speed=7" --world apex-30 --input script://forward
+# --tau 3.5 --duration 25 --log DIR`, 2026-12-23; the states it reported and the inputs, every
+# tick whose filter was called (logs.replay.tick_inputs), saved with numpy.savez_compressed
+ARDUCOPTER_TICKS = Path(__file__).parent / "benchdata" / "apex-30-arducopter-7ms.npz"
+
+
+def arducopter_ticks() -> list[Sample]:
+    """The filter's calls of a real ArduCopter's flight at 7 m/s into `apex-30`'s apex over
+    a 3.5 s horizon (ARDUCOPTER_TICKS), in the order flown: the states whose decisions were
+    slower live than the simulated vehicle's (issue 14), for the bench's
+    `apex-30-arducopter` case (the warm start and the easing carried as in the flight)."""
+    with np.load(ARDUCOPTER_TICKS) as data:
+        states, inputs, headings = data["states"], data["inputs"], data["headings"]
+    return [(states[i], inputs[i], float(headings[i])) for i in range(len(headings))]
 
 
 def _estimator_speeds(n: int, rng: np.random.Generator) -> dict[str, float]:

@@ -80,6 +80,36 @@ def filter_from_log(
     return SafetyFilter(_model(log), _world(log), cfg)
 
 
+def tick_inputs(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What the filter was called with at every tick of a log whose filter was called, in
+    order: states (N, n), operator inputs (N, m), headings (N,) and the disturbance the
+    flight predicted with (N, 3; NaN where none). The bench's `apex-30-arducopter` case is
+    one real ArduCopter SITL flight's, saved from its log with these."""
+    log = read_log(path)
+    from avoidance import FilterStatus
+
+    states = {round(m["t_s"], 9): m for m in log.topic("/state")}
+    called = {st.value for st in FilterStatus}
+    xs, us, hs, ds = [], [], [], []
+    for d in log.topic("/decision"):
+        st = states.get(round(d["t_s"], 9))
+        if d.get("status") not in called or st is None:
+            continue
+        xs.append(st["x"])
+        us.append(d["u_operator"])
+        hs.append(float(d.get("heading_rad") or 0.0))
+        acc = d.get("disturbance_m_s2")
+        ds.append([math.nan] * 3 if acc is None else acc)
+    if not xs:
+        raise LogError(f"{path}: no tick of the log had its filter called")
+    return (
+        np.asarray(xs, dtype=float),
+        np.asarray(us, dtype=float),
+        np.asarray(hs, dtype=float),
+        np.asarray(ds, dtype=float),
+    )
+
+
 def replay(
     path: str,
     tau_s: float | None = None,

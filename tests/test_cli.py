@@ -45,6 +45,22 @@ def test_bench_reports_every_case(bench_json: dict[str, object]) -> None:
     assert cases["lab-ardrone-linear"]["model"] == "ardrone-linear"
 
 
+def test_bench_times_a_real_arducopter_flights_states(bench_json: dict[str, object]) -> None:
+    """The states real ArduCopter SITL reported flying full stick at 7 m/s into apex-30's apex
+    (packaged with the bench: an installed copy has them), replayed through the filter."""
+    from groundstation.bench import arducopter_ticks
+
+    ticks = arducopter_ticks()
+    assert len(ticks) == 1250
+    assert all(u.tolist() == [7.0, 0.0, 0.0] and x.shape == (6,) for x, u, _ in ticks)
+    case = {c["name"]: c for c in bench_json["cases"]}["apex-30-arducopter"]  # type: ignore[attr-defined]
+    assert case["model"] == "velocity" and case["triangles"] == 6
+    # it flew up to the apex: most of its ticks the filter changed the stick
+    assert case["calls"] == 1250  # every tick, --quick too
+    assert case["statuses"].get("constrained", 0) > 0.8 * case["calls"], case["statuses"]
+    assert "apex-30-arducopter_p99_s" in bench_json["targets"]  # type: ignore[operator]
+
+
 def test_bench_times_the_python_loop_and_the_scenarios(bench_json: dict[str, object]) -> None:
     cases = {c["name"]: c for c in bench_json["cases"]}  # type: ignore[attr-defined]
     py, fast = cases["lab-ardrone-python-loop"], cases["lab-ardrone"]
@@ -79,7 +95,9 @@ def test_bench_times_every_call_it_reports(bench_json: dict[str, object]) -> Non
     the random states reach the cases a flight rarely does (no bounded input clears the path),
     whose time is the worst case the README bounds."""
     for c in bench_json["cases"]:  # type: ignore[attr-defined]
-        assert sum(c["statuses"].values()) == c["calls"] == 300  # --quick
+        # --quick: 300 calls, but a recorded flight's every tick
+        assert sum(c["statuses"].values()) == c["calls"]
+        assert c["calls"] == (1250 if c["name"] == "apex-30-arducopter" else 300), c["name"]
         assert 0 < c["median_s"] <= c["p99_s"] <= c["max_s"]
     rand = {c["name"]: c for c in bench_json["cases"]}["lab-ardrone-random-states"]  # type: ignore[attr-defined]
     assert rand["statuses"].get("infeasible", 0) > 0
