@@ -356,6 +356,12 @@ def test_a_flight_with_the_disturbance_observer_replays_with_what_it_measured(
     same = replay(str(f))
     assert same["ticks"] > 400 and same["differing"] == 0
     assert same["ticks_with_disturbance"] == len(recorded)
+    from logs.replay import tick_inputs
+
+    xs, us, hs, ds = tick_inputs(str(f))  # what the bench's recorded flight was saved with
+    assert xs.shape == (same["ticks"], 12) and us.shape == (same["ticks"], 3)  # the AR.Drone
+    assert hs.shape == (same["ticks"],) and bool(np.isfinite(xs).all())
+    assert np.allclose(ds[~np.isnan(ds[:, 0])], recorded)
     alone = _gs("logs", "replay", str(f), "--no-disturbance", "--json", cwd=tmp_path)
     assert alone.returncode == 0, alone.stderr
     without = json.loads(alone.stdout)
