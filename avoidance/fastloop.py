@@ -32,6 +32,9 @@ from avoidance.qp import solve_du
 
 KIND_POSITION = 0
 KIND_VELOCITY = 1
+# the scaled start's galloping search builds the bisection's grid, 2^bisections + 1 points:
+# more halvings than this bisect as before
+GALLOP_MAX_BISECTIONS = 12
 
 
 @njit(cache=True)
@@ -594,13 +597,27 @@ def _make_filter_loop(integrators: Any) -> Any:
 
     search = compile_tagged(search, tag, stamp)
 
-    def bisect(xh, p0, rot, level, base, span, lo, known_clear, bisections, prm, step, n,
-               world, offset, sample, radius):  # fmt: skip
-        """The last clear input of the family base + s span, s in [lo, 1], by bisection
-        (SafetyFilter._scaled_start), in one call: (whether base + lo span is clear, s). When
-        it is not, s is lo and nothing more is tried; otherwise s is the largest s found clear
-        in `bisections` halvings of [lo, 1] (1 itself is never tried). known_clear: base + lo
-        span is already known to be clear (it is not checked again)."""
+    def member_clear(xh, p0, rot, level, base, span, s, u, prm, step, n, world, offset, sample,
+                     radius, work):  # fmt: skip
+        """Whether the family's input base + s span (written into u) has a clear path."""
+        for j in range(base.shape[0]):
+            u[j] = base[j] + s * span[j]
+        ok = clear_one(xh, p0, rot, level, u, prm, step, n, world, offset, sample, radius, work)
+        return ok[0]
+
+    member_clear = compile_tagged(member_clear, tag, stamp)
+
+    def bisect(xh, p0, rot, level, base, span, lo, known_clear, bisections, guess, prm, step,
+               n, world, offset, sample, radius):  # fmt: skip
+        """The last clear input of the family base + s span, s in [lo, 1], in one call
+        (SafetyFilter._scaled_start): (whether base + lo span is clear, s). When it is not, s
+        is lo and nothing more is tried; otherwise s is the largest s found clear on the grid
+        that `bisections` halvings of [lo, 1] reach (1 itself is never tried). known_clear:
+        base + lo span is already known to be clear (it is not checked again). guess: where
+        the last call's answer was (s), or negative for none: the search then starts there
+        and gallops (search.family_last_clear, of which this is the compiled copy): the same
+        s as the bisection's wherever the family's clear inputs are one interval from its
+        base, in 2 checks instead of `bisections` when the answer did not move."""
         work = workspace(n, sample.shape[0])
         m = base.shape[0]
         u = np.empty(m)
@@ -610,17 +627,69 @@ def _make_filter_loop(integrators: Any) -> Any:
             ok = clear_one(xh, p0, rot, level, u, prm, step, n, world, offset, sample, radius, work)
             if not ok[0]:
                 return False, lo
-        hi = 1.0
-        for _ in range(bisections):
-            mid = 0.5 * (lo + hi)
-            for j in range(m):
-                u[j] = base[j] + mid * span[j]
-            ok = clear_one(xh, p0, rot, level, u, prm, step, n, world, offset, sample, radius, work)
-            if ok[0]:
-                lo = mid
+        if guess < 0.0 or bisections > GALLOP_MAX_BISECTIONS:
+            hi = 1.0
+            for _ in range(bisections):
+                mid = 0.5 * (lo + hi)
+                for j in range(m):
+                    u[j] = base[j] + mid * span[j]
+                ok = clear_one(
+                    xh, p0, rot, level, u, prm, step, n, world, offset, sample, radius, work
+                )
+                if ok[0]:
+                    lo = mid
+                else:
+                    hi = mid
+            return True, lo
+        top = 1 << bisections
+        grid = np.empty(top + 1)  # the bisection's midpoints, each from its own two ends
+        grid[0], grid[top] = lo, 1.0
+        half = top // 2
+        while half >= 1:
+            for k in range(half, top, 2 * half):
+                grid[k] = 0.5 * (grid[k - half] + grid[k + half])
+            half //= 2
+        k0 = 0
+        if 1.0 - lo > 0.0:
+            k0 = math.floor((guess - lo) / (1.0 - lo) * top + 0.5)
+        k0 = min(max(k0, 0), top - 1)
+        good, bad = 0, top  # grid[good] is clear; grid[bad] is not (or is 1: never tried)
+        up = True
+        if k0 > 0:
+            if member_clear(xh, p0, rot, level, base, span, grid[k0], u, prm, step, n, world,
+                            offset, sample, radius, work):  # fmt: skip
+                good = k0
             else:
-                hi = mid
-        return True, lo
+                bad = k0
+                up = False
+        reach = 1
+        if up:  # the answer moved out, if at all: double the steps out until one is not clear
+            while good + reach < bad:
+                k = good + reach
+                if member_clear(xh, p0, rot, level, base, span, grid[k], u, prm, step, n, world,
+                                offset, sample, radius, work):  # fmt: skip
+                    good = k
+                    reach *= 2
+                else:
+                    bad = k
+                    break
+        else:  # it moved in: double the steps in until one is clear (or the base)
+            while bad - reach > good:
+                k = bad - reach
+                if member_clear(xh, p0, rot, level, base, span, grid[k], u, prm, step, n, world,
+                                offset, sample, radius, work):  # fmt: skip
+                    good = k
+                    break
+                bad = k
+                reach *= 2
+        while bad - good > 1:  # then halve what is left between them
+            k = (good + bad) // 2
+            if member_clear(xh, p0, rot, level, base, span, grid[k], u, prm, step, n, world,
+                            offset, sample, radius, work):  # fmt: skip
+                good = k
+            else:
+                bad = k
+        return True, grid[good]
 
     bisect = compile_tagged(bisect, tag, stamp)
 

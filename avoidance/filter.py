@@ -97,6 +97,10 @@ class SafetyFilter:
         self.config = config or FilterConfig()
         weight = self.config.weight if self.config.weight is not None else model.default_weight()
         self.solver = MinNormSolver(weight)
+        w = self.solver.weight
+        # the weight's diagonal where it has nothing else (every model's default): the
+        # weighted squared distances of an answer's candidates (_wdist) in plain floats
+        self._wdiag = w.diagonal().tolist() if not np.any(w - np.diag(w.diagonal())) else None
         self._rot_heading = 0.0
         self._rot = _rot_z(0.0)
         self._grid: FloatArray | None = None
@@ -113,6 +117,8 @@ class SafetyFilter:
         self._smooth = (self.config.smooth_step * (model.u_max - model.u_min)).tolist()
         self._hold = (self.config.smooth_hold * (model.u_max - model.u_min)).tolist()
         self._held_calls = 0  # the calls in a row that held the last correction
+        # the scaled start's last answers (s), one per outside family, or -1 for none
+        self._family_s: list[float] = []
         self._box_rows = box_constraints(model.u_min, model.u_max)[0]
         self._hover = np.minimum(np.maximum(model.hover_input(), model.u_min), model.u_max)
         self._times, _, _ = model.predict_path(
@@ -223,6 +229,7 @@ class SafetyFilter:
         self._last_delta = None
         self._last_u0 = None
         self._held_calls = 0
+        self._family_s = []
 
     # ---- prediction in the world frame ----------------------------------------------------
 
@@ -653,14 +660,25 @@ class SafetyFilter:
             return None
         lo, hi = self.model.u_min, self.model.u_max
         v = np.minimum(np.maximum(u0 + np.array(last), lo), hi)
-        w = self.solver.weight
-        dv, da = v - u0, u_safe - u0
-        if float(dv @ w @ dv) < float(da @ w @ da):
+        if self._wdist(v - u0) < self._wdist(u_safe - u0):
             return None  # nearer the operator's input than the answer: the state needs more
         path = self._predict_h(xh, p0, rot, v, level).positions
         if all_finite(path) and self._path_clear(path, rho):
             return v, path
         return None
+
+    def _wdist(self, v: FloatArray) -> float:
+        """The input difference v's squared length in the solver's weight, v' R v (plain
+        floats for a diagonal R: a few of these a call made numpy's matrix products a tenth
+        of the scaled start's time)."""
+        d = self._wdiag
+        if d is None:
+            w = self.solver.weight
+            return float(v @ w @ v)
+        total = 0.0
+        for a, r in zip(v.tolist(), d, strict=True):
+            total += a * r * a
+        return total
 
     def _path_depth(self, positions: FloatArray, rho: float) -> float:
         """How far a predicted path (K+1, 3) comes inside the clearance rho at its points
@@ -732,11 +750,7 @@ class SafetyFilter:
         the family slides along them, each checked out of the clearance by the exit step and
         clear after it. Only for an answer farther from u0 than hover is: one worse than
         stopping."""
-        w = self.solver.weight
-
-        def dist(v: FloatArray) -> float:
-            return float(v @ w @ v)
-
+        dist = self._wdist
         current = dist(du) if bool(np.all(np.isfinite(du))) else math.inf
         if feasible and current <= SCALED_START_RATIO**2 * dist(u0 - self._hover):
             # no farther from the operator's input than hover: an answer the halfspaces found
@@ -748,6 +762,7 @@ class SafetyFilter:
         # the planes met: the operator's input slid along each is a family of its own
         normals = [rot.T @ c.normal for c in constraints if c.kind == "position"][:3]
         families: list[tuple[FloatArray, FloatArray, float]] = []  # (base, target, s_low)
+        hover_clear: bool | None = True  # whether hover's path is clear (None: not yet known)
         if inside:
             exits = self._exits(u0, rot, initial)
             if len(exits) < 2:
@@ -758,10 +773,13 @@ class SafetyFilter:
                 return self._clear_after_exit(xa, v, heading_rad, rho)
 
         else:
-            if not self._clear(xa, self._hover, heading_rad, rho):
-                # where even stopping is not clear the vehicle is at the edge of what it can
-                # avoid: the halfspaces' answer (or the brake) stands, tick after tick
+            # where even stopping (hover) is not clear the vehicle is at the edge of what it
+            # can avoid: the halfspaces' answer (or the brake) stands, tick after tick. The
+            # compiled search checks hover as the first family's base (one compiled check
+            # instead of one in Python), and hover is checked at the end if none had it
+            if self._bisect_kernel is None and not self._clear(xa, self._hover, heading_rad, rho):
                 return None
+            hover_clear = True if self._bisect_kernel is None else None
             targets = [u0]
             for n_h in normals if ask is not None else []:
                 push = float(ask @ n_h)
@@ -786,28 +804,46 @@ class SafetyFilter:
 
         best_u: FloatArray | None = None
         best_d = current if feasible else math.inf
-        for base, target, lo_s in families:
+        # each outside family's search starts where the same family's answer was the last
+        # time (search.family_last_clear): the answer moves little from tick to tick
+        guesses, self._family_s = self._family_s, []
+
+        def on_family(b: FloatArray, d: FloatArray) -> Callable[[float], bool]:
+            return lambda s: ok(b + s * d)
+
+        for i, (base, target, lo_s) in enumerate(families):
             base = np.minimum(np.maximum(base, u_lo), u_hi)
             span = np.minimum(np.maximum(target, u_lo), u_hi) - base
-            # (hover's path, every outside family's base, was found clear above)
-            known = not inside and lo_s == 0.0 and base.tolist() == self._hover.tolist()
+            at_hover = not inside and lo_s == 0.0 and base.tolist() == self._hover.tolist()
+            known = at_hover and hover_clear is True
+            guess = -1.0 if inside or i >= len(guesses) else guesses[i]
             if self._bisect_kernel is not None and not inside:
-                base_ok, lo_s = self._bisect_compiled(xa, heading_rad, base, span, lo_s, known, rho)
-                if not base_ok:
-                    continue
+                base_ok, lo_s = self._bisect_compiled(
+                    xa, heading_rad, base, span, lo_s, known, rho, guess, (xh, p0, rot)
+                )
+                if at_hover:
+                    if not base_ok:
+                        return None  # hover is not clear
+                    hover_clear = True
             else:
-                if not known and not ok(base + lo_s * span):
-                    continue
-                hi_s = 1.0
-                for _ in range(self.config.scaled_start_steps):
-                    mid = 0.5 * (lo_s + hi_s)
-                    if ok(base + mid * span):
-                        lo_s = mid
-                    else:
-                        hi_s = mid
+                base_ok = known or ok(base + lo_s * span)
+                if base_ok:
+                    lo_s = search.family_last_clear(
+                        on_family(base, span),
+                        lo_s,
+                        self.config.scaled_start_steps,
+                        guess,
+                    )
+            if not inside:
+                self._family_s.append(lo_s if base_ok else -1.0)
+            if not base_ok:
+                continue
             found = base + lo_s * span
             if dist(found - u0) < best_d:
                 best_u, best_d = found, dist(found - u0)
+        if not inside and hover_clear is None:
+            if not self._clear(xa, self._hover, heading_rad, rho):
+                return None
         if best_u is None:
             return None
         iterate = self._iterate_compiled if self._loop is not None else self._iterate
@@ -827,12 +863,16 @@ class SafetyFilter:
         lo_s: float,
         known_clear: bool,
         rho: float,
+        guess: float = -1.0,
+        frame: tuple[FloatArray, FloatArray, FloatArray] | None = None,
     ) -> tuple[bool, float]:
-        """The scaled start's bisection of the family base + s span in one compiled call
+        """The scaled start's search of the family base + s span in one compiled call
         (fastloop's bisect, every check as _clear makes it): (whether base + lo_s span is
-        clear, the last clear s). The horizon is the one set for xa (_horizon_for)."""
+        clear, the last clear s), from guess (the last call's s; negative: bisection). The
+        horizon is the one set for xa (_horizon_for). frame: _heading_state(xa, heading_rad)
+        where the caller has it already."""
         assert self._bisect_kernel is not None
-        xh, p0, rot = self._heading_state(xa, heading_rad)
+        xh, p0, rot = self._heading_state(xa, heading_rad) if frame is None else frame
         ok, s = self._bisect_kernel(
             xh,
             p0,
@@ -843,6 +883,7 @@ class SafetyFilter:
             float(lo_s),
             bool(known_clear),
             int(self.config.scaled_start_steps),
+            float(guess),
             *search.path_check_args(self, rho),
         )
         return bool(ok), float(s)

@@ -9,6 +9,8 @@ operator's input from a clear answer (FilterConfig.refine_steps, off by default)
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -16,7 +18,7 @@ import numpy as np
 from avoidance.config import TOUCH_TOLERANCE_M
 from avoidance.decision import Constraint
 from avoidance.errors import NonFinitePathError
-from avoidance.fastloop import exit_gap, exit_target
+from avoidance.fastloop import GALLOP_MAX_BISECTIONS, exit_gap, exit_target
 from avoidance.geometry import CHUNK
 
 if TYPE_CHECKING:
@@ -75,6 +77,68 @@ def first_clear(
         xh, p0, rot, heading_rad == 0.0, cand, *path_check_args(self, rho), budget
     )
     return int(g)
+
+
+def family_last_clear(
+    clear: Callable[[float], bool], lo: float, bisections: int, guess: float
+) -> float:
+    """The last clear s of a family of inputs (clear(s): whether the input at s has a clear
+    path; s = lo is clear, s = 1 is never tried) on the grid that `bisections` halvings of
+    [lo, 1] reach, each point the midpoint of its two ends as the bisection computes it.
+    guess: where the last call's answer was (negative: none, plain bisection). From it the
+    search gallops: one check at the guess, then steps doubling away from it until the
+    answer is bracketed, then halving. Where the clear inputs are one interval from lo it
+    answers the bisection's s exactly, in 2 checks instead of `bisections` when the answer
+    did not move (the compiled copy: fastloop's bisect)."""
+    if guess < 0.0 or bisections > GALLOP_MAX_BISECTIONS:
+        hi = 1.0
+        for _ in range(bisections):
+            mid = 0.5 * (lo + hi)
+            if clear(mid):
+                lo = mid
+            else:
+                hi = mid
+        return lo
+    top = 1 << bisections
+    grid = [0.0] * (top + 1)
+    grid[0], grid[top] = lo, 1.0
+    half = top // 2
+    while half >= 1:
+        for k in range(half, top, 2 * half):
+            grid[k] = 0.5 * (grid[k - half] + grid[k + half])
+        half //= 2
+    k0 = math.floor((guess - lo) / (1.0 - lo) * top + 0.5) if 1.0 - lo > 0.0 else 0
+    k0 = min(max(k0, 0), top - 1)
+    good, bad = 0, top
+    up = True
+    if k0 > 0:
+        if clear(grid[k0]):
+            good = k0
+        else:
+            bad, up = k0, False
+    reach = 1
+    if up:
+        while good + reach < bad:
+            k = good + reach
+            if clear(grid[k]):
+                good, reach = k, 2 * reach
+            else:
+                bad = k
+                break
+    else:
+        while bad - reach > good:
+            k = bad - reach
+            if clear(grid[k]):
+                good = k
+                break
+            bad, reach = k, 2 * reach
+    while bad - good > 1:
+        k = (good + bad) // 2
+        if clear(grid[k]):
+            good = k
+        else:
+            bad = k
+    return grid[good]
 
 
 def refine(

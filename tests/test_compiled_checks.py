@@ -3,7 +3,8 @@
 Three parts of a call were moved into compiled code for speed (large geometry, long horizons:
 issue 12 point 5): the RK4 integration compiled for the model's state size with its dynamics
 kernel inlined, the collision check of one input (SafetyFilter._clear, with the fallback
-search's kernel), and the scaled start's bisection of a family of inputs. Each must answer
+search's kernel), and the scaled start's bisection of a family of inputs (and its galloping
+search from the last answer, against `search.family_last_clear`). Each must answer
 exactly what the Python form answers; these tests compare them on states where both answers
 occur, in the large world where the speed matters and in the lab.
 """
@@ -13,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from avoidance import FilterConfig, SafetyFilter, VelocityModel, lab, make_model
+from avoidance import FilterConfig, SafetyFilter, VelocityModel, lab, make_model, search
 from avoidance.dynamics import ardrone_f, integrators_for, velocity_f
 from avoidance.models import VelocityParams
 from groundstation.worlds import load_world
@@ -107,6 +108,68 @@ def test_the_compiled_bisection_finds_the_python_ones_input() -> None:
         else:
             refused += 1
     assert found > 10 and refused > 5
+
+
+def _count_checks(threshold: float) -> tuple[list[int], object]:
+    calls: list[int] = []
+
+    def clear(s: float) -> bool:
+        calls.append(1)
+        return s < threshold
+
+    return calls, clear
+
+
+@pytest.mark.parametrize("lo", [0.0, 0.3])
+def test_the_galloping_search_finds_the_bisections_s_from_any_guess(lo: float) -> None:
+    """search.family_last_clear on a family whose clear inputs are one interval [lo, t):
+    from every guess, the bisection's s to the bit, and in 2 checks (not 5) where the guess
+    is the answer; a guess far off costs no more than about twice the bisection's checks."""
+    steps = 5
+    for threshold in np.linspace(lo + 1e-6, 1.2, 97):
+        calls, clear = _count_checks(float(threshold))
+        want = search.family_last_clear(clear, lo, steps, -1.0)  # the bisection
+        assert len(calls) == steps
+        grid = sorted({want} | {lo + k * (1.0 - lo) / 32 for k in range(33)})
+        for guess in [*grid, -0.5, 2.0]:
+            calls, clear = _count_checks(float(threshold))
+            got = search.family_last_clear(clear, lo, steps, guess)
+            assert got == want, (threshold, guess)
+            assert len(calls) <= 2 * steps + 1
+            if guess == want and want < lo + 31 * (1.0 - lo) / 32:
+                assert len(calls) <= 2, (threshold, guess, len(calls))
+
+
+def test_the_compiled_galloping_search_answers_as_the_python_one() -> None:
+    """The compiled search from a guess (fastloop's bisect) against search.family_last_clear
+    with the Python check on the apex's states: the same s to the bit; and the bisection's s
+    wherever the family's clear inputs are one interval (most of them)."""
+    flt = _apex_filter()
+    rho = flt.config.clearance_m
+    same_as_bisection = tried = 0
+    for x, u, psi in _apex_states(80, seed=11):
+        flt._horizon_for(x)
+        rng = np.random.default_rng(int(abs(x[1]) * 1000))
+        base = flt._hover
+        span = np.clip(u, flt.model.u_min, flt.model.u_max) - base
+        lo = 0.0 if rng.random() < 0.6 else float(rng.uniform(0.0, 0.5))
+        if not _python_clear(flt, x, base + lo * span, psi):
+            assert flt._bisect_compiled(x, psi, base, span, lo, False, rho, 0.5) == (False, lo)
+            continue
+        bisected = flt._bisect_compiled(x, psi, base, span, lo, True, rho)
+        for guess in (float(rng.uniform(lo, 1.0)), bisected[1]):
+            want = search.family_last_clear(
+                lambda s, b=base, d=span, x=x, psi=psi: _python_clear(flt, x, b + s * d, psi),
+                lo,
+                flt.config.scaled_start_steps,
+                guess,
+            )
+            got = flt._bisect_compiled(x, psi, base, span, lo, True, rho, guess)
+            assert got == (True, want), (x, u, psi, lo, guess)
+            assert _python_clear(flt, x, base + got[1] * span, psi)
+            tried += 1
+            same_as_bisection += got[1] == bisected[1]
+    assert tried > 60 and same_as_bisection > 0.9 * tried
 
 
 @pytest.mark.parametrize(("kernel", "n_x"), [(velocity_f, 6), (ardrone_f, 12)])
