@@ -24,6 +24,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import gc
 import json
 import math
 import signal
@@ -91,6 +92,86 @@ LAND_TIMEOUT_S = 45.0
 # before a --tick pose tick the rehearsal is woken on asyncio's timer this much before its
 # lead (epoll counts whole milliseconds: up to one late), so that it ends before the pose
 POSE_WAKE_S = 0.001
+
+
+class TickCollector:
+    """Python's cyclic garbage collector run between ticks, not wherever an allocation trips
+    it (FlyConfig.collect). Left automatic it runs inside a tick as likely as not: rarely in
+    steady flight (3 collections in a 20 s flight here, the longest 1.4 ms), but a full
+    collection over the process's heap (numba, numpy, the world: 15-95 ms measured in `fly`)
+    comes whenever enough objects have survived, and costs whole ticks. Before arming:
+    one full collection (`first_ms`), everything alive then frozen (gc.freeze: not scanned
+    again during the flight), automatic collection off; after each tick's command, the
+    generation Python's own thresholds call for, timed (`ms`; `counts` per generation).
+    stop() gives Python its collector back as it was (the frozen objects collectable again).
+    """
+
+    _active = 0  # the collectors running in this process (their flights may overlap)
+
+    def __init__(self) -> None:
+        self.ms: list[float] = []
+        self.counts = [0, 0, 0]
+        self.running = False
+        self.first_ms: float | None = None  # the full collection before the freeze
+        # collections this collector did not run (Python's own, with collect off; a library's
+        # gc.collect()), in flight: their durations
+        self.unplanned_ms: list[float] = []
+        self._watching = False
+        self._ours = False
+        self._t0 = 0.0
+        self._was_enabled = True
+
+    def _watch(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+        elif not self._ours:
+            self.unplanned_ms.append(1e3 * (time.perf_counter() - self._t0))
+
+    def start(self, collect: bool = True) -> None:
+        """From take-off: collect false only watches Python's own collections."""
+        if collect:
+            t0 = time.perf_counter()
+            gc.collect()
+            self.first_ms = 1e3 * (time.perf_counter() - t0)
+            gc.freeze()
+            if TickCollector._active == 0:
+                self._was_enabled = gc.isenabled()
+            gc.disable()
+            TickCollector._active += 1
+            self.running = True
+        gc.callbacks.append(self._watch)
+        self._watching = True
+
+    def after_tick(self) -> None:
+        """The collection due (none most ticks): as Python would have run it, now."""
+        if not self.running:
+            return
+        count, threshold = gc.get_count(), gc.get_threshold()
+        if count[0] < threshold[0]:
+            return
+        gen = 2 if count[2] >= threshold[2] else 1 if count[1] >= threshold[1] else 0
+        t0 = time.perf_counter()
+        self._ours = True
+        try:
+            gc.collect(gen)
+        finally:
+            self._ours = False
+        self.ms.append(1e3 * (time.perf_counter() - t0))
+        self.counts[gen] += 1
+
+    def stop(self) -> None:
+        if self._watching:
+            self._watching = False
+            with contextlib.suppress(ValueError):
+                gc.callbacks.remove(self._watch)
+        if not self.running:
+            return
+        self.running = False
+        TickCollector._active -= 1
+        if TickCollector._active == 0:
+            gc.unfreeze()
+            if self._was_enabled:
+                gc.enable()
 
 
 def rehearsal_lead(durations_ms: list[float]) -> float:
@@ -184,6 +265,10 @@ class FlyConfig:
     # input: the caches and branch predictors are then warm for the tick's own call, which a
     # 20 ms idle leaves 2-4 times slower (README: "The rehearsal"); false: the loop only waits
     rehearse: bool = True
+    # Python's garbage collector run after each tick's command (TickCollector) rather than
+    # whenever allocations trip it, inside a tick; false: Python's own (README: "Garbage
+    # collection between ticks")
+    collect: bool = True
 
     @property
     def vehicle_uri(self) -> str:
@@ -222,7 +307,7 @@ class FlyConfig:
                 or not (math.isfinite(v) and v > 0)
             ):
                 raise FlyConfigError(f"{name} must be a number > 0, got {v!r}")
-        for name in ("disturbance", "rehearse"):
+        for name in ("disturbance", "rehearse", "collect"):
             if not isinstance(getattr(self, name), bool):
                 raise FlyConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.estimate not in ("commands", "kinematic"):
@@ -484,6 +569,7 @@ class Flight:
         self._twin: SafetyFilter | None = None
         self._rehearsal_in: tuple[FloatArray, FloatArray, float] | None = None
         self.rehearsals = RehearsalTimes()
+        self.collector = TickCollector()  # (started before arming: FlyConfig.collect)
 
     # -- events ------------------------------------------------------------------------------
 
@@ -638,8 +724,12 @@ class Flight:
             opened.append(self.input)
             if cfg.zenoh:
                 self._zenoh = await asyncio.to_thread(_open_publisher, cfg.zenoh)
+            # the garbage collector's full collection (tens of ms) once everything the
+            # flight needs is made and open, before it waits to arm (TickCollector)
+            self.collector.start(self.cfg.collect)
             summary = await self._fly()
         finally:
+            self.collector.stop()
             await self._close(opened)
         # the landing (None: the vehicle never flew)
         summary["landing"] = self.landing
@@ -877,6 +967,7 @@ class Flight:
             self.t_last_tick = now
             self.pose_ticks += on_pose
             done = await self._tick(now, period, far, radius, span)
+            self.collector.after_tick()  # (the command is sent: the tick's slack from here)
             if done:
                 break
         if self.trace is not None and isinstance(self.driver, SimDriver):
@@ -1433,6 +1524,16 @@ class Flight:
             "rehearsals": len(self.rehearsals.all_ms),
             "rehearsal_ms": _percentiles(self.rehearsals.all_ms),
             "rehearsals_slow": self.rehearsals.slow,
+            # the garbage collections run after the ticks' commands (FlyConfig.collect), per
+            # generation, and their durations
+            "collections": {f"gen{g}": n for g, n in enumerate(self.collector.counts)},
+            "collection_ms": _percentiles(self.collector.ms),
+            # collections in flight that it did not run (Python's own with collect off)
+            "collections_unplanned": len(self.collector.unplanned_ms),
+            "collection_unplanned_ms": _percentiles(self.collector.unplanned_ms),
+            "collection_before_takeoff_ms": None
+            if self.collector.first_ms is None
+            else round(self.collector.first_ms, 2),
             # from the newest pose's arrival to the command sent: its wait for the tick (up to a
             # pose period) and the tick's own work (processing: tick start to command sent)
             "added_latency_ms": _percentiles(self.latency_ms),

@@ -81,6 +81,12 @@ def test_fly_the_simulated_ardrone_with_a_script_into_the_walls() -> None:
     # the twin filter was called before ticks (FlyConfig.rehearse, on by default)
     assert s["rehearsals"] > 0 and s["rehearsal_ms"]["p50"] is not None
     assert not [e for e in events if e["event"] == "rehearsal_off"]
+    # the garbage collector's full collection came before take-off (FlyConfig.collect)
+    assert s["collection_before_takeoff_ms"] > 0 and set(s["collections"]) == {
+        "gen0",
+        "gen1",
+        "gen2",
+    }
     # after its duration the vehicle still flew: it was landed, each step an event
     assert kinds[-2:] == ["landing", "landed"], kinds[-6:]
     assert events[-2]["reason"] == "duration" and s["landing"]["landed"] is True
@@ -524,6 +530,57 @@ def test_a_rehearsal_changes_nothing_the_filter_answers() -> None:
     alone = answers(False)
     assert len({a[0] for a in alone}) >= 2  # constrained and infeasible answers both met
     assert answers(True) == alone
+
+
+def test_the_collector_runs_between_ticks_and_gives_python_its_collector_back() -> None:
+    """FlyConfig.collect: from take-off, what was alive is frozen and Python's automatic
+    collection is off (an allocation inside a tick never starts one); after a tick, garbage
+    past the young generation's threshold is collected there and then; after the flight,
+    Python's collector is as it was, and what was frozen can be collected again."""
+    import gc
+    import weakref
+
+    from groundstation.fly import TickCollector
+
+    class Node:
+        def __init__(self) -> None:
+            self.me = self  # a cycle: only the collector frees it
+
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+    before = Node()
+    old = weakref.ref(before)
+    del before
+    c = TickCollector()
+    c.start()
+    try:
+        assert old() is None and c.first_ms is not None and c.first_ms > 0  # (a full one)
+        assert not gc.isenabled() and gc.get_freeze_count() > 0
+        c.after_tick()
+        assert c.counts == [0, 0, 0] and not c.ms  # nothing due yet
+        cycles = [Node() for _ in range(2 * gc.get_threshold()[0])]
+        probe = weakref.ref(cycles[-1])
+        del cycles
+        assert probe() is not None  # automatic collection is off: nothing collected it
+        c.after_tick()
+        assert probe() is None and sum(c.counts) == 1 and len(c.ms) == 1
+        assert c.unplanned_ms == []  # (its own collections are not counted as unplanned)
+        gc.collect(0)  # a library's collection in flight: seen, timed
+        assert len(c.unplanned_ms) == 1
+    finally:
+        c.stop()
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+    assert c._watch not in gc.callbacks
+    # collect off: it only watches Python's own collections
+    w = TickCollector()
+    w.start(collect=False)
+    try:
+        assert gc.isenabled() and gc.get_freeze_count() == 0 and w.first_ms is None
+        gc.collect(0)
+        w.after_tick()  # (runs nothing)
+        assert len(w.unplanned_ms) == 1 and w.counts == [0, 0, 0]
+    finally:
+        w.stop()
+    assert gc.isenabled() and w._watch not in gc.callbacks
 
 
 def test_watch_shows_a_flight_from_another_process() -> None:
