@@ -429,6 +429,7 @@ def test_not_ready_to_arm_says_what_it_waits_for() -> None:
         ("[fly]\ntick = 'often'\n", "fly.tick must be clock or pose"),
         ("[fly]\nestimate = 'raw'\n", "fly.estimate must be commands or kinematic"),
         ("[fly]\nrehearse = 'yes'\n", "fly.rehearse must be true or false"),
+        ("[fly]\ncollect = 1\n", "fly.collect must be true or false"),
         ("[fly]\nlive = 'here'\n", "fly.live: --live 'here': give [HOST:]PORT"),
         ("[flight]\n", "unknown table [flight]"),
         ("[gamepad]\nland = 'q'\n", "gamepad.land 'q' is not a button"),
