@@ -619,24 +619,17 @@ def _make_filter_loop(integrators: Any) -> Any:
         s as the bisection's wherever the family's clear inputs are one interval from its
         base, in 2 checks instead of `bisections` when the answer did not move."""
         work = workspace(n, sample.shape[0])
-        m = base.shape[0]
-        u = np.empty(m)
-        for j in range(m):
-            u[j] = base[j] + lo * span[j]
-        if not known_clear:
-            ok = clear_one(xh, p0, rot, level, u, prm, step, n, world, offset, sample, radius, work)
-            if not ok[0]:
-                return False, lo
+        u = np.empty(base.shape[0])
+        if not known_clear and not member_clear(
+            xh, p0, rot, level, base, span, lo, u, prm, step, n, world, offset, sample, radius, work
+        ):
+            return False, lo
         if guess < 0.0 or bisections > GALLOP_MAX_BISECTIONS:
             hi = 1.0
             for _ in range(bisections):
                 mid = 0.5 * (lo + hi)
-                for j in range(m):
-                    u[j] = base[j] + mid * span[j]
-                ok = clear_one(
-                    xh, p0, rot, level, u, prm, step, n, world, offset, sample, radius, work
-                )
-                if ok[0]:
+                if member_clear(xh, p0, rot, level, base, span, mid, u, prm, step, n, world,
+                                offset, sample, radius, work):  # fmt: skip
                     lo = mid
                 else:
                     hi = mid
