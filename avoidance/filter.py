@@ -140,6 +140,9 @@ class SafetyFilter:
         # the constant acceleration the predictions carry (set_disturbance), world ENU
         self._disturbance: FloatArray | None = None
         self._disturbance_slot: int | None = None
+        # the inputs already sent that the vehicle has still to follow, one delay ahead
+        # (set_commands_in_flight): (seconds, input, the heading it was sent at)
+        self._in_flight: list[tuple[float, FloatArray, float]] = []
         # its tightening part at the last state asked (_tightening_at)
         self._tight_key: tuple[bytes, bytes, int] | None = None
         self._tight = np.zeros(3)
@@ -221,10 +224,83 @@ class SafetyFilter:
             k = self._disturbance_slot
             self._params[k : k + 3] = 0.0
 
+    @property
+    def command_delay_s(self) -> float:
+        """How long the vehicle takes to start following an input, as the model assumes
+        (VehicleModel.command_delay_s): over that time it flies the inputs already sent,
+        which the caller tells the filter (set_commands_in_flight)."""
+        return self.model.command_delay_s
+
+    def set_commands_in_flight(self, segments: object) -> None:
+        """The inputs already sent that the vehicle follows over the next command delay,
+        in order from now: (seconds, input (n_u,), the heading it was sent at) each, their
+        seconds summing to the delay (avoidance.policy.CommandPolicy.tick computes them from
+        what it sent). Each call then predicts from the state those inputs leave the vehicle
+        in, one delay ahead: nothing the filter answers now can change that part of the
+        path, so the input it chooses is the one that keeps the rest clear (where the part
+        already committed ends inside the clearance, it is answered as from inside). Held
+        until set again; empty or None: from the state itself (no delay); reset() clears it.
+        InvalidInputError for a segment that is not a finite duration >= 0, an input the
+        model takes and a finite heading."""
+        if segments is None:
+            self._in_flight = []
+            return
+        model = self.model
+        kept: list[tuple[float, FloatArray, float]] = []
+        try:
+            items = list(segments)  # type: ignore[call-overload]
+        except TypeError:
+            raise InvalidInputError(
+                f"commands in flight must be (seconds, input, heading) segments, got {segments!r}"
+            ) from None
+        for item in items:
+            try:
+                seconds, u, heading = item
+                seconds, heading = float(seconds), float(heading)
+            except (TypeError, ValueError):
+                raise InvalidInputError(
+                    f"a command in flight must be (seconds, input, heading), got {item!r}"
+                ) from None
+            if not (math.isfinite(seconds) and seconds >= 0 and math.isfinite(heading)):
+                raise InvalidInputError(
+                    f"a command in flight needs finite seconds >= 0 and heading, got {item!r}"
+                )
+            ua = model.check_input(u)
+            if seconds > 0:
+                kept.append(
+                    (seconds, np.minimum(np.maximum(ua, model.u_min), model.u_max), heading)
+                )
+        self._in_flight = kept
+
+    def _after_in_flight(self, x: FloatArray, heading_rad: float) -> FloatArray:
+        """The state (world frame) the inputs in flight leave the vehicle in: each flown in
+        the heading frame of now (an input sent at another heading turned by the
+        difference), with this call's disturbance, in RK4 steps no longer than the path's."""
+        xh, p0, rot = self._heading_state(x, heading_rad)
+        params = self._params
+        advance = type(self.model)._advance if isinstance(self.model, RK4Model) else None
+        for seconds, u, heading in self._in_flight:
+            uh = u
+            turn = heading - heading_rad
+            if turn != 0.0 and self.model.input_velocity(u) is not None:
+                c, s = math.cos(turn), math.sin(turn)
+                uh = u.copy()
+                uh[0], uh[1] = c * u[0] - s * u[1], s * u[0] + c * u[1]
+            n = max(1, math.ceil(seconds / self._step - 1e-9))
+            if advance is not None and params is not None:
+                xh = advance(xh, np.ascontiguousarray(uh, dtype=float), params, seconds / n, n)
+            else:
+                xh = self.model.advance(xh, uh, seconds, n)
+        out = np.array(xh, dtype=float)
+        out[0:3] = p0 + rot @ xh[0:3]
+        out[3:6] = rot @ xh[3:6]
+        return out
+
     def reset(self) -> None:
-        """Forget the last answer (the warm start) and the disturbance: call it when the
-        flight starts anew."""
+        """Forget the last answer (the warm start), the disturbance and the commands in
+        flight: call it when the flight starts anew."""
         self.set_disturbance(None)
+        self._in_flight = []
         self._warm = None
         self._last_delta = None
         self._last_u0 = None
@@ -400,6 +476,12 @@ class SafetyFilter:
         u_op = model.check_input(u)
         if not math.isfinite(heading_rad):
             raise InvalidInputError(f"heading is not finite: {heading_rad}")
+        if self._in_flight:
+            # what the vehicle does over the command delay is already sent: predict from
+            # where it leaves the vehicle (set_commands_in_flight)
+            xa = self._after_in_flight(xa, heading_rad)
+            if not all_finite(xa):
+                raise InvalidInputError("the state after the commands in flight is not finite")
         u_lo, u_hi = model.u_min, model.u_max
         u0 = np.minimum(np.maximum(u_op, u_lo), u_hi)
         u_op_list = u_op.tolist()  # (a few numbers: list comparisons beat array reductions)

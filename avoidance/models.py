@@ -112,6 +112,12 @@ class VehicleModel(ABC):
     # nothing, and checks an infeasible answer on its real path (SafetyFilter.__call__)
     saturating: bool = False
 
+    @property
+    def command_delay_s(self) -> float:
+        """How long after an input is sent the vehicle starts to follow it, as the model
+        assumes (VelocityParams.command_delay_s); 0: at once."""
+        return 0.0
+
     def stopping_time_s(self, velocity: FloatArray) -> float:
         """How long the vehicle takes to stop from this velocity (3,) m/s, braking as hard as
         its inputs allow (the filter's horizon is at least this: FilterConfig.stop_margin_s).
@@ -514,6 +520,9 @@ def linear_ardrone_model(params: ArDroneParams | None = None) -> LinearModel:
     return LinearModel("ardrone-linear", a, b, nl.state_names, nl.input_names, nl.u_min, nl.u_max)
 
 
+MAX_COMMAND_DELAY_S = 2.0  # the longest command delay a profile may name
+
+
 @dataclass(frozen=True)
 class VelocityParams:
     """The profile of a vehicle flown by velocity setpoints, as a MAVLink GUIDED copter is:
@@ -526,7 +535,12 @@ class VelocityParams:
     max_accel_m_s2: the autopilot's acceleration limit (ArduCopter's default is 2.5 m/s^2
     horizontally); max_speed_xy_m_s, max_speed_z_m_s: full stick, the bounds of the filter's
     input; max_yaw_rate_rad_s: full yaw stick. The heading is held while the yaw stick is
-    centred (the MAVLink driver sends it explicitly).
+    centred (the MAVLink driver sends it explicitly). command_delay_s: how long after a
+    setpoint is sent the vehicle starts to follow it (ArduCopter's jerk-limited shaping of a
+    GUIDED setpoint: 0.3-0.5 s, `groundstation identify`); the filter then predicts each path
+    from where the setpoints already sent leave the vehicle, one delay ahead
+    (SafetyFilter.set_commands_in_flight, fed by avoidance.policy.CommandPolicy.tick). 0 (the
+    default, and the simulated velocity vehicle's own): a setpoint acts at once.
     """
 
     time_constant_s: float = 0.4
@@ -534,11 +548,19 @@ class VelocityParams:
     max_speed_xy_m_s: float = 2.0
     max_speed_z_m_s: float = 1.0
     max_yaw_rate_rad_s: float = 1.0
+    command_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            ok = isinstance(v, int | float) and math.isfinite(v)
+            if f.name == "command_delay_s":
+                if not (ok and 0.0 <= v <= MAX_COMMAND_DELAY_S):
+                    raise InvalidInputError(
+                        f"vehicle profile: {f.name} must be in [0, {MAX_COMMAND_DELAY_S}] s, "
+                        f"got {v!r}"
+                    )
+            elif not (ok and v > 0):
                 raise InvalidInputError(f"vehicle profile: {f.name} must be > 0, got {v!r}")
 
     def vector(self) -> FloatArray:
@@ -553,7 +575,10 @@ PROFILE_KEYS = {
     "accel": "max_accel_m_s2",
     "time_constant": "time_constant_s",
     "yaw_rate": "max_yaw_rate_rad_s",
+    "delay": "command_delay_s",
 }
+# the profile keys that may be 0 (every other one must be > 0)
+PROFILE_KEYS_ZERO_OK = frozenset({"delay"})
 
 
 def profile_from_query(
@@ -569,8 +594,10 @@ def profile_from_query(
                 value = float(text)
             except ValueError:
                 value = math.nan
-            if not (math.isfinite(value) and value > 0):
-                raise InvalidInputError(f"{key} must be a number > 0, got {text!r}")
+            zero_ok = key in PROFILE_KEYS_ZERO_OK
+            if not (math.isfinite(value) and (value >= 0 if zero_ok else value > 0)):
+                bound = ">= 0" if zero_ok else "> 0"
+                raise InvalidInputError(f"{key} must be a number {bound}, got {text!r}")
             values[field] = value
     return dataclasses.replace(base or VelocityParams(), **values)
 
@@ -595,6 +622,10 @@ class VelocityModel(RK4Model):
         self._params = p.vector()
         self.u_max = np.array([p.max_speed_xy_m_s, p.max_speed_xy_m_s, p.max_speed_z_m_s])
         self.u_min = -self.u_max
+
+    @property
+    def command_delay_s(self) -> float:
+        return float(self.params.command_delay_s)
 
     def velocity_input(self, v: FloatArray) -> FloatArray | None:
         return np.array(v, dtype=float)

@@ -17,12 +17,17 @@ The rules, in order:
    trust) always hovers. The default, "brake", was chosen by measurement (README, "The command
    policy").
 4. A NaN or out-of-range input never leaves: every SEND is finite and within the bounds.
+
+`tick` also remembers what each tick put in force (sent_input) and, for a filter whose model
+follows an input only after a command delay (VehicleModel.command_delay_s), tells the filter
+the inputs still in flight before asking it (SafetyFilter.set_commands_in_flight).
 """
 
 from __future__ import annotations
 
 import enum
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Protocol
 
@@ -147,11 +152,53 @@ class CommandPolicy:
         self.config = config or PolicyConfig()
         self._last: FloatArray | None = None
         self._last_t = -math.inf
+        # what each tick put in force: (time, input, heading), oldest first (in_flight)
+        self._sent: deque[tuple[float, FloatArray, float]] = deque()
 
     def reset(self) -> None:
         """A new flight: nothing carried over."""
         self._last = None
         self._last_t = -math.inf
+        self._sent.clear()
+
+    def record_sent(self, now_s: float, u: FloatArray, heading_rad: float, keep_s: float) -> None:
+        """Remember that the input u (sent_input) was put in force at now_s at this heading;
+        what is older than keep_s before it, but for the newest such (still in force then),
+        is forgotten."""
+        sent = self._sent
+        sent.append((now_s, np.array(u, dtype=float), float(heading_rad)))
+        while len(sent) > 1 and sent[1][0] <= now_s - keep_s:
+            sent.popleft()
+
+    def in_flight(
+        self, now_s: float, delay_s: float, heading_rad: float
+    ) -> list[tuple[float, FloatArray, float]]:
+        """The inputs a vehicle that follows each input delay_s after it was sent flies from
+        now_s to now_s + delay_s, as (seconds, input, heading) in order
+        (SafetyFilter.set_commands_in_flight): first the newest input sent at or before
+        now_s - delay_s (hover at this heading if none was), then each sent since, from its
+        own time plus the delay. Empty for no delay."""
+        if delay_s <= 0.0:
+            return []
+        start = now_s - delay_s
+        u, heading = self.u_hover, heading_rad
+        t = now_s  # where the current segment begins, on the vehicle's side
+        out: list[tuple[float, FloatArray, float]] = []
+        for t_sent, u_sent, h_sent in self._sent:
+            if t_sent <= start + AGE_TOLERANCE_S:
+                u, heading = u_sent, h_sent
+                continue
+            if t_sent > now_s + AGE_TOLERANCE_S:
+                break
+            begins = t_sent + delay_s
+            if begins > t:
+                out.append((begins - t, u, heading))
+                t = begins
+            u, heading = u_sent, h_sent
+        end = now_s + delay_s
+        if end > t:
+            out.append((end - t, u, heading))
+        return out
 
     def _stop(self, age: float | None, what: str) -> Command | None:
         cfg = self.config
@@ -231,6 +278,7 @@ class CommandPolicy:
         command."""
         decision: Decision | None = None
         error = None
+        delay = float(getattr(flt, "command_delay_s", 0.0)) if flt is not None else 0.0
         fresh = (
             x is not None
             and health.position_age_s is not None
@@ -240,10 +288,17 @@ class CommandPolicy:
         )
         if flt is not None and fresh:
             try:
+                if delay > 0.0:
+                    flt.set_commands_in_flight(  # type: ignore[attr-defined]
+                        self.in_flight(now_s, delay, heading_rad)
+                    )
                 decision = flt(x, u_operator, heading_rad)
             except AvoidanceError as exc:
                 error = str(exc)
         cmd = self(decision, u_operator, health, now_s, filter_on=flt is not None, error=error)
+        if delay > 0.0:
+            u_put = cmd.u if cmd.action is Action.SEND else self.u_hover
+            self.record_sent(now_s, u_put, heading_rad, delay)
         return Tick(cmd, decision, error, flt is not None and fresh)
 
     def _bounded(self, u: FloatArray) -> FloatArray | None:

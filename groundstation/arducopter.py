@@ -284,10 +284,19 @@ async def identify_vehicle(uri: str) -> tuple[VelocityFit, AssistedFlight]:
     return fit_velocity_response(run.t_s, u_world, run.velocity_m_s), run
 
 
-def with_profile(uri: str, speed_m_s: float | None, time_constant_s: float | None = None) -> str:
-    """The URI with the profile's full-stick speed and time constant set (`speed`,
-    `time_constant`), each unless the URI sets it already."""
-    for key, value in (("speed", speed_m_s), ("time_constant", time_constant_s)):
+def with_profile(
+    uri: str,
+    speed_m_s: float | None,
+    time_constant_s: float | None = None,
+    delay_s: float | None = None,
+) -> str:
+    """The URI with the profile's full-stick speed, time constant and command delay set
+    (`speed`, `time_constant`, `delay`), each unless the URI sets it already."""
+    for key, value in (
+        ("speed", speed_m_s),
+        ("time_constant", time_constant_s),
+        ("delay", delay_s),
+    ):
         query = uri.partition("?")[2]
         if value is None or any(p.partition("=")[0] == key for p in query.split("&")):
             continue
@@ -303,17 +312,18 @@ async def on_vehicle(
     defaults: Path | None = None,
     speed_m_s: float | None = None,
     time_constant_s: float | None = None,
+    delay_s: float | None = None,
 ) -> tuple[str, _T]:
     """Run job(uri) on the vehicle at uri, or on ArduCopter SITL started from binary; the
-    URI flown (with the profile's speed and time constant, with_profile) and the job's
-    result."""
+    URI flown (with the profile's speed, time constant and command delay, with_profile) and
+    the job's result."""
     if uri is not None:
-        flown = with_profile(uri, speed_m_s, time_constant_s)
+        flown = with_profile(uri, speed_m_s, time_constant_s, delay_s)
         return flown, await job(flown)
     if binary is None:
         raise ValueError("name a vehicle URI or an arducopter binary")
     async with arducopter(binary, defaults) as sitl:
-        flown = with_profile(sitl, speed_m_s, time_constant_s)
+        flown = with_profile(sitl, speed_m_s, time_constant_s, delay_s)
         return f"arducopter SITL, {flown}", await job(flown)
 
 
@@ -326,6 +336,7 @@ async def run_trial(
     defaults: Path | None = None,
     speed_m_s: float | None = None,
     time_constant_s: float | None = None,
+    delay_s: float | None = None,
 ) -> dict[str, object]:
     """Fly the trial at uri, or start ArduCopter SITL from binary (with its defaults) and fly
     it there; the report (see summarize), with the URI flown."""
@@ -340,6 +351,7 @@ async def run_trial(
         defaults=defaults,
         speed_m_s=speed_m_s,
         time_constant_s=time_constant_s,
+        delay_s=delay_s,
     )
     return {"vehicle": where, **report}
 

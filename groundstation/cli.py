@@ -507,7 +507,11 @@ def _vehicle_or_sitl(args: argparse.Namespace, command: str) -> dict[str, object
 
     from groundstation.arducopter import defaults_for, find_arducopter
 
-    where: dict[str, object] = {"speed_m_s": args.speed, "time_constant_s": args.time_constant}
+    where: dict[str, object] = {
+        "speed_m_s": args.speed,
+        "time_constant_s": args.time_constant,
+        "delay_s": args.delay,
+    }
     if args.vehicle is not None:
         return {**where, "uri": args.vehicle}
     binary = Path(args.arducopter) if args.arducopter else find_arducopter()
@@ -578,7 +582,10 @@ def _identify(args: argparse.Namespace) -> int:
     import dataclasses
 
     report = {"vehicle": flown, **dataclasses.asdict(fit)}  # type: ignore[call-overload]
-    report["uri_keys"] = f"time_constant={fit.time_constant_s:.3g}&accel={fit.max_accel_m_s2:.3g}"  # type: ignore[attr-defined]
+    report["uri_keys"] = (
+        f"time_constant={fit.time_constant_s:.3g}&accel={fit.max_accel_m_s2:.3g}"  # type: ignore[attr-defined]
+        f"&delay={fit.delay_s:.3g}"  # type: ignore[attr-defined]
+    )
     if args.json:
         print(json.dumps(report))
     else:
@@ -1152,6 +1159,14 @@ def _vehicle_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="S",
         help="the velocity loop's time constant the filter's model assumes, s (profile)",
+    )
+    p.add_argument(
+        "--delay",
+        type=_non_negative_seconds,
+        default=None,
+        metavar="S",
+        help="how long after a setpoint is sent the vehicle starts to follow it, as the "
+        "filter's model assumes, s (profile; 0: at once, the default)",
     )
 
 

@@ -248,7 +248,7 @@ class FlyConfig:
     json: bool = False
     mapping: GamepadMapping = field(default_factory=GamepadMapping)
     # the [vehicle] table: a velocity vehicle's profile (speed, climb, accel, time_constant,
-    # yaw_rate), added to the vehicle URI's query where it does not name them itself
+    # yaw_rate, delay), added to the vehicle URI's query where it does not name them itself
     profile: tuple[tuple[str, float], ...] = ()
     # predict with the model's error as a disturbance observer measures it (its part that
     # tightens the constraints: FilterConfig.disturbance_one_sided_m), where the model allows
@@ -358,7 +358,7 @@ def load_config(path: str | Path, base: FlyConfig | None = None) -> FlyConfig:
             )
         off = key in ("zenoh", "log", "live") and value in ("off", False)
         values[key] = None if off else str(value) if key == "live" else value
-    from avoidance.models import PROFILE_KEYS
+    from avoidance.models import PROFILE_KEYS, PROFILE_KEYS_ZERO_OK
 
     vehicle = doc.get("vehicle", {})
     if not isinstance(vehicle, dict):
@@ -369,12 +369,14 @@ def load_config(path: str | Path, base: FlyConfig | None = None) -> FlyConfig:
             raise FlyConfigError(
                 f"{p}: unknown key vehicle.{key}; known: {', '.join(sorted(PROFILE_KEYS))}"
             )
+        zero_ok = key in PROFILE_KEYS_ZERO_OK
         if (
             isinstance(value, bool)
             or not isinstance(value, int | float)
-            or not (math.isfinite(value) and value > 0)
+            or not (math.isfinite(value) and (value >= 0 if zero_ok else value > 0))
         ):
-            raise FlyConfigError(f"{p}: vehicle.{key} must be a number > 0, got {value!r}")
+            bound = ">= 0" if zero_ok else "> 0"
+            raise FlyConfigError(f"{p}: vehicle.{key} must be a number {bound}, got {value!r}")
         profile.append((key, float(value)))
     if profile:
         values["profile"] = tuple(profile)

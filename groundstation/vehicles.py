@@ -11,7 +11,10 @@ much; the rest are `drivers.sim.SimConfig`'s imperfections (the campaign's
 
 A velocity-flown vehicle (``mavlink:`` with control=velocity, ``sim://...?model=velocity``)
 takes its profile from the same URI: ``speed`` (full stick, m/s), ``climb`` (m/s), ``accel``
-(m/s^2), ``time_constant`` (s), ``yaw_rate`` (rad/s), avoidance.VelocityParams. The driver's
+(m/s^2), ``time_constant`` (s), ``yaw_rate`` (rad/s), ``delay`` (s: how long after a setpoint
+is sent the vehicle starts to follow it; a simulated vehicle then follows its commands that
+late, on top of its own ``latency_s``, which the filter is not told), avoidance.VelocityParams.
+The driver's
 input bounds, the filter's model (`filter_model`) and the stick mapping
 (`LoiterMapping.for_profile(vehicle_profile(uri))`) are all made from it, so they agree.
 """
@@ -122,7 +125,10 @@ def sim_driver(uri: str) -> SimDriver:
     x0[:3] = (x, y, floor)
     try:
         config = SimConfig(
-            command_latency_s=values["latency_s"],
+            # the profile's delay is the vehicle's own, which the filter's model knows;
+            # latency_s is what it does not
+            command_latency_s=values["latency_s"]
+            + (profile.command_delay_s if model == "velocity" else 0.0),
             pose_noise_m=values["noise_m"],
             pose_delay_s=values["pose_delay_s"],
             pose_dropout=values["dropout"],

@@ -107,6 +107,11 @@ def warm_up(flt: SafetyFilter, plant: VehicleModel | None = None) -> WarmUp:
                 probe(x, forward, heading)
             probe(x, model.hover_input(), heading)
         probe.predict(states[1], forward, heading)
+        if model.command_delay_s > 0:  # the commands in flight, sent at another heading
+            probe.reset()
+            probe.set_commands_in_flight([(model.command_delay_s, forward, heading + 0.1)])
+            probe(states[1], forward, heading)
+            probe.set_commands_in_flight(None)
         if probe._bisect_kernel is not None:  # the scaled start's (a horizon of 2.5 s or more)
             probe._horizon_for(states[1])
             probe._bisect_compiled(

@@ -435,6 +435,7 @@ def test_not_ready_to_arm_says_what_it_waits_for() -> None:
         ("[gamepad]\nland = 'q'\n", "gamepad.land 'q' is not a button"),
         ("[vehicle]\ntop_speed = 3\n", "unknown key vehicle.top_speed"),
         ("[vehicle]\nspeed = -3\n", "vehicle.speed must be a number > 0"),
+        ("[vehicle]\ndelay = -0.1\n", "vehicle.delay must be a number >= 0"),
     ],
 )
 def test_a_bad_config_names_the_file_and_the_key(tmp_path: Path, text: str, message: str) -> None:
