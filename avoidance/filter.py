@@ -231,6 +231,11 @@ class SafetyFilter:
         which the caller tells the filter (set_commands_in_flight)."""
         return self.model.command_delay_s
 
+    @property
+    def commands_in_flight(self) -> list[tuple[float, FloatArray, float]]:
+        """The inputs in flight the calls predict from (set_commands_in_flight), a copy."""
+        return [(s, u.copy(), h) for s, u, h in self._in_flight]
+
     def set_commands_in_flight(self, segments: object) -> None:
         """The inputs already sent that the vehicle follows over the next command delay,
         in order from now: (seconds, input (n_u,), the heading it was sent at) each, their

@@ -1002,6 +1002,7 @@ class Flight:
             if pose and self.pose is not None:
                 self.pose.rehearse()
             twin.set_disturbance(self.flt.disturbance)
+            twin.set_commands_in_flight(self.flt.commands_in_flight)
             twin(*given)
         except Exception as exc:  # it flies nothing: the tick's own call is as before
             self._twin = None

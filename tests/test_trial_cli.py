@@ -64,3 +64,28 @@ def test_trial_names_what_is_missing(
     assert "moon" in capsys.readouterr().err
     assert main(["trial", "--vehicle", "sim://lab?model=velocity&speed=-1"]) == 2
     assert "speed must be a number > 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("told", [True, False])
+def test_a_vehicle_late_by_its_delay_keeps_the_margin_when_the_profile_says_so(
+    told: bool, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Full stick at 7 m/s at the east wall 17 m ahead on a simulated vehicle that follows
+    each setpoint 0.5 s late: `--delay 0.5` puts the delay in the profile (the vehicle has it,
+    and the filter's model knows it); `latency_s=0.5` gives the vehicle the same lateness
+    unknown to the filter, which then goes into the clearance (so the check can fail)."""
+    sim = "sim://square-20?model=velocity&speed=7&takeoff_m=3&x=-8&y=0&speedup=4"
+    args = ["trial", "--world", "square-20", "--clearance", "1.0", "--duration", "7", "--json"]
+    if told:
+        args += ["--vehicle", sim, "--delay", "0.5"]
+    else:
+        args += ["--vehicle", sim + "&latency_s=0.5"]
+    code = main(args)
+    r = json.loads(capsys.readouterr().out)
+    assert code == 0 and not r["breached"] and r["top_speed_m_s"] > 4.0
+    if told:
+        assert r["vehicle"] == sim + "&delay=0.5"
+        assert r["max_into_clearance_m"] <= 0.01
+        assert r["final_position_m"][0] > 8.8  # at the clearance (x = 9), not short of it
+    else:
+        assert r["max_into_clearance_m"] > 0.02
