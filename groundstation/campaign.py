@@ -31,7 +31,7 @@ from avoidance import (
     VelocityParams,
     World,
 )
-from avoidance.models import VehicleModel
+from avoidance.models import MAX_COMMAND_DELAY_S, VehicleModel
 from avoidance.policy import PolicyConfig
 from avoidance.stopslide import StopSlideFilter
 from drivers.sim import SimConfig
@@ -86,13 +86,20 @@ def make_vehicle(
     rng: np.random.Generator | None = None,
     spread: float = MISMATCH,
     speed_m_s: float | None = None,
+    delay_s: float = 0.0,
 ) -> tuple[VehicleModel, VehicleModel]:
     """(the filter's model, the plant): the plant's gains each off by up to +-spread, drawn
     from rng (the same as the model without one); speed_m_s: the top horizontal speed at full
     stick, None the vehicle's default (the velocity vehicle's setpoint limit; the AR.Drone's
-    tilt limit, set to the tilt whose steady speed g tan(tilt) / k_drag it is)."""
+    tilt limit, set to the tilt whose steady speed g tan(tilt) / k_drag it is); delay_s: the
+    velocity vehicle's command delay, which its model knows (VelocityParams.command_delay_s;
+    the plant's lateness itself is the simulator's, fly_flight)."""
     if speed_m_s is not None and not (math.isfinite(speed_m_s) and speed_m_s > 0):
         raise ValueError(f"speed must be a positive number of m/s, got {speed_m_s}")
+    if not (math.isfinite(delay_s) and 0 <= delay_s <= MAX_COMMAND_DELAY_S):
+        raise ValueError(f"delay must be in [0, {MAX_COMMAND_DELAY_S}] s, got {delay_s}")
+    if delay_s and vehicle != "velocity":
+        raise ValueError("a command delay is the velocity vehicle's (--vehicle velocity)")
     if not (math.isfinite(spread) and 0 <= spread < 1):
         raise ValueError(f"mismatch must be in [0, 1), got {spread}")
 
@@ -123,7 +130,7 @@ def make_vehicle(
         )
         return ArDroneModel(p), plant
     if vehicle == "velocity":
-        q = VelocityParams()
+        q = VelocityParams(command_delay_s=delay_s)
         if speed_m_s is not None:
             q = dataclasses.replace(q, max_speed_xy_m_s=speed_m_s)
         g = k(2)
@@ -278,6 +285,8 @@ def fly_flight(
     estimate: bool | str = True,
     loop: str = "closed",
     disturbance: bool = True,
+    delay_s: float = 0.0,
+    latency_s: float = 0.0,
 ) -> tuple[RunResult, ScenarioRun]:
     """One adversarial flight of a campaign and the flight itself (its arrays, model,
     filter and world: what a log is written from). tau_s None: the filter's default;
@@ -293,14 +302,17 @@ def fly_flight(
     disturbance: the filter predicts with the model's error as the disturbance observer
     measures it from the estimate (estimation.disturbance; as `fly` does with
     `disturbance = true`), where groundstation.closedloop.default_disturbance allows it
-    (an option, off by default); False: the model alone."""
+    (an option, off by default); False: the model alone. delay_s: the velocity vehicle
+    follows each command this much later (on top of the drawn latency), and its model
+    knows it (make_vehicle); latency_s: the vehicle (either) follows each command this much
+    later again, which the filter is not told."""
     from groundstation.scenarios import ScenarioRun
     from groundstation.worlds import load_world
 
     check_estimate(estimate)
     world = _world_cache(world_spec, load_world)
     rng = np.random.default_rng(seed)
-    model, plant = make_vehicle(vehicle, rng, mismatch, speed_m_s)
+    model, plant = make_vehicle(vehicle, rng, mismatch, speed_m_s, delay_s)
     flt = make_filter(filter_kind, model, world, tau_s)
     config = flt.config
     policy = POLICIES[int(rng.integers(len(POLICIES)))]
@@ -308,6 +320,12 @@ def fly_flight(
     x0 = np.zeros(model.n_x)
     x0[:3] = _free_start(world, rng, config.clearance_m + 0.2)
     dist = draw_disturbances(rng, gust_max_m_s2)
+    if delay_s or latency_s:  # (after the draws: the same seed flies the same flight otherwise)
+        if not (math.isfinite(latency_s) and latency_s >= 0):
+            raise ValueError(f"latency must be a finite number of seconds >= 0, got {latency_s}")
+        dist = dataclasses.replace(
+            dist, command_latency_s=dist.command_latency_s + delay_s + latency_s
+        )
     policy_cfg = flight_policy(on_uncleared)
     dcfg = default_disturbance(model, disturbance, estimate)
     if loop == "fly":
@@ -532,7 +550,21 @@ def _world_cache(spec: str, load: Callable[[str], World]) -> World:
 
 
 Work = tuple[
-    str, str, int, float, str, float | None, str, float | None, float, float, bool | str, str, bool
+    str,
+    str,
+    int,
+    float,
+    str,
+    float | None,
+    str,
+    float | None,
+    float,
+    float,
+    bool | str,
+    str,
+    bool,
+    float,
+    float,
 ]
 LOOPS = ("closed", "fly")
 
@@ -595,6 +627,8 @@ class Case:
     estimate: bool | str = True
     loop: str = "closed"
     disturbance: bool = True
+    delay_s: float = 0.0
+    latency_s: float = 0.0
 
 
 def campaign_work(
@@ -614,13 +648,16 @@ def campaign_work(
     check_estimate(case.estimate)
     if case.filter_kind == "stop-slide" and vehicle != "velocity":
         raise ValueError("--filter stop-slide limits velocity setpoints: use --vehicle velocity")
-    make_vehicle(vehicle, None, case.mismatch, case.speed_m_s)  # unknown vehicle, bad values
+    # an unknown vehicle, bad values
+    make_vehicle(vehicle, None, case.mismatch, case.speed_m_s, case.delay_s)
     tau_s = case.tau_s
     if tau_s is not None and not (math.isfinite(tau_s) and tau_s > 0):
         raise ValueError(f"the horizon must be a positive number of seconds, got {tau_s}")
     PolicyConfig(on_uncleared=on_uncleared)
     if not (math.isfinite(case.gust_max_m_s2) and case.gust_max_m_s2 >= 0):
         raise ValueError(f"gust must be a finite number of m/s^2 >= 0, got {case.gust_max_m_s2}")
+    if not (math.isfinite(case.latency_s) and case.latency_s >= 0):
+        raise ValueError(f"latency must be a finite number of seconds >= 0, got {case.latency_s}")
     if case.loop not in LOOPS:
         raise ValueError(f"loop must be closed or fly, got {case.loop!r}")
     if case.loop == "fly" and (not case.estimate or case.filter_kind == "stop-slide"):
@@ -644,6 +681,8 @@ def campaign_work(
             case.estimate,
             case.loop,
             case.disturbance,
+            case.delay_s,
+            case.latency_s,
         )
         for s in seeds
     ]
@@ -689,7 +728,7 @@ def report(
     cluster: str | None = None,
 ) -> dict[str, object]:
     """A campaign's report (README, `groundstation campaign`)."""
-    model, _ = make_vehicle(vehicle, None, case.mismatch, case.speed_m_s)
+    model, _ = make_vehicle(vehicle, None, case.mismatch, case.speed_m_s, case.delay_s)
     clear = np.array([r.min_clearance_m for r in results])
     ticks = max(1, sum(r.ticks for r in results))
     return {
@@ -700,6 +739,8 @@ def report(
         "speed_m_s": top_speed(vehicle, model),
         "mismatch": case.mismatch,
         "gust_max_m_s2": case.gust_max_m_s2,
+        "delay_s": case.delay_s,
+        "latency_s": case.latency_s,
         "estimate": case.estimate,
         "disturbance": default_disturbance(model, case.disturbance, case.estimate) is not None,
         "loop": case.loop,
@@ -754,7 +795,7 @@ def top_speed(vehicle: str, model: VehicleModel) -> float:
     return float(p.g * math.tan(p.max_tilt_rad) / p.k_drag)
 
 
-SWEEP_KEYS = ("tau", "speed", "mismatch", "gust")
+SWEEP_KEYS = ("tau", "speed", "mismatch", "gust", "delay", "latency")
 
 
 def parse_sweep(specs: list[str]) -> dict[str, list[float]]:
@@ -798,10 +839,10 @@ def run_sweep(
     loop: str = "closed",
     disturbance: bool = True,
 ) -> dict[str, object]:
-    """Every combination of the axes (tau, speed, mismatch, gust; one not swept keeps the
-    campaign's value) flown on the same `runs` seeds, all in one pool (or one Ray session):
-    the report of each case, in the order of the combinations; log_dir: each case's logs
-    (run_campaign)."""
+    """Every combination of the axes (tau, speed, mismatch, gust, delay, latency; one not
+    swept keeps the campaign's value) flown on the same `runs` seeds, all in one pool (or
+    one Ray session): the report of each case, in the order of the combinations; log_dir:
+    each case's logs (run_campaign)."""
     keys = [k for k in SWEEP_KEYS if k in axes]
     cases = []
     for combo in itertools.product(*(axes[k] for k in keys)):
@@ -816,6 +857,8 @@ def run_sweep(
                 estimate,
                 loop,
                 disturbance,
+                v.get("delay", 0.0),
+                v.get("latency", 0.0),
             )
         )
     works = [

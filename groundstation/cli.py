@@ -114,13 +114,15 @@ def _sweep(args: argparse.Namespace, progress: Callable[[int, int], None]) -> in
         print(json.dumps({"sweep": r}))
         return 0
     print(
-        f"{'tau s':>6} {'speed':>6} {'mismatch':>8} {'gust':>5} {'collisions':>10} "
+        f"{'tau s':>6} {'speed':>6} {'mismatch':>8} {'gust':>5} {'delay':>5} {'lat':>5} "
+        f"{'collisions':>10} "
         f"{'worst m':>8} {'p1 m':>7} {'override':>8} {'uncleared':>9}"
     )
     for c in r["cases"]:  # type: ignore[attr-defined]
         speed = f"{c['speed_m_s']:.3g}"
         print(
             f"{c['tau_s']:>6g} {speed:>6} {c['mismatch']:>8g} {c['gust_max_m_s2']:>5g} "
+            f"{c['delay_s']:>5g} {c['latency_s']:>5g} "
             f"{c['collisions']:>4}/{c['runs']:<5} {c['worst_min_clearance_m']:>+8.3f} "
             f"{c['p1_min_clearance_m']:>+7.3f} {c['mean_override']:>8.3f} "
             f"{100 * c['uncleared_tick_fraction']:>8.2f}%"
@@ -839,7 +841,9 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=V1,V2",
         help="fly every combination on the same seeds: tau=S,... speed=M_S,... (the top speed "
         "at full stick) mismatch=F,... (the plant's gains off by up to +-F) gust=M_S2,... (the "
-        "gusts' standard deviation drawn up to that); repeatable",
+        "gusts' standard deviation drawn up to that) delay=S,... (the velocity vehicle follows "
+        "each command that late, and its model knows it) latency=S,... (the vehicle follows each "
+        "command that much later again, unknown to the filter); repeatable",
     )
     _add_estimate(camp)
     camp.add_argument(

@@ -113,6 +113,29 @@ def test_the_gusts_bound_reaches_the_simulator() -> None:
     assert calm["collisions_by_policy"].keys() == windy["collisions_by_policy"].keys()
 
 
+def test_a_command_delay_the_model_knows_and_a_latency_it_does_not_reach_the_simulator() -> None:
+    """delay=S: the velocity vehicle follows each command S late and its model knows it;
+    latency=S: the same lateness, unknown to the filter. Each flies the same seeds
+    differently from the campaign's own (and from each other)."""
+    axes = {"delay": [0.0, 0.3], "latency": [0.0, 0.3]}
+    r = run_sweep(WORLD, 3, 2, axes, jobs=1, duration_s=3.0, vehicle="velocity")
+    cases = r["cases"]  # type: ignore[index]
+    assert [(c["delay_s"], c["latency_s"]) for c in cases] == [  # type: ignore[index]
+        (0.0, 0.0),
+        (0.0, 0.3),
+        (0.3, 0.0),
+        (0.3, 0.3),
+    ]
+    worst = [c["worst_min_clearance_m"] for c in cases]  # type: ignore[index]
+    assert len(set(worst)) == 4
+    with pytest.raises(ValueError, match="the velocity vehicle's"):
+        run_sweep(WORLD, 2, 1, {"delay": [0.3]}, jobs=1)  # the AR.Drone
+    with pytest.raises(ValueError, match="delay must be in"):
+        run_sweep(WORLD, 2, 1, {"delay": [-0.1]}, jobs=1, vehicle="velocity")
+    with pytest.raises(ValueError, match="latency must be"):
+        run_sweep(WORLD, 2, 1, {"latency": [-0.1]}, jobs=1, vehicle="velocity")
+
+
 def test_the_ardrones_speed_is_its_tilt_limit() -> None:
     """speed on the AR.Drone sets the tilt limit whose steady speed it is (filter and plant)."""
     r = run_sweep(WORLD, 2, 1, {"speed": [2.0, 6.0]}, jobs=1, duration_s=1.0)
@@ -121,7 +144,7 @@ def test_the_ardrones_speed_is_its_tilt_limit() -> None:
 
 def test_bad_sweeps_are_named() -> None:
     for spec, message in (
-        (["colour=1"], "KEY one of tau, speed, mismatch, gust"),
+        (["colour=1"], "KEY one of tau, speed, mismatch, gust, delay, latency"),
         (["tau"], "KEY=V1"),
         (["tau=a,b"], "must be numbers"),
         (["tau=1", "tau=2"], "given twice"),
