@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from avoidance import dynamics, fastloop, geometry, qp
+from avoidance.config import FilterConfig
 from avoidance.filter import SafetyFilter
 from avoidance.models import VehicleModel
 from avoidance.world import World, room
@@ -77,8 +78,12 @@ def loaded_overloads() -> int:
     return sum(len(d.overloads) for d in kernels())
 
 
-def _probe_world() -> World:
-    return World(room([-3.0, -3.0, 0.0], [3.0, 3.0, 3.0]), name="warm-up room")
+def _probe_world(grow_m: float = 0.0) -> World:
+    """A room whose east wall is at x = 3 m, grown by grow_m on every other side (for a
+    clearance that much wider than the default's, so that the probe's states are as far from
+    every other surface, relative to the clearance, as with the default)."""
+    g = grow_m
+    return World(room([-3.0 - g, -3.0 - g, 0.0], [3.0, 3.0 + g, 3.0 + 2 * g]), name="warm-up room")
 
 
 def warm_up(flt: SafetyFilter, plant: VehicleModel | None = None) -> WarmUp:
@@ -87,7 +92,11 @@ def warm_up(flt: SafetyFilter, plant: VehicleModel | None = None) -> WarmUp:
     t0 = time.perf_counter()
     hits0, misses0 = _counts()
     model = flt.model
-    probe = SafetyFilter(model, _probe_world(), flt.config, compiled=flt.compiled)
+    # the probe's states are placed for the default clearance; a wider one (a 2 m clearance
+    # for a fast vehicle) moves them back from the wall and the room grows, or every state
+    # would start inside the clearance of the floor and no fallback search would be loaded
+    grow = max(0.0, flt.config.clearance_m - FilterConfig().clearance_m)
+    probe = SafetyFilter(model, _probe_world(grow), flt.config, compiled=flt.compiled)
     u_max = np.asarray(model.u_max, dtype=float)
     # forward at full stick along the heading: the first input axis that moves forward
     forward = np.zeros(model.n_u)
@@ -97,7 +106,7 @@ def warm_up(flt: SafetyFilter, plant: VehicleModel | None = None) -> WarmUp:
         # free; constrained; infeasible (the fallback search); inside the clearance; behind
         # the wall's face
         x = np.zeros(model.n_x)
-        x[:3] = [px, 0.0, 1.5]
+        x[:3] = [px if px > 3.0 else px - grow, 0.0, 1.5 + grow]
         x[3] = vx
         states.append(x)
     for heading in (0.0, 0.4):
@@ -118,7 +127,7 @@ def warm_up(flt: SafetyFilter, plant: VehicleModel | None = None) -> WarmUp:
                 states[1], heading, probe._hover, forward - probe._hover, 0.0, False, 0.5
             )
     near_x = np.zeros(model.n_x)
-    near_x[:3] = [2.8, 0.0, 1.5]
+    near_x[:3] = [2.8 - grow, 0.0, 1.5 + grow]
     probe.world.distance(near_x[:3], 1.0)
     flt.world.distance(np.zeros(3), 1.0)
     # the one-sided part of a measured disturbance (an observer's flight), on the flight's world
