@@ -18,7 +18,8 @@ The rules, in order:
    policy").
 4. A NaN or out-of-range input never leaves: every SEND is finite and within the bounds.
 
-`tick` also remembers what each tick put in force (sent_input) and, for a filter whose model
+`tick` also remembers what each tick put in force (sent_input, over the longest command delay
+a profile may name) and, for a filter whose model
 follows an input only after a command delay (VehicleModel.command_delay_s), tells the filter
 the inputs still in flight before asking it (SafetyFilter.set_commands_in_flight).
 """
@@ -36,6 +37,7 @@ import numpy as np
 from avoidance.decision import Decision, FilterStatus
 from avoidance.errors import AvoidanceError, InvalidInputError
 from avoidance.finite import all_finite
+from avoidance.models import MAX_COMMAND_DELAY_S
 
 FloatArray = np.ndarray
 UNCLEARED_CHOICES = ("brake", "hover", "last")
@@ -296,9 +298,9 @@ class CommandPolicy:
             except AvoidanceError as exc:
                 error = str(exc)
         cmd = self(decision, u_operator, health, now_s, filter_on=flt is not None, error=error)
-        if delay > 0.0:
-            u_put = cmd.u if cmd.action is Action.SEND else self.u_hover
-            self.record_sent(now_s, u_put, heading_rad, delay)
+        # (every tick's, with the filter off too: what is in flight when it is turned on)
+        u_put = cmd.u if cmd.action is Action.SEND else self.u_hover
+        self.record_sent(now_s, u_put, heading_rad, MAX_COMMAND_DELAY_S)
         return Tick(cmd, decision, error, flt is not None and fresh)
 
     def _bounded(self, u: FloatArray) -> FloatArray | None:

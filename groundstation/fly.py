@@ -1131,15 +1131,19 @@ class Flight:
         t_f = time.perf_counter()
         filtered = False
         try:
+            # the tick's time as the log records it (since the loop's start): the commands
+            # in flight a delayed vehicle's filter is told come out the same in a replay
             tick = self.policy.tick(
-                self.flt if self.avoidance else None, x, u_op, heading, health, now
+                self.flt if self.avoidance else None, x, u_op, heading, health, now - self.t0
             )
             cmd = tick.command
             tick_decision = tick.decision
             filtered = tick.filtered
             status = tick.decision.status.value if tick.decision is not None else None
         except Exception as exc:  # a bug must not fly the raw input: the safe policy
-            cmd = self.policy(None, u_op, health, now, error=f"{type(exc).__name__}: {exc}")
+            cmd = self.policy(
+                None, u_op, health, now - self.t0, error=f"{type(exc).__name__}: {exc}"
+            )
             tick_decision = None
             filtered = True
             status = "error"

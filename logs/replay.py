@@ -18,7 +18,8 @@ import numpy as np
 
 from avoidance import ArDroneModel, ArDroneParams, FilterConfig, SafetyFilter, VelocityModel, World
 from avoidance.errors import InvalidInputError
-from avoidance.models import VehicleModel, VelocityParams
+from avoidance.models import MAX_COMMAND_DELAY_S, VehicleModel, VelocityParams
+from avoidance.policy import CommandPolicy
 from logs.reader import LogContents, LogError, read_log
 
 
@@ -137,10 +138,31 @@ def replay(
     status_changes: dict[str, int] = {}
     flt.reset()
     observed = 0
+    # a model with a command delay predicts from what the ticks before sent (the policy's
+    # own record of it, rebuilt from /command: CommandPolicy.tick, SafetyFilter
+    # .set_commands_in_flight)
+    delay = flt.command_delay_s
+    sent = CommandPolicy(flt.model.u_min, flt.model.u_max, flt.model.hover_input())
+    commands = sorted(log.topic("/command") if delay > 0 else [], key=lambda m: m["t_s"])
+    headings = {round(m["t_s"], 9): m.get("heading_rad") for m in log.topic("/decision")}
+    next_command = 0
     for d in ticks:
         st = states.get(round(d["t_s"], 9))
         if st is None:
             continue
+        heading = float(d.get("heading_rad") or 0.0)
+        if delay > 0:
+            while next_command < len(commands) and commands[next_command]["t_s"] < d["t_s"]:
+                c = commands[next_command]
+                u_c = c.get("u")
+                sent.record_sent(
+                    float(c["t_s"]),
+                    flt.model.hover_input() if u_c is None else np.asarray(u_c, dtype=float),
+                    float(headings.get(round(c["t_s"], 9)) or 0.0),
+                    MAX_COMMAND_DELAY_S,
+                )
+                next_command += 1
+            flt.set_commands_in_flight(sent.in_flight(float(d["t_s"]), delay, heading))
         x = np.asarray(st["x"], dtype=float)
         u = np.asarray(d["u_operator"], dtype=float)
         acc = d.get("disturbance_m_s2") if disturbance else None
@@ -150,7 +172,7 @@ def replay(
             flt.set_disturbance(acc)
         except InvalidInputError as exc:
             raise LogError(f"{path}: tick {d['t_s']:.3f} s: {exc}") from None
-        got = flt(x, u, float(d.get("heading_rad") or 0.0))
+        got = flt(x, u, heading)
         want = None if d.get("u_safe") is None else np.asarray(d["u_safe"], dtype=float)
         delta = math.inf if want is None else float(np.max(np.abs(got.u_safe - want) / span))
         if delta <= 1e-9 and got.status.value == d["status"]:

@@ -5,6 +5,7 @@ sent leave the vehicle, and the vehicle that really is that late stays out of th
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ from drivers.sim import SimConfig
 from groundstation.closedloop import run_closed_loop
 from groundstation.vehicles import filter_model, open_vehicle, vehicle_profile
 from groundstation.worlds import load_world
+from tests.processes import run_gs
 
 A, B, C = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 0.5])
 
@@ -162,3 +164,38 @@ def test_tick_tells_the_filter_the_commands_in_flight() -> None:
         assert sum(s for s, _, _ in told) == pytest.approx(0.1)
     # by now the last 0.1 s of sends are full forward: that is what the vehicle flies
     assert all(np.array_equal(u, [7.0, 0.0, 0.0]) for _, u, _ in told)
+
+
+def test_a_flight_with_a_delay_replays_to_the_bit(tmp_path: Path) -> None:
+    """`fly` on a simulated vehicle with a command delay, logged, then `logs replay`: the
+    replay rebuilds what each tick had in flight from the log's commands and decides every
+    tick as the flight did (and differently without them)."""
+    from logs.replay import replay
+
+    uri = "sim://square-20?model=velocity&speed=5&delay=0.3&takeoff_m=2"
+    r = run_gs(
+        "fly", "--vehicle", uri, "--world", "square-20", "--input", "script://wander?seed=2",
+        "--duration", "6", "--log", str(tmp_path), "--zenoh", "off", "--json",
+        cwd=tmp_path, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    [log] = tmp_path.glob("*.mcap")
+    same = replay(str(log))
+    assert same["ticks"] > 200 and same["differing"] == 0, same
+    # the same flight replayed by a model that is told no delay decides differently
+    import dataclasses
+
+    import logs.replay as rp
+
+    model = rp._model
+
+    def without_delay(contents: object) -> VelocityModel:
+        params = model(contents).params  # type: ignore[arg-type, attr-defined]
+        return VelocityModel(dataclasses.replace(params, command_delay_s=0.0))
+
+    try:
+        rp._model = without_delay  # type: ignore[assignment]
+        told_none = replay(str(log))
+    finally:
+        rp._model = model
+    assert told_none["differing"] > 0
