@@ -19,9 +19,9 @@ The rules, in order:
 4. A NaN or out-of-range input never leaves: every SEND is finite and within the bounds.
 
 `tick` also remembers what each tick put in force (sent_input, over the longest command delay
-a profile may name) and, for a filter whose model
-follows an input only after a command delay (VehicleModel.command_delay_s), tells the filter
-the inputs still in flight before asking it (SafetyFilter.set_commands_in_flight).
+a profile may name) and, for a filter whose model follows an input only after a command delay
+(VehicleModel.command_delay_s), tells the filter the inputs still in flight before asking it
+(SafetyFilter.set_commands_in_flight).
 """
 
 from __future__ import annotations
