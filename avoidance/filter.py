@@ -251,13 +251,14 @@ class SafetyFilter:
             self._in_flight = []
             return
         model = self.model
-        kept: list[tuple[float, FloatArray, float]] = []
         try:
             items = list(segments)  # type: ignore[call-overload]
         except TypeError:
             raise InvalidInputError(
                 f"commands in flight must be (seconds, input, heading) segments, got {segments!r}"
             ) from None
+        times: list[tuple[float, float]] = []
+        inputs = []
         for item in items:
             try:
                 seconds, u, heading = item
@@ -270,12 +271,24 @@ class SafetyFilter:
                 raise InvalidInputError(
                     f"a command in flight needs finite seconds >= 0 and heading, got {item!r}"
                 )
-            ua = model.check_input(u)
-            if seconds > 0:
-                kept.append(
-                    (seconds, np.minimum(np.maximum(ua, model.u_min), model.u_max), heading)
-                )
-        self._in_flight = kept
+            times.append((seconds, heading))
+            inputs.append(u)
+        if not items:
+            self._in_flight = []
+            return
+        # the inputs checked and clipped together (a tick sends about 15 at 50 Hz)
+        try:
+            us = np.array(inputs, dtype=float)
+        except (TypeError, ValueError):
+            us = np.zeros(0)
+        if us.shape != (len(items), model.n_u):
+            raise InvalidInputError(
+                f"{model.name}: each input in flight must have shape ({model.n_u},)"
+            )
+        if not all_finite(us):
+            raise InvalidInputError(f"{model.name}: an input in flight is not finite: {inputs}")
+        us = np.minimum(np.maximum(us, model.u_min), model.u_max)
+        self._in_flight = [(s, us[i], h) for i, (s, h) in enumerate(times) if s > 0]
 
     def _after_in_flight(self, x: FloatArray, heading_rad: float) -> FloatArray:
         """The state (world frame) the inputs in flight leave the vehicle in: each flown in
