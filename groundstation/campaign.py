@@ -320,9 +320,8 @@ def fly_flight(
     x0 = np.zeros(model.n_x)
     x0[:3] = _free_start(world, rng, config.clearance_m + 0.2)
     dist = draw_disturbances(rng, gust_max_m_s2)
+    check_latency(latency_s)
     if delay_s or latency_s:  # (after the draws: the same seed flies the same flight otherwise)
-        if not (math.isfinite(latency_s) and latency_s >= 0):
-            raise ValueError(f"latency must be a finite number of seconds >= 0, got {latency_s}")
         dist = dataclasses.replace(
             dist, command_latency_s=dist.command_latency_s + delay_s + latency_s
         )
@@ -519,6 +518,12 @@ def write_logs(
 ESTIMATES = (True, False, "commands", "kinematic")
 
 
+def check_latency(latency_s: float) -> None:
+    """ValueError for a command latency (unknown to the filter) that is not >= 0 s."""
+    if not (math.isfinite(latency_s) and latency_s >= 0):
+        raise ValueError(f"latency must be a finite number of seconds >= 0, got {latency_s}")
+
+
 def check_estimate(estimate: object) -> None:
     """ValueError naming the choices for what a flight feeds its filter."""
     if not any(estimate is e or (isinstance(e, str) and estimate == e) for e in ESTIMATES):
@@ -656,8 +661,7 @@ def campaign_work(
     PolicyConfig(on_uncleared=on_uncleared)
     if not (math.isfinite(case.gust_max_m_s2) and case.gust_max_m_s2 >= 0):
         raise ValueError(f"gust must be a finite number of m/s^2 >= 0, got {case.gust_max_m_s2}")
-    if not (math.isfinite(case.latency_s) and case.latency_s >= 0):
-        raise ValueError(f"latency must be a finite number of seconds >= 0, got {case.latency_s}")
+    check_latency(case.latency_s)
     if case.loop not in LOOPS:
         raise ValueError(f"loop must be closed or fly, got {case.loop!r}")
     if case.loop == "fly" and (not case.estimate or case.filter_kind == "stop-slide"):
