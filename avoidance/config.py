@@ -96,8 +96,9 @@ class FilterConfig:
     AVOID_ACCEL_MAX limits its own. Where the line toward the new answer leaves the clear
     set, the nearest clear input to the operator's within one (then two) steps of the last
     correction is solved for, the step's box as the bounds. A brake (an infeasible answer) is
-    eased the same way, by an input whose path is clear. Never from inside the clearance (a
-    path that starts inside is not seen entering it); 0: off (the thesis);
+    eased the same way, by an input whose path is clear. From inside the clearance (where
+    a path that starts inside is not seen entering it) only as smooth_inside says; 0: off
+    (the thesis);
     smooth_tolerance_m: what of the margin an eased input may spend when no input within its
     step is clear: its path may come this far inside the clearance, or, easing a brake, no
     deeper than the brake's own path, never to the radius (issue 17: near a wall a 1 cm
@@ -114,6 +115,16 @@ class FilterConfig:
     delayed, never its growth, and the input sent is within this of the nearest clear
     input. Never from inside the clearance, and only with smooth_step on; 0: off (the
     thesis);
+    smooth_inside: with smooth_step on, from inside the clearance too: an answer
+    (`constrained` or `infeasible`) that moves the correction more than a step is replaced
+    by the correction moved one (or two) steps toward it where that input's path leaves the
+    clearance as an eased input must (SafetyFilter._leaves: out of it at the exit step and
+    clear after; never nearer anything before then than the answer's own path less
+    smooth_tolerance_m, never to the radius; never more than smooth_tolerance_m into a
+    clearance it did not start inside). Only the line toward the answer is tried (issue 17:
+    most of the campaigns' jumps left came from a few millimetres inside, where a noisy
+    velocity sent full climb or full reverse for one tick); False: nothing eased from
+    inside (the thesis);
     smooth_hold_calls: the most calls in a row that hold the last correction (10: 0.2 s at
     50 Hz); the next call sends its answer, and the hold may start again from there. Held
     without a bound, a correction the vehicle needs less and less of was still clear and
@@ -160,6 +171,7 @@ class FilterConfig:
     smooth_step: float = 0.1
     smooth_tolerance_m: float = 0.01
     smooth_hold: float = 0.05
+    smooth_inside: bool = True
     smooth_hold_calls: int = 10
     disturbance_one_sided_m: float = 0.5
     warm_start: bool = True
@@ -256,6 +268,7 @@ class FilterConfig:
             "scaled_start_steps": 0,
             "smooth_step": 0.0,
             "smooth_hold": 0.0,
+            "smooth_inside": False,
             "warm_start": False,
         }
         base.update(overrides)

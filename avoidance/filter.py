@@ -617,13 +617,28 @@ class SafetyFilter:
             return self._not_finite(u_op, clipped, constraints, nominal, safe, iterations)
         self._warm = u_safe if status == FilterStatus.CONSTRAINED else None
         smoothed = held_now = False
-        if (
+        easing = (
             cfg.smooth_step
             and (status.cleared or status == FilterStatus.INFEASIBLE)
-            and not inside
             and self._last_delta is not None
             and self._operator_held(u0_list)
-        ):
+        )
+        if easing and inside:
+            # from inside the clearance (issue 17: most of the campaigns' jumps left): eased
+            # onto a path that leaves as surely as the answer's does
+            eased = (
+                self._eased_inside(xh, p0, rot, level, u0, u0_list, u_safe, safe, rho)
+                if cfg.smooth_inside and status != FilterStatus.UNRESOLVED
+                else None
+            )
+            if eased is not None:
+                u_safe, safe = eased
+                smoothed = True
+                violation = 0.0
+                status = (
+                    FilterStatus.CONSTRAINED if u_safe.tolist() != u_op_list else FilterStatus.FREE
+                )
+        elif easing:
             # a brake too: noise that moved the clear set out of a step's reach of the last
             # answer drove the least violation across the bounds and back (issue 17); an eased
             # input that clears is a better answer than one that does not
@@ -734,6 +749,78 @@ class SafetyFilter:
             if self._path_clear(found[1], keep):
                 return found
         return None
+
+    def _eased_inside(
+        self,
+        xh: FloatArray,
+        p0: FloatArray,
+        rot: FloatArray,
+        level: bool,
+        u0: FloatArray,
+        u0_list: list[float],
+        u_safe: FloatArray,
+        safe: FloatArray,
+        rho: float,
+    ) -> tuple[FloatArray, FloatArray] | None:
+        """smooth_inside: from inside the clearance, the answer u_safe (path safe) with its
+        correction moved one (or two) steps from the last call's, as (input, path), where that
+        input's path leaves as the answer's does (_leaves); None when the correction moved
+        less than a step, or neither eased input's path leaves (u_safe is then sent). Only the
+        line toward the answer is tried: the box's solve (_nearest_within) knows no
+        overlapped planes."""
+        last = self._last_delta
+        assert last is not None
+        move = [a - b - c for a, b, c in zip(u_safe.tolist(), u0_list, last, strict=True)]
+        if all(abs(m) <= s for m, s in zip(move, self._smooth, strict=True)):
+            return None
+        if not all_finite(safe):
+            return None
+        step = np.array(self._smooth)
+        lo, hi = self.model.u_min, self.model.u_max
+        held = u0 + np.array(last)
+        k = min(self._exit_k, len(safe) - 1)
+        # the answer's nearest approach to anything until the exit step (its start too): the
+        # eased path may come no more than smooth_tolerance_m nearer, and never to the radius
+        floor = max(
+            self._nearest_upto(safe, k, rho) - self.config.smooth_tolerance_m,
+            self.config.radius_m + TOUCH_TOLERANCE_M,
+        )
+        for n_steps in (1.0, 2.0):
+            if n_steps > 1.0 and all(
+                abs(m) <= n_steps * s for m, s in zip(move, self._smooth, strict=True)
+            ):
+                return None  # within two steps: the answer itself
+            v = held + np.clip(move, -n_steps * step, n_steps * step)
+            v = np.minimum(np.maximum(v, lo), hi)
+            path = self._predict_h(xh, p0, rot, v, level).positions
+            if all_finite(path) and self._leaves(path, k, rho, floor):
+                return v, path
+        return None
+
+    def _nearest_upto(self, positions: FloatArray, k: int, rho: float) -> float:
+        """The nearest a path (K+1, 3) comes to any obstacle at its points 0..k (distances
+        measured out to rho)."""
+        return self.world.nearest_on(positions, k, rho)
+
+    def _leaves(self, positions: FloatArray, k: int, rho: float, floor: float) -> bool:
+        """Whether a path that starts inside the clearance rho leaves it as an answer must
+        for an eased input (smooth_inside): out of the clearance at step k (the exit step)
+        and clear from there on; until then never nearer anything than floor; and over the
+        whole path never more than smooth_tolerance_m into the clearance of an obstacle it
+        did not start inside (first_contact sees only those)."""
+        world, tol = self.world, TOUCH_TOLERANCE_M
+        method = self.config.collision
+        keep = rho - max(self.config.smooth_tolerance_m, tol)
+        try:
+            if world.first_contact(positions, keep, method) is not None:
+                return False
+            if world.distance(positions[k], rho) < rho - tol:
+                return False
+            if world.first_contact(positions[k:], rho - tol, method) is not None:
+                return False
+        except NonFinitePathError:
+            return False
+        return self._nearest_upto(positions, k, rho) >= floor
 
     def _held(
         self,

@@ -491,6 +491,24 @@ def near_triangles(
 
 
 @njit(cache=True)
+def nearest_distance(
+    points, upto, radius, tris, origin, h, dims, cell_start, cell_tris, cell_spheres, marks, stamp
+):
+    """The nearest any of points[0..upto] (N, 3) comes to a triangle, measured out to radius
+    (radius when none is nearer): World.distance's minimum over a path's first points in one
+    call. Each query reaches only as far as the nearest found so far (the same minimum)."""
+    best = radius
+    for j in range(min(upto + 1, points.shape[0])):
+        _, dist, _ = near_triangles(
+            points[j], best, tris, origin, h, dims, cell_start, cell_tris, cell_spheres, marks,
+            stamp, 1,
+        )  # fmt: skip
+        if dist.shape[0] > 0 and dist[0] < best:
+            best = dist[0]
+    return best
+
+
+@njit(cache=True)
 def one_sided_part(
     p,
     v,

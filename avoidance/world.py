@@ -236,6 +236,14 @@ class World:
         _, dist, _ = self.near(p, max_distance, 1)
         return float(dist[0]) if len(dist) else float(max_distance)
 
+    def nearest_on(self, path: FloatArray, upto: int, max_distance: float = 5.0) -> float:
+        """The nearest path's points 0..upto (K+1, 3) come to an obstacle, or max_distance
+        if none comes nearer (the least of distance() over them, in one compiled call)."""
+        if len(self) == 0:
+            return float(max_distance)
+        pts = np.ascontiguousarray(path, dtype=float)
+        return float(geometry.nearest_distance(pts, int(upto), float(max_distance), *self._near))
+
     def segment_crosses(self, p0: FloatArray, p1: FloatArray, skip: int = -1) -> bool:
         """Whether the segment p0-p1 passes through a triangle other than `skip`."""
         if len(self) == 0:

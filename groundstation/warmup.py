@@ -129,6 +129,7 @@ def warm_up(flt: SafetyFilter, plant: VehicleModel | None = None) -> WarmUp:
     near_x = np.zeros(model.n_x)
     near_x[:3] = [2.8 - grow, 0.0, 1.5 + grow]
     probe.world.distance(near_x[:3], 1.0)
+    probe.world.nearest_on(np.array([near_x[:3], near_x[:3]]), 1, 1.0)  # (an easing from inside)
     flt.world.distance(np.zeros(3), 1.0)
     # the one-sided part of a measured disturbance (an observer's flight), on the flight's world
     flt._tightening(np.zeros(3), np.full(3, 0.1), np.zeros(3), 1.0)

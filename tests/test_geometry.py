@@ -113,6 +113,20 @@ def test_grid_query_equals_brute_force(rng: np.random.Generator) -> None:
         assert w_grid.distance(p, 50.0) == pytest.approx(min_distance_brute(p, w_grid.triangles))
 
 
+def test_a_paths_nearest_approach_is_the_least_point_distance(rng: np.random.Generator) -> None:
+    # World.nearest_on (one compiled call, each query shrinking to the nearest so far) is
+    # the least of distance() over the path's first points, the far ones left out
+    tris = rng.uniform(-5, 5, size=(400, 1, 3)) + rng.normal(scale=0.3, size=(400, 3, 3))
+    world = World(tris, two_sided=True, cell_size=0.5)
+    for _ in range(100):
+        path = np.cumsum(rng.normal(scale=0.2, size=(20, 3)), axis=0) + rng.uniform(-5, 5, 3)
+        upto = int(rng.integers(0, 25))
+        for reach in (0.3, 1.0, 50.0):
+            expected = min(world.distance(p, reach) for p in path[: upto + 1])
+            assert world.nearest_on(path, upto, reach) == expected
+    assert World(np.zeros((0, 3, 3))).nearest_on(np.zeros((3, 3)), 2, 0.7) == 0.7
+
+
 def test_visibility_eq_4_5() -> None:
     w = lab(bump=False, protrusion=False)
     vis = w.visible(np.array([0.0, 0.0, 1.0]))

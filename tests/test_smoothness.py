@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from avoidance import FilterConfig, FilterStatus, SafetyFilter, VelocityModel, World
+from avoidance import Decision, FilterConfig, FilterStatus, SafetyFilter, VelocityModel, World
 from avoidance.errors import InvalidInputError
 from avoidance.world import room
 from groundstation import campaign
@@ -83,17 +83,73 @@ def test_the_operators_own_jump_passes_at_once() -> None:
     assert d.u_safe.tolist() == back.tolist() and not d.changed
 
 
-def test_never_from_inside_the_clearance_and_off_in_the_thesis() -> None:
-    flt = _room_filter()
+def test_off_in_the_thesis_and_from_inside_only_with_smooth_inside() -> None:
     inside = np.array([0.0, 8.2, 5.0, 0.0, 0.0, 0.0])
-    flt(NEAR, FULL_AHEAD, math.pi / 2)
-    assert not flt(inside, FULL_AHEAD, math.pi / 2).smoothed
+    for flt in (_room_filter(smooth_inside=False), _room_filter(smooth_step=0.0)):
+        flt(NEAR, FULL_AHEAD, math.pi / 2)
+        assert not flt(inside, FULL_AHEAD, math.pi / 2).smoothed
     cfg = FilterConfig.thesis()
-    assert cfg.smooth_step == 0.0
+    assert cfg.smooth_step == 0.0 and not cfg.smooth_inside
     with pytest.raises(InvalidInputError, match="smooth_step"):
         FilterConfig(smooth_step=-0.1)
     with pytest.raises(InvalidInputError, match="smooth_step"):
         FilterConfig(smooth_step=float("nan"))
+
+
+def _leaves_as_an_eased_input_must(flt: SafetyFilter, path: np.ndarray, floor: float) -> bool:
+    """Out of the clearance at the exit step and clear from there; never nearer anything
+    than floor before it; never more than smooth_tolerance_m into a new clearance."""
+    rho, k, w = flt.config.clearance_m, flt._exit_k, flt.world
+    return (
+        w.first_contact(path, rho - flt.config.smooth_tolerance_m - 1e-6) is None
+        and w.distance(path[k], rho) >= rho - 1e-3 - 1e-9
+        and w.first_contact(path[k:], rho - 1e-3 - 1e-9) is None
+        and min(w.distance(p, rho) for p in path[: k + 1]) >= floor - 1e-9
+    )
+
+
+def test_from_inside_the_clearance_a_correction_eases_off_onto_paths_that_leave_it() -> None:
+    # 5 cm inside the wall's clearance, full stick at it; the velocity estimate jumps to
+    # 0.8 m/s toward the wall for three calls (a brake: full reverse) and back to rest: the
+    # reverse is let go of a step a call, each eased path out of the clearance by the exit
+    # step, clear after it and no nearer the wall until then than the answer's less the
+    # tolerance, and then the answer itself. Without smooth_inside it is let go at once.
+    velocities = (0.0, 0.0, 0.8, 0.8, 0.8, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def fly(flt: SafetyFilter) -> list[tuple[Decision, np.ndarray | None]]:
+        """Each call's decision and the path of the answer it eased (None: none eased)."""
+        answers: list[np.ndarray] = []
+        real = flt._eased_inside
+
+        def spy(*args: object) -> object:  # (xh, p0, rot, level, u0, u0_list, u_safe, safe, rho)
+            answers.append(np.array(args[7]))
+            return real(*args)
+
+        flt._eased_inside = spy  # type: ignore[method-assign]
+        out = []
+        for vy in velocities:
+            n = len(answers)
+            d = flt(np.array([0.0, 8.05, 5.0, 0.0, vy, 0.0]), FULL_AHEAD, math.pi / 2)
+            out.append((d, answers[-1] if len(answers) > n else None))
+        return out
+
+    flt, plain = _room_filter(), _room_filter(smooth_inside=False)
+    eased, jumped = fly(flt), fly(plain)
+    step = flt.config.smooth_step * (flt.model.u_max - flt.model.u_min)
+    moves = np.abs(np.diff([d.u_safe for d, _ in eased], axis=0))
+    plain_moves = np.abs(np.diff([d.u_safe for d, _ in jumped], axis=0))
+    assert plain_moves[4].max() > 3 * step[0]  # let go at once: the jump eased below
+    assert not any(d.smoothed for d, _ in jumped)
+    assert np.all(moves[4:] <= step + 1e-9), moves
+    released = [(d, a) for d, a in eased[5:] if d.smoothed]
+    assert len(released) >= 3
+    rho, k = flt.config.clearance_m, flt._exit_k
+    for d, answer in released:
+        assert d.status is FilterStatus.CONSTRAINED and answer is not None
+        floor = min(flt.world.distance(p, rho) for p in answer[: k + 1])
+        floor = max(floor - flt.config.smooth_tolerance_m, flt.config.radius_m)
+        assert _leaves_as_an_eased_input_must(flt, d.safe_path, floor)
+    np.testing.assert_array_equal(eased[-1][0].u_safe, jumped[-1][0].u_safe)
 
 
 def _configured(monkeypatch: pytest.MonkeyPatch, **changes: float) -> None:
@@ -303,3 +359,39 @@ def test_the_hold_band_takes_out_the_noise_and_every_held_path_is_clear(
     for a, b in zip(with_hold, without, strict=True):
         assert a["smoothness"]["mean_step"] < 0.85 * b["smoothness"]["mean_step"], (a, b)  # type: ignore[index]
         assert not a["collided"] and not b["collided"]
+
+
+def test_campaign_flights_jump_less_from_inside_the_clearance_and_every_eased_path_leaves(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # the campaign's first 40 AR.Drone flights in the lab (its seeds, its disturbances): most
+    # of the jumps over a quarter left came from inside the clearance, where nothing was
+    # eased. Every input eased there leaves as an eased input must (checked on its path
+    # against the answer it replaced); the jumps fall by 40 % or more; nothing collides.
+    seeds = [int(s) for s in np.random.SeedSequence(11).generate_state(40, dtype=np.uint32)]
+    checked = [0]
+    real = SafetyFilter._eased_inside
+
+    def spy(self: SafetyFilter, *args: object) -> object:
+        found = real(self, *args)  # type: ignore[arg-type]
+        if found is not None:
+            rho, k = self.config.clearance_m, self._exit_k
+            answer = np.asarray(args[7])
+            floor = min(self.world.distance(p, rho) for p in answer[: k + 1])
+            floor = max(floor - self.config.smooth_tolerance_m, self.config.radius_m)
+            assert _leaves_as_an_eased_input_must(self, found[1], floor)
+            checked[0] += 1
+        return found
+
+    def jumps() -> tuple[int, bool]:
+        runs = [campaign.fly_flight("lab", "best", s)[0] for s in seeds]
+        return sum(r.jumps_over_quarter for r in runs), any(r.collided for r in runs)
+
+    monkeypatch.setattr(SafetyFilter, "_eased_inside", spy)
+    eased, eased_hit = jumps()
+    assert checked[0] > 10, checked
+    _configured(monkeypatch, smooth_inside=False)
+    plain, plain_hit = jumps()
+    # README, Measured: Smoothness ("From inside the clearance": 14 to 6 on these seeds)
+    assert eased <= 0.6 * plain, (eased, plain)
+    assert not eased_hit and not plain_hit
