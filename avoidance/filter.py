@@ -713,24 +713,17 @@ class SafetyFilter:
         (each input's share of its range) and then two; where noise moved the clear set so
         that the line leaves it, the nearest clear input to u0 within one step (then two) of
         the last correction, solved like any answer with the step's box as its bounds."""
-        last = self._last_delta
-        assert last is not None
-        move = [a - b - c for a, b, c in zip(u_safe.tolist(), u0_list, last, strict=True)]
-        if all(abs(m) <= s for m, s in zip(move, self._smooth, strict=True)):
+        line = self._line_steps(u0, u0_list, u_safe)
+        if line is None:
             return None  # the answer itself is within a step
-        step = np.array(self._smooth)
-        lo, hi = self.model.u_min, self.model.u_max
-        held = u0 + np.array(last)  # the last correction, on the operator's input now
-        boxes: tuple[float, ...] = (1.0, 2.0)
-        for k in (1.0, 2.0):
-            if k > 1.0 and all(abs(m) <= k * s for m, s in zip(move, self._smooth, strict=True)):
-                boxes = (1.0,)  # within two steps: the answer itself, unless a 1-step box has one
-                break
-            v = held + np.clip(move, -k * step, k * step)
-            v = np.minimum(np.maximum(v, lo), hi)
+        held, tries = line
+        for v in tries:
             path = self._predict_h(xh, p0, rot, v, level).positions
             if all_finite(path) and self._path_clear(path, rho):
                 return v, path
+        step = np.array(self._smooth)
+        # within two steps: the answer itself, unless a 1-step box has one
+        boxes = (1.0, 2.0) if len(tries) > 1 else (1.0,)
         near: list[tuple[FloatArray, FloatArray]] = []
         for k in boxes:
             found = self._nearest_within(xh, p0, rot, level, u0, held, k * step)
@@ -768,16 +761,9 @@ class SafetyFilter:
         less than a step, or neither eased input's path leaves (u_safe is then sent). Only the
         line toward the answer is tried: the box's solve (_nearest_within) knows no
         overlapped planes."""
-        last = self._last_delta
-        assert last is not None
-        move = [a - b - c for a, b, c in zip(u_safe.tolist(), u0_list, last, strict=True)]
-        if all(abs(m) <= s for m, s in zip(move, self._smooth, strict=True)):
+        line = self._line_steps(u0, u0_list, u_safe)
+        if line is None or not all_finite(safe):
             return None
-        if not all_finite(safe):
-            return None
-        step = np.array(self._smooth)
-        lo, hi = self.model.u_min, self.model.u_max
-        held = u0 + np.array(last)
         k = min(self._exit_k, len(safe) - 1)
         # the answer's nearest approach to anything until the exit step (its start too): the
         # eased path may come no more than smooth_tolerance_m nearer, and never to the radius
@@ -785,17 +771,35 @@ class SafetyFilter:
             self._nearest_upto(safe, k, rho) - self.config.smooth_tolerance_m,
             self.config.radius_m + TOUCH_TOLERANCE_M,
         )
-        for n_steps in (1.0, 2.0):
-            if n_steps > 1.0 and all(
-                abs(m) <= n_steps * s for m, s in zip(move, self._smooth, strict=True)
-            ):
-                return None  # within two steps: the answer itself
-            v = held + np.clip(move, -n_steps * step, n_steps * step)
-            v = np.minimum(np.maximum(v, lo), hi)
+        for v in line[1]:
             path = self._predict_h(xh, p0, rot, v, level).positions
             if all_finite(path) and self._leaves(path, k, rho, floor):
                 return v, path
         return None
+
+    def _line_steps(
+        self, u0: FloatArray, u0_list: list[float], u_safe: FloatArray
+    ) -> tuple[FloatArray, list[FloatArray]] | None:
+        """The eased inputs on the line from the last call's correction toward the answer
+        u_safe's, within the bounds: one step (each input's share of its range) and, where
+        the answer is more than two steps away, two; with the last correction on the
+        operator's input now, as (that input, the eased inputs). None when the correction
+        moved less than a step (the answer itself is sent)."""
+        last = self._last_delta
+        assert last is not None
+        move = [a - b - c for a, b, c in zip(u_safe.tolist(), u0_list, last, strict=True)]
+        if all(abs(m) <= s for m, s in zip(move, self._smooth, strict=True)):
+            return None
+        step = np.array(self._smooth)
+        lo, hi = self.model.u_min, self.model.u_max
+        held = u0 + np.array(last)
+        tries = []
+        for k in (1.0, 2.0):
+            if k > 1.0 and all(abs(m) <= k * s for m, s in zip(move, self._smooth, strict=True)):
+                break  # within two steps
+            v = held + np.clip(move, -k * step, k * step)
+            tries.append(np.minimum(np.maximum(v, lo), hi))
+        return held, tries
 
     def _nearest_upto(self, positions: FloatArray, k: int, rho: float) -> float:
         """The nearest a path (K+1, 3) comes to any obstacle at its points 0..k (distances
