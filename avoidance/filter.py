@@ -19,6 +19,7 @@ status).
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from typing import Any
@@ -65,6 +66,73 @@ SCALED_START_RATIO = 1.0
 # halfspaces' answer stands (the lab's campaign at 2 m/s: tried there too, it switched between
 # the two answers from tick to tick, three times the jumps over half an input's range)
 SCALED_START_HORIZON_S = 2.5
+# the nearest planes an exit from inside a corner is to leave or not approach (_corner_exits)
+CORNER_PLANES = 6
+
+
+def _dot(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float]:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _on_faces(n: list[tuple[float, ...]], r: list[float]) -> tuple[float, ...] | None:
+    """The least w with n_i . w = r_i for the one to three planes given, and multipliers all
+    >= 0 (so that it is a candidate nearest point of their intersection), or None."""
+    if len(n) == 1:
+        nn = _dot(n[0], n[0])
+        if nn < 1e-18 or r[0] < 0.0:
+            return None
+        return tuple(c * r[0] / nn for c in n[0])
+    if len(n) == 2:
+        g11, g12, g22 = _dot(n[0], n[0]), _dot(n[0], n[1]), _dot(n[1], n[1])
+        det = g11 * g22 - g12 * g12
+        if abs(det) < 1e-12:
+            return None
+        m1 = (g22 * r[0] - g12 * r[1]) / det
+        m2 = (g11 * r[1] - g12 * r[0]) / det
+        if m1 < -1e-12 or m2 < -1e-12:
+            return None
+        return tuple(m1 * a + m2 * b for a, b in zip(n[0], n[1], strict=True))
+    # three planes: w = N^-1 r (Cramer, by the cross products), multipliers mu = N^-T w
+    c12, c20, c01 = _cross(n[1], n[2]), _cross(n[2], n[0]), _cross(n[0], n[1])
+    det = _dot(n[0], c12)
+    if abs(det) < 1e-9:
+        return None
+    w = tuple((r[0] * a + r[1] * b + r[2] * c) / det for a, b, c in zip(c12, c20, c01, strict=True))
+    # N^T mu = w: mu_i = (w . (n_j x n_k)) / det over the cyclic pairs
+    if any(_dot(w, c) / det < -1e-12 for c in (c12, c20, c01)):
+        return None
+    return w
+
+
+def _least_velocity(
+    normals: list[FloatArray], need: list[float], base: FloatArray
+) -> FloatArray | None:
+    """The velocity nearest base with n_i . v >= need_i for every plane, or None where no
+    velocity meets them all (a slot: two walls' normals opposed). Exact, by the active sets
+    of at most three planes (in three dimensions the nearest point of such a polyhedron is
+    fixed by at most three of its faces): a few planes, so a few dozen small solves at most."""
+    m = [tuple(float(c) for c in n) for n in normals]
+    b = tuple(float(c) for c in base)
+    r = [float(c) - _dot(n, b) for n, c in zip(m, need, strict=True)]
+    if all(c <= 0.0 for c in r):
+        return np.array(b)
+    for size in (1, 2, 3):
+        best: tuple[float, ...] | None = None
+        best_n = math.inf
+        for subset in itertools.combinations(range(len(m)), size):
+            w = _on_faces([m[i] for i in subset], [r[i] for i in subset])
+            if w is None:
+                continue
+            norm = _dot(w, w)
+            if norm < best_n and all(_dot(n, w) >= c - 1e-9 for n, c in zip(m, r, strict=True)):
+                best, best_n = w, norm
+        if best is not None:  # (the least-norm point's active set is the smallest that holds)
+            return np.array([x + y for x, y in zip(b, best, strict=True)])
+    return None
 
 
 def _rot_z(psi: float) -> FloatArray:
@@ -564,6 +632,7 @@ class SafetyFilter:
             others = [u0, self._hover] + ([warm] if warm is not None else [])
             if inside:  # and a gentle exit, alone and with the operator's slide
                 others += self._exits(u0, rot, initial)
+                others += self._corner_exits(u0, xa[0:3], rot, rho)
             better = self._least_real_violation(xh, p0, rot, level, u0 + du, others, constraints)
             if better is not None:
                 du, safe, violation = better[0] - u0, better[1], better[2]
@@ -1079,8 +1148,47 @@ class SafetyFilter:
         )
         return bool(ok), float(s)
 
+    def _corner_exits(
+        self, u0: FloatArray, p0: FloatArray, rot: FloatArray, rho: float
+    ) -> list[FloatArray]:
+        """From inside the clearance, for a model whose input is a velocity: the least
+        velocity that leaves every overlapped plane at exit_speed_m_s and approaches no other
+        obstacle within the distance such an exit covers over the horizon, and the velocity
+        nearest the operator's that does the same (none where no velocity does). In an acute
+        corner the overlapped planes' summed normal pointed into the other wall (issue 12: a
+        velocity vehicle hovered in a 30-degree apex, brake after brake, and a gust drifted it
+        onto the wall); such an exit backs out of the corner."""
+        ask = self.model.input_velocity(u0)
+        if ask is None:
+            return []
+        cfg = self.config
+        speed = cfg.exit_speed_m_s if math.isfinite(cfg.exit_speed_m_s) else 0.5
+        reach = rho + speed * self._n_steps * self._step
+        normals, need = [], []
+        planes = self._initial_planes(p0, reach)
+        planes.sort(key=lambda plane: float(np.sum((plane[0] - p0) ** 2)))
+        for q, n, _ in planes[:CORNER_PLANES]:
+            normals.append(rot.T @ n)
+            inside = float(n @ (p0 - q)) < rho - TOUCH_TOLERANCE_M
+            need.append(speed if inside else 0.0)
+        if not any(c > 0.0 for c in need):
+            return []
+        out: list[FloatArray] = []
+        for base in (np.zeros(3), ask):
+            v = _least_velocity(normals, need, base)
+            u = None if v is None else self.model.velocity_input(v)
+            if u is None:
+                continue
+            u = np.minimum(np.maximum(u, self.model.u_min), self.model.u_max)
+            if not any(np.array_equal(u, w) for w in out):  # (one where the ask already exits)
+                out.append(u)
+        return out
+
     def _exits(
-        self, u0: FloatArray, rot: FloatArray, initial: list[tuple[FloatArray, FloatArray, float]]
+        self,
+        u0: FloatArray,
+        rot: FloatArray,
+        initial: list[tuple[FloatArray, FloatArray, float]],
     ) -> list[FloatArray]:
         """From inside the clearance, for a model whose input is a velocity: the input that
         leaves at exit_speed_m_s along the overlapped planes' normal, and that plus the

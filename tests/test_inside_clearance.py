@@ -85,3 +85,84 @@ def test_a_gust_into_a_ceiling_in_an_acute_corner_is_left(seed: int) -> None:
 
     r = fly_one("wedge-30", "best", seed, vehicle="velocity")
     assert not r.collided and r.min_clearance_m > 0.0, r
+
+
+def test_from_inside_an_apex_and_a_ceiling_the_exit_backs_out_of_the_apex() -> None:
+    """wedge-30's apex just under the ceiling, 11 cm inside the ceiling's clearance and 3 cm
+    inside one wall's, 2 cm outside the other's; the operator holds full stick into the apex
+    and the far wall (a campaign flight's state, seed 795511578 tick 350). No input met the
+    linearized planes, and of the brakes tried hover violated least: the exit along the
+    overlapped planes' summed normal ran into the other wall. Hover let a gust drift the
+    vehicle onto the apex. The brake must back out of the apex and drop from the ceiling."""
+    from groundstation.worlds import load_world
+
+    world = load_world("wedge-30")
+    flt = SafetyFilter(VelocityModel(), world, FilterConfig(tau_s=1.0))
+    x = np.array([8.479, 0.027, 2.209, -0.001, -0.036, 0.023])
+    d = flt(x, np.array([1.12, -2.0, 0.105]))
+    start = world.distance(x[:3], 2.0)
+    assert start < flt.config.clearance_m  # (inside, as the flight was)
+    near = [world.distance(p, 2.0) for p in d.safe_path]
+    assert min(near) >= start - 1e-3, (d.u_safe, min(near))  # never nearer anything
+    assert near[-1] >= flt.config.clearance_m, (d.u_safe, near[-1])  # out by the horizon
+    assert d.u_safe[0] < -0.3 and d.u_safe[2] < -0.1, d.u_safe  # back and down, not hover
+
+
+@pytest.mark.parametrize("seed", [795511578, 2183551868])
+def test_hovering_in_an_acute_apex_is_not_the_brake(seed: int) -> None:
+    """The two collisions of 1,500 velocity flights in wedge-30 (`--seed 23`, the `corner`
+    operator): in the apex under the ceiling every input was infeasible and hover, the brake
+    that violated least, let a gust drift the vehicle 2-3 cm onto the walls."""
+    from groundstation.campaign import fly_one
+
+    r = fly_one("wedge-30", "best", seed, vehicle="velocity")
+    assert not r.collided and r.min_clearance_m > 0.0, r
+
+
+def _nearest_by_scipy(normals: np.ndarray, need: np.ndarray, base: np.ndarray) -> np.ndarray | None:
+    """The same problem by a general solver: linprog says whether any velocity meets the
+    planes, SLSQP finds the nearest one (started from a feasible point)."""
+    from scipy.optimize import linprog, minimize
+
+    lp = linprog(np.zeros(3), A_ub=-normals, b_ub=-need, bounds=[(None, None)] * 3)
+    if lp.status == 2:
+        return None
+    assert lp.status == 0, lp.message
+    res = minimize(
+        lambda v: float(np.sum((v - base) ** 2)),
+        lp.x,
+        jac=lambda v: 2.0 * (v - base),
+        constraints=[
+            {"type": "ineq", "fun": lambda v: normals @ v - need, "jac": lambda v: normals}
+        ],
+        method="SLSQP",
+        options={"ftol": 1e-12, "maxiter": 500},
+    )
+    assert res.success, res.message
+    return np.asarray(res.x)
+
+
+@pytest.mark.parametrize("trial", range(200))
+def test_the_corner_exit_is_the_nearest_velocity_that_meets_the_planes(trial: int) -> None:
+    """_least_velocity (the corner exit's solve, by active sets of at most three planes)
+    against scipy on random corners: one to six planes, some to leave at a speed and some
+    only not to approach, the base the operator's velocity or none; some sets are slots no
+    velocity meets. It must find the same nearest velocity, and none exactly where none is."""
+    from avoidance.filter import _least_velocity
+
+    rng = np.random.default_rng(1000 + trial)
+    k = int(rng.integers(1, 7))
+    normals = rng.normal(size=(k, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    need = np.where(rng.random(k) < 0.6, rng.uniform(0.1, 1.0, k), 0.0)
+    base = rng.normal(size=3) * float(rng.choice([0.0, 1.0, 2.0]))
+    got = _least_velocity(list(normals), list(need), base)
+    want = _nearest_by_scipy(normals, need, base)
+    if want is None:
+        assert got is None, got
+        return
+    assert got is not None, want
+    assert np.all(normals @ got >= need - 1e-7), normals @ got - need  # meets every plane
+    # as near the base as the general solver's answer (to its tolerance), and the same point
+    assert np.linalg.norm(got - base) <= np.linalg.norm(want - base) + 1e-5
+    assert np.allclose(got, want, atol=1e-4), (got, want)
