@@ -268,7 +268,14 @@ def least_real_violation(
     where a model saturates (the velocity vehicle's acceleration limit: an input along the
     saturated acceleration has no gradient, and the answer then turned toward the wall); the
     operator's own input is never beaten by a worse one this way. Returns (input, path,
-    violation) when another candidate beats the answer by more than a millimetre, else None."""
+    violation) when another candidate beats the answer by more than a millimetre, else None.
+
+    The planes are those the call met; a path can run into an obstacle that gave none (the
+    other wall of an acute corner, seen only along the operator's path). So each path also
+    counts how much nearer than the start (or than the clearance, from outside it) it comes
+    to anything in the world (World.nearest_on): in wedge-30's apex, the operator's stick into
+    the apex violated the one overlapped plane by 1.0 mm and came within 3 mm of the other
+    wall's surface, where a gentle exit violated it by 1.2 mm and came no nearer anything."""
     planes: list[Plane] = []
     for con in constraints:
         if con.kind != "position":
@@ -281,14 +288,23 @@ def least_real_violation(
             planes.append(key)
     if not planes:
         return None
+    rho = self.config.clearance_m
+    world = self.world
+    start = min(rho, world.distance(p0, rho))
+    last = len(self._times) - 1
+
+    def violation(path: FloatArray) -> float:
+        deeper = start - world.nearest_on(path, last, rho)
+        return max(real_violation(self, path, planes), deeper)
+
     answer = self._predict_h(xh, p0, rot, u_answer.copy(), level).positions
-    best_v = real_violation(self, answer, planes)
+    best_v = violation(answer) if np.isfinite(answer).all() else math.inf
     best: tuple[FloatArray, FloatArray, float] | None = None
     for u in candidates:
         path = self._predict_h(xh, p0, rot, u.copy(), level).positions
         if not np.isfinite(path).all():
             continue
-        v = real_violation(self, path, planes)
+        v = violation(path)
         if v < best_v - 1e-3:
             best_v, best = v, (u, path, v)
     return best

@@ -108,6 +108,25 @@ def test_from_inside_an_apex_and_a_ceiling_the_exit_backs_out_of_the_apex() -> N
     assert d.u_safe[0] < -0.3 and d.u_safe[2] < -0.1, d.u_safe  # back and down, not hover
 
 
+def test_an_infeasible_brake_in_an_apex_comes_no_nearer_the_other_wall() -> None:
+    """wedge-30's apex under the ceiling, 3 mm inside the clearance, the operator's full stick
+    into the far wall (a campaign flight's state, seed 1809974676). No input met the planes,
+    and the operator's own input violated the one overlapped plane least, so it won; but its
+    path ran into the other wall, which gave no plane, to 4 mm of its surface. The infeasible
+    answer's input must be one whose real path comes no nearer anything than the start."""
+    from groundstation.worlds import load_world
+
+    world = load_world("wedge-30")
+    flt = SafetyFilter(VelocityModel(), world, FilterConfig(tau_s=1.0))
+    x = np.array([8.4213, -0.0123, 2.0758, 0.0659, -0.0521, -0.0014])
+    d = flt(x, np.array([1.177, 2.0, 0.155]))
+    start = world.distance(x[:3], 2.0)
+    assert start < flt.config.clearance_m  # (inside, as the flight was)
+    near = min(world.distance(p, 2.0) for p in d.safe_path)
+    assert near >= start - 3e-3, (d.status, d.u_safe, start, near)
+    assert d.u_safe[0] < 0.0, d.u_safe  # backs out of the apex
+
+
 @pytest.mark.parametrize("seed", [795511578, 2183551868])
 def test_hovering_in_an_acute_apex_is_not_the_brake(seed: int) -> None:
     """The two collisions of 1,500 velocity flights in wedge-30 (`--seed 23`, the `corner`
