@@ -39,6 +39,7 @@ from drivers.types import Telemetry, rotate_z
 from estimation.identify import VelocityFit, fit_velocity_response
 from groundstation.assist import AssistedFlight, fly_assisted
 from groundstation.vehicles import filter_model, open_vehicle
+from groundstation.warmup import warm_up
 from groundstation.worlds import in_free_space
 
 FloatArray = np.ndarray
@@ -231,13 +232,16 @@ async def fly_trial(
     driver = open_vehicle(uri)
     speed = float(driver.u_max[0])
     operator = make_operator(trial.operator, world, speed, trial.seed)
+    # the kernels before the link opens: compiling them on a cold cache (27 s) after take-off
+    # left the link unread and the first tick's position that stale, and the failsafe landed
+    warm = None if flt is None else warm_up(flt)
     async with driver:
         if isinstance(driver, MavlinkDriver):
             driver.maneuver_timeout_s = 60.0
             await driver.takeoff(trial.altitude_m, ready_timeout_s=ready_timeout_s)
         else:  # the simulated vehicle takes off to its URI's takeoff_m
             await driver.takeoff()
-        run = await fly_assisted(driver, flt, operator, trial.duration_s)
+        run = await fly_assisted(driver, flt, operator, trial.duration_s, warmup=warm)
     return summarize(run, world, trial, config.radius_m), run
 
 

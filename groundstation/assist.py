@@ -59,6 +59,7 @@ async def fly_assisted(
     rate_hz: float = 20.0,
     stale_s: float = 0.5,
     policy: PolicyConfig | None = None,
+    warmup: WarmUp | None = None,
 ) -> AssistedFlight:
     """Fly for duration_s at rate_hz. flt None flies the operator's input unfiltered (for
     comparison only). The filter's model must have the state (position, velocity) that
@@ -67,7 +68,10 @@ async def fly_assisted(
     velocity (each its own: a live link does not make a frozen position fresh); stale_s is the
     bound beyond which the vehicle hovers (policy, if given, overrides it). A LAND from the
     policy lands the vehicle and ends the flight. After a stall the loop skips the ticks it
-    missed instead of firing them back to back (AssistedFlight.skipped_ticks counts them)."""
+    missed instead of firing them back to back (AssistedFlight.skipped_ticks counts them).
+    warmup: the filter's kernels warmed up by the caller before take-off (warm_up(flt)); None:
+    warmed up here, before the first tick, which on a cold cache blocks the event loop for
+    tens of seconds with the vehicle in the air and its link unread (so warm up first)."""
     if flt is not None and flt.model.n_x != 6:
         raise ValueError(
             f"assisted flight needs a model with state (position, velocity); {flt.model.name} "
@@ -82,10 +86,10 @@ async def fly_assisted(
             f"{driver.u_max.tolist()}) disagree on full stick: make both from one profile "
             "(groundstation.vehicles.filter_model and open_vehicle of the same URI)"
         )
-    warm = None
+    warm = warmup
     if flt is not None:
         # every kernel the flight can reach, loaded (or compiled) before the first tick
-        warm = warm_up(flt)
+        warm = warm_up(flt) if warm is None else warm
         flt.reset()  # a new flight: nothing carried over from an earlier one
     cfg = policy or PolicyConfig(stale_s=stale_s, land_after_s=max(3.0, stale_s))
     u_hover = np.zeros(len(driver.input_names))

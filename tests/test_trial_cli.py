@@ -5,6 +5,10 @@ unfiltered one goes through (so the first can fail), and bad arguments are named
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -89,3 +93,39 @@ def test_a_vehicle_late_by_its_delay_keeps_the_margin_when_the_profile_says_so(
         assert r["final_position_m"][0] > 8.8  # at the clearance (x = 9), not short of it
     else:
         assert r["max_into_clearance_m"] > 0.02
+
+
+def test_on_a_cold_kernel_cache_the_trial_warms_up_before_it_takes_off(tmp_path: Path) -> None:
+    """The kernels compiled on the event loop after take-off (27 s on a cold cache, seen on
+    ArduCopter SITL): the link was not read meanwhile, the first tick found the position 27 s
+    stale and the failsafe landed the vehicle; the trial reported one tick and no breach. The
+    built-in SITL in its own process, `groundstation trial` against it on an empty cache."""
+    from tests.test_ardrone_cli import _line, _stop
+
+    sitl = subprocess.Popen(
+        [sys.executable, "-m", "groundstation", "sitl", "--listen", "tcp:127.0.0.1:0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        ready = _line(sitl.stdout, 120.0)  # type: ignore[arg-type]
+        uri = f"mavlink:{ready['listen']}"
+        env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cold"))
+        args = ["trial", "--vehicle", uri, "--world", "lab", "--altitude", "1.2"]
+        args += ["--clearance", "0.6", "--duration", "4", "--json"]
+        out = subprocess.run(
+            [sys.executable, "-m", "groundstation", *args],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=400,
+        )
+        assert out.returncode == 0, out.stderr[-2000:]
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        assert r["warmup_s"] > 1.0, r  # (the cache was cold: the kernels were compiled)
+        assert r["ticks"] >= 60, r  # 4 s at 20 Hz, flown
+        assert not any(s.startswith("land") for s in r["status"]), r["status"]
+        assert not r["breached"] and r["max_into_clearance_m"] <= 0.02, r  # and held the wall
+    finally:
+        _stop(sitl)
