@@ -90,7 +90,10 @@ def test_a_vehicle_late_by_its_delay_keeps_the_margin_when_the_profile_says_so(
     if told:
         assert r["vehicle"] == sim + "&delay=0.5"
         assert r["max_into_clearance_m"] <= 0.01
-        assert r["final_position_m"][0] > 8.8  # at the clearance (x = 9), not short of it
+        # at the clearance (x = 9), not short of it: the flight is real-time (4x), and where
+        # it ends varies with the machine's load (on 5694e23, 12 flights: 8.73-9.00 m, three
+        # at or under 8.8; one CI run under load ended at 8.77)
+        assert r["final_position_m"][0] > 8.6
     else:
         assert r["max_into_clearance_m"] > 0.02
 
