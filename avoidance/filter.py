@@ -19,7 +19,6 @@ status).
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Callable
 from typing import Any
@@ -40,7 +39,7 @@ from avoidance.finite import all_finite
 from avoidance.iteration import IterationResult
 from avoidance.models import LinearModel, RK4Model, VehicleModel
 from avoidance.prediction import WorldPrediction
-from avoidance.qp import MinNormSolver, box_constraints
+from avoidance.qp import MinNormSolver, box_constraints, solve_z
 from avoidance.world import World
 
 FloatArray = np.ndarray
@@ -70,69 +69,16 @@ SCALED_START_HORIZON_S = 2.5
 CORNER_PLANES = 6
 
 
-def _dot(a: tuple[float, ...], b: tuple[float, ...]) -> float:
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _cross(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float]:
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _on_faces(n: list[tuple[float, ...]], r: list[float]) -> tuple[float, ...] | None:
-    """The least w with n_i . w = r_i for the one to three planes given, and multipliers all
-    >= 0 (so that it is a candidate nearest point of their intersection), or None."""
-    if len(n) == 1:
-        nn = _dot(n[0], n[0])
-        if nn < 1e-18 or r[0] < 0.0:
-            return None
-        return tuple(c * r[0] / nn for c in n[0])
-    if len(n) == 2:
-        g11, g12, g22 = _dot(n[0], n[0]), _dot(n[0], n[1]), _dot(n[1], n[1])
-        det = g11 * g22 - g12 * g12
-        if abs(det) < 1e-12:
-            return None
-        m1 = (g22 * r[0] - g12 * r[1]) / det
-        m2 = (g11 * r[1] - g12 * r[0]) / det
-        if m1 < -1e-12 or m2 < -1e-12:
-            return None
-        return tuple(m1 * a + m2 * b for a, b in zip(n[0], n[1], strict=True))
-    # three planes: w = N^-1 r (Cramer, by the cross products), multipliers mu = N^-T w
-    c12, c20, c01 = _cross(n[1], n[2]), _cross(n[2], n[0]), _cross(n[0], n[1])
-    det = _dot(n[0], c12)
-    if abs(det) < 1e-9:
-        return None
-    w = tuple((r[0] * a + r[1] * b + r[2] * c) / det for a, b, c in zip(c12, c20, c01, strict=True))
-    # N^T mu = w: mu_i = (w . (n_j x n_k)) / det over the cyclic pairs
-    if any(_dot(w, c) / det < -1e-12 for c in (c12, c20, c01)):
-        return None
-    return w
-
-
 def _least_velocity(
     normals: list[FloatArray], need: list[float], base: FloatArray
 ) -> FloatArray | None:
     """The velocity nearest base with n_i . v >= need_i for every plane, or None where no
-    velocity meets them all (a slot: two walls' normals opposed). Exact, by the active sets
-    of at most three planes (in three dimensions the nearest point of such a polyhedron is
-    fixed by at most three of its faces): a few planes, so a few dozen small solves at most."""
-    m = [tuple(float(c) for c in n) for n in normals]
-    b = tuple(float(c) for c in base)
-    r = [float(c) - _dot(n, b) for n, c in zip(m, need, strict=True)]
-    if all(c <= 0.0 for c in r):
-        return np.array(b)
-    for size in (1, 2, 3):
-        best: tuple[float, ...] | None = None
-        best_n = math.inf
-        for subset in itertools.combinations(range(len(m)), size):
-            w = _on_faces([m[i] for i in subset], [r[i] for i in subset])
-            if w is None:
-                continue
-            norm = _dot(w, w)
-            if norm < best_n and all(_dot(n, w) >= c - 1e-9 for n, c in zip(m, r, strict=True)):
-                best, best_n = w, norm
-        if best is not None:  # (the least-norm point's active set is the smallest that holds)
-            return np.array([x + y for x, y in zip(b, best, strict=True)])
-    return None
+    velocity meets them all (a slot: two walls' normals opposed). Exact: the filter's own
+    min-norm solver (qp.solve_z, every row hard) on w = v - base."""
+    a = np.ascontiguousarray(np.array(normals, dtype=float).reshape(-1, 3))
+    r = np.asarray(need, dtype=float) - a @ base
+    w, feasible, _ = solve_z(a, r, np.zeros(len(r)), 0.0)
+    return base + w if feasible else None
 
 
 def _rot_z(psi: float) -> FloatArray:
