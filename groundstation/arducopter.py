@@ -13,7 +13,9 @@ nearest wall). The world is virtual: ArduPilot knows nothing of it, so a vehicle
 lets through flies on through the wall, and the report says how far. The report: the deepest
 the vehicle went into the clearance (radius + margin) and beyond the wall, the top speed, the
 share of ticks that hovered and the longest hover, what the policy sent, and the decision's
-time per tick.
+time per tick. A flight that a failsafe landed before its duration (a position or velocity
+stale for longer than the policy's bound) did not fly the trial: the report's `ended_early`
+says why and when, and the command line fails on it as on a breach.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import asyncio
 import contextlib
 import math
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -168,6 +171,9 @@ def make_operator(
     return adversarial
 
 
+_AGE = re.compile(r" \d+(?:\.\d+)? s\b")  # the age in a policy's reason
+
+
 def summarize(
     run: AssistedFlight, world: World, trial: Trial, radius_m: float
 ) -> dict[str, object]:
@@ -195,7 +201,8 @@ def summarize(
     )
     counts: dict[str, int] = {}
     for s in run.status:
-        counts[s] = counts.get(s, 0) + 1
+        kind = _AGE.sub("", s)  # "hover: stale position 0.55 s" counts as "hover: stale position"
+        counts[kind] = counts.get(kind, 0) + 1
     decide = run.decide_ms if run.decide_ms is not None else np.zeros(0)
     return {
         "world": trial.world,
@@ -204,6 +211,10 @@ def summarize(
         "clearance_m": trial.clearance_m,
         "filtered": trial.filtered,
         "ticks": len(run.t_s),
+        "flown_s": float(run.t_s[-1]) if len(run.t_s) else 0.0,
+        "duration_s": trial.duration_s,
+        # the failsafe's reason when it landed the vehicle before duration_s: not a trial flown
+        "ended_early": run.ended_early,
         "breached": bool((signed < radius_m).any()),
         "max_into_clearance_m": float(np.max(depth, initial=-math.inf)),
         "beyond_wall_m": float(np.max(-signed, initial=0.0)) if outside.any() else 0.0,
@@ -221,10 +232,17 @@ def summarize(
 
 
 async def fly_trial(
-    uri: str, world: World, trial: Trial, *, ready_timeout_s: float = 120.0
+    uri: str,
+    world: World,
+    trial: Trial,
+    *,
+    ready_timeout_s: float = 120.0,
+    progress: Callable[[str], None] | None = None,
 ) -> tuple[dict[str, object], AssistedFlight]:
     """Take off at the URI's vehicle and fly the trial (see the module docstring). The
-    vehicle's profile (full-stick speed, acceleration, ...) is the URI's."""
+    vehicle's profile (full-stick speed, acceleration, ...) is the URI's. progress, if
+    given, is told each stage as a line of text (warmed up, airborne, landed)."""
+    say = progress or (lambda line: None)
     model = filter_model(uri)
     radius = FilterConfig().radius_m
     config = FilterConfig(tau_s=trial.tau_s, margin_m=max(0.0, trial.clearance_m - radius))
@@ -235,13 +253,22 @@ async def fly_trial(
     # the kernels before the link opens: compiling them on a cold cache (27 s) after take-off
     # left the link unread and the first tick's position that stale, and the failsafe landed
     warm = None if flt is None else warm_up(flt)
+    if warm is not None:
+        cold = " (compiled: the cache was cold)" if warm.cold else ""
+        say(f"kernels loaded in {warm.seconds:.1f} s{cold}")
     async with driver:
         if isinstance(driver, MavlinkDriver):
             driver.maneuver_timeout_s = 60.0
             await driver.takeoff(trial.altitude_m, ready_timeout_s=ready_timeout_s)
         else:  # the simulated vehicle takes off to its URI's takeoff_m
             await driver.takeoff()
+        say(f"airborne: flying {trial.operator} for {trial.duration_s:g} s")
         run = await fly_assisted(driver, flt, operator, trial.duration_s, warmup=warm)
+        say(
+            f"ended early after {run.t_s[-1]:.1f} s: {run.ended_early}"
+            if run.ended_early is not None and len(run.t_s)
+            else "flown; landing"
+        )
     return summarize(run, world, trial, config.radius_m), run
 
 
@@ -283,6 +310,12 @@ async def identify_vehicle(uri: str) -> tuple[VelocityFit, AssistedFlight]:
             await driver.takeoff()
         total = float(sum(d for d, _ in STEPS))
         run = await fly_assisted(driver, None, step_operator(speed), total)
+    if run.ended_early is not None:
+        flown = float(run.t_s[-1]) if len(run.t_s) else 0.0
+        raise RuntimeError(
+            f"the identification flight was cut after {flown:.1f} of {total:g} s by the "
+            f"failsafe ({run.ended_early}); nothing to fit"
+        )
     assert run.yaw_rad is not None and run.velocity_m_s is not None
     u_world = np.array([rotate_z(u, y) for u, y in zip(run.u_sent, run.yaw_rad, strict=True)])
     return fit_velocity_response(run.t_s, u_world, run.velocity_m_s), run
@@ -341,12 +374,13 @@ async def run_trial(
     speed_m_s: float | None = None,
     time_constant_s: float | None = None,
     delay_s: float | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> dict[str, object]:
     """Fly the trial at uri, or start ArduCopter SITL from binary (with its defaults) and fly
-    it there; the report (see summarize), with the URI flown."""
+    it there; the report (see summarize), with the URI flown. progress: see fly_trial."""
 
     async def job(flown: str) -> dict[str, object]:
-        return (await fly_trial(flown, world, trial))[0]
+        return (await fly_trial(flown, world, trial, progress=progress))[0]
 
     where, report = await on_vehicle(
         job,
@@ -361,6 +395,10 @@ async def run_trial(
 
 
 def format_report(r: dict[str, object]) -> str:
+    ended = (
+        f"  ENDED EARLY after {r['flown_s']:.1f} of {r['duration_s']:g} s: {r['ended_early']} "
+        "(the failsafe landed the vehicle: the trial was not flown)",
+    )
     fields = (
         f"{r['vehicle']}: {r['operator']} in {r['world']} for {r['ticks']} ticks "
         f"(tau {r['tau_s']} s, clearance {r['clearance_m']} m, "
@@ -373,4 +411,4 @@ def format_report(r: dict[str, object]) -> str:
         f"  decision {r['decide_ms_p50']:.2f} ms median, {r['decide_ms_p99']:.2f} ms p99, "
         f"{r['decide_ms_max']:.2f} ms max",
     )
-    return "\n".join(fields)
+    return "\n".join(fields + (ended if r.get("ended_early") else ()))

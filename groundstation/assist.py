@@ -32,7 +32,9 @@ class AssistedFlight:
     u_sent (T, n_u; hover rows are NaN in u_sent), status (T,) (the policy's reason for what
     was sent: "free", "constrained", "infeasible: brake", "filter off", or "hover: <why>",
     "land: <why>"); skipped_ticks: ticks a stall made the loop skip; warmup: how long loading
-    the filter's kernels took before the first tick, and whether the cache was cold."""
+    the filter's kernels took before the first tick, and whether the cache was cold;
+    ended_early: the policy's reason when a failsafe landed the vehicle before duration_s
+    (a stale position or velocity), None when the flight ran its whole duration."""
 
     t_s: FloatArray
     position_m: FloatArray
@@ -44,6 +46,7 @@ class AssistedFlight:
     decide_ms: FloatArray | None = None  # (T,) the time each tick's decision took (filter in)
     velocity_m_s: FloatArray | None = None  # (T, 3) as reported
     yaw_rad: FloatArray | None = None  # (T,) the heading the tick's input was turned by
+    ended_early: str | None = None  # the LAND that ended the flight before its duration
 
     @property
     def hovered(self) -> int:
@@ -107,6 +110,7 @@ async def fly_assisted(
     vs: list[FloatArray] = []
     yaws: list[float] = []
     skipped = 0
+    ended_early = None
     tick = start
     while (now := loop.time()) - start < duration_s:
         t = driver.telemetry
@@ -139,6 +143,7 @@ async def fly_assisted(
         uo.append(u_op)
         us.append(u_out)
         if cmd.action is Action.LAND:
+            ended_early = status[-1]
             await driver.land()
             break
         tick += period
@@ -159,4 +164,5 @@ async def fly_assisted(
         np.array(dms),
         np.array(vs).reshape(-1, 3),
         np.array(yaws),
+        ended_early,
     )

@@ -550,14 +550,27 @@ def _trial(args: argparse.Namespace) -> int:
             args.seed,
             not args.unfiltered,
         )
-        report = asyncio.run(run_trial(trial, world, **where))  # type: ignore[arg-type]
+        report = asyncio.run(
+            run_trial(trial, world, **where, progress=_say("trial"))  # type: ignore[arg-type]
+        )
     except (WorldFileError, DriverError, ValueError, RuntimeError) as exc:
         print(f"groundstation trial: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130
     print(json.dumps(report) if args.json else format_report(report))
-    return 1 if report["breached"] else 0
+    if report["ended_early"]:
+        print(
+            f"groundstation trial: the failsafe ended the flight after {report['flown_s']:.1f} "
+            f"of {report['duration_s']:g} s ({report['ended_early']}): not a trial flown",
+            file=sys.stderr,
+        )
+    return 1 if report["breached"] or report["ended_early"] else 0
+
+
+def _say(command: str) -> Callable[[str], None]:
+    """A progress line on stderr (stdout keeps the report, for --json)."""
+    return lambda line: print(f"groundstation {command}: {line}", file=sys.stderr, flush=True)
 
 
 def _identify(args: argparse.Namespace) -> int:

@@ -88,3 +88,17 @@ def test_a_log_that_cannot_identify_says_why(
 ) -> None:
     with pytest.raises(IdentificationError, match=message):
         fit_velocity_response(t, u, v)
+
+
+def test_identify_refuses_a_flight_the_failsafe_cut_short(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """`groundstation identify` on a vehicle whose position arrives 5 s old: the policy lands
+    it on the first ticks. The fit of those ticks' velocities would be a profile from no step
+    at all; the command says the flight was cut and by what, and fits nothing."""
+    from groundstation.cli import main
+
+    uri = "sim://square-20?model=velocity&pose_delay_s=5&speed=3"
+    assert main(["identify", "--vehicle", uri]) == 2
+    err = capsys.readouterr().err
+    assert "cut after" in err and "stale position" in err and "nothing to fit" in err, err

@@ -132,3 +132,71 @@ def test_on_a_cold_kernel_cache_the_trial_warms_up_before_it_takes_off(tmp_path:
         assert not r["breached"] and r["max_into_clearance_m"] <= 0.02, r  # and held the wall
     finally:
         _stop(sitl)
+
+
+def test_a_trial_the_failsafe_cut_short_fails_and_says_why() -> None:
+    """A frozen link mid-flight (the built-in SITL stopped with SIGSTOP for 4.5 s, as a radio
+    dropout or a blocked ground station leaves it): the position goes stale, the policy
+    hovers, then lands after 3 s. Such a flight flew a few seconds of a 30 s trial and reported
+    no breach with exit status 0, as if the trial had passed (seen on ArduCopter SITL): it
+    must fail and name the failsafe."""
+    import signal
+
+    from tests.test_ardrone_cli import _line, _stop
+
+    sitl = subprocess.Popen(
+        [sys.executable, "-m", "groundstation", "sitl", "--listen", "tcp:127.0.0.1:0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    trial = None
+    try:
+        ready = _line(sitl.stdout, 120.0)  # type: ignore[arg-type]
+        args = ["trial", "--vehicle", f"mavlink:{ready['listen']}", "--world", "lab"]
+        args += ["--altitude", "1.2", "--clearance", "0.6", "--duration", "30", "--json"]
+        trial = subprocess.Popen(
+            [sys.executable, "-m", "groundstation", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert trial.stderr is not None
+        seen = []
+        while not any("airborne" in line for line in seen):  # the progress lines on stderr
+            line = trial.stderr.readline()
+            assert line, f"the trial ended before it took off: {seen}"
+            seen.append(line)
+        os.kill(sitl.pid, signal.SIGSTOP)
+        try:
+            import time
+
+            time.sleep(4.5)  # past the policy's 3 s bound for landing on a stale position
+        finally:
+            os.kill(sitl.pid, signal.SIGCONT)
+        out, err = trial.communicate(timeout=120)
+        assert trial.returncode == 1, (trial.returncode, err[-2000:])
+        r = json.loads(out.strip().splitlines()[-1])
+        assert not r["breached"], r  # it failed for being cut short, not for a breach
+        assert r["ended_early"] is not None and "stale position" in r["ended_early"], r
+        assert r["flown_s"] < 20.0 and r["duration_s"] == 30.0, r
+        assert "failsafe ended the flight" in err, err[-2000:]
+        # the policy's reasons counted by kind, not one entry per age of the position
+        assert r["status"]["hover: stale position"] >= 40, r["status"]
+    finally:
+        if trial is not None and trial.poll() is None:
+            trial.kill()
+        _stop(sitl)
+
+
+def test_a_trial_on_a_vehicle_whose_position_is_seconds_old_lands_and_fails(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """The sim vehicle's pose arrives 5 s old: the first ticks hover, then the failsafe lands
+    it. The report says so (ENDED EARLY, the reason) and the command fails (exit status 1)."""
+    uri = "sim://square-20?model=velocity&pose_delay_s=5&speed=3"
+    assert main(["trial", "--vehicle", uri, "--world", "square-20", "--duration", "5"]) == 1
+    out = capsys.readouterr()
+    assert "ENDED EARLY" in out.out and "stale position" in out.out, out.out
+    assert "breached: no" in out.out, out.out  # it fails for being cut short, not a breach
+    assert "airborne" in out.err and "failsafe ended the flight" in out.err, out.err
