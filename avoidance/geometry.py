@@ -496,11 +496,35 @@ def nearest_distance(
 ):
     """The nearest any of points[0..upto] (N, 3) comes to a triangle, measured out to radius
     (radius when none is nearer): World.distance's minimum over a path's first points in one
-    call. Each query reaches only as far as the nearest found so far (the same minimum)."""
+    call. Each query reaches only as far as the nearest found so far (the same minimum).
+    Where a query's box spans more grid cells than the world has triangles (a few long walls
+    in fine cells: 4,913 cells of 0.25 m for a 2 m reach, against apex-30's 6 triangles),
+    every triangle is measured instead of the cells visited: the same minimum, since a
+    triangle the grid leaves out is farther than the reach."""
     best = radius
+    q = np.empty(3)
+    lo = np.empty(3)
+    hi = np.empty(3)
+    rng = np.empty(6, dtype=np.int64)
+    n_tris = tris.shape[0]
     for j in range(min(upto + 1, points.shape[0])):
+        p = points[j]
+        for i in range(3):
+            lo[i] = p[i] - best
+            hi[i] = p[i] + best
+        if not _cell_range(lo, hi, origin, h, dims, rng):
+            continue  # the box misses the grid, which holds every triangle: none within reach
+        n_cells = (rng[1] - rng[0] + 1) * (rng[3] - rng[2] + 1) * (rng[5] - rng[4] + 1)
+        if n_cells > n_tris:
+            for t in range(n_tris):
+                tri = tris[t]
+                closest_point_into(p, tri[0], tri[1], tri[2], q)
+                dd = math.sqrt((p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2 + (p[2] - q[2]) ** 2)
+                if dd < best:
+                    best = dd
+            continue
         _, dist, _ = near_triangles(
-            points[j], best, tris, origin, h, dims, cell_start, cell_tris, cell_spheres, marks,
+            p, best, tris, origin, h, dims, cell_start, cell_tris, cell_spheres, marks,
             stamp, 1,
         )  # fmt: skip
         if dist.shape[0] > 0 and dist[0] < best:

@@ -361,6 +361,7 @@ def run_bench(quick: bool = False, seed: int = 0) -> dict[str, object]:
             "apex-30-velocity-7_p99_s": 1e-3,
             "apex-30-velocity-7-flown_p99_s": 1e-3,
             "apex-30-arducopter_p99_s": 1e-3,
+            "apex-30-arducopter-clearance-2_p99_s": 1e-3,
             "scenario_realtime_factor": 100.0,
         },
         "quick": quick,
@@ -393,7 +394,18 @@ def _large_geometry(quick: bool, calls: int) -> list[CaseResult]:
     flown = _time_calls(flt, ticks, calls, "apex-30-velocity-7-flown", reset_each=False)
     real_ticks = arducopter_ticks()  # every one, --quick too: its slowest come late (at the apex)
     real = _time_calls(flt, real_ticks, len(real_ticks), "apex-30-arducopter", reset_each=False)
-    return [reset, flown, real]
+    # the 2 m clearance over tau 1.25 s (the README's trial row): the query boxes of 2 m
+    # spanned thousands of the fence's 0.25 m grid cells
+    wide = SafetyFilter(
+        model,
+        load_world("apex-30"),
+        FilterConfig(tau_s=1.25, margin_m=2.0 - FilterConfig().radius_m),
+    )
+    wide_ticks = arducopter_ticks(ARDUCOPTER_TICKS_WIDE)
+    real_wide = _time_calls(
+        wide, wide_ticks, len(wide_ticks), "apex-30-arducopter-clearance-2", reset_each=False
+    )
+    return [reset, flown, real, real_wide]
 
 
 # one flight of real ArduCopter SITL (ArduPilot 90700977, `--model +`): `groundstation fly
@@ -401,14 +413,20 @@ def _large_geometry(quick: bool, calls: int) -> list[CaseResult]:
 # --tau 3.5 --duration 25 --log DIR`, 2026-12-23; the states it reported and the inputs, every
 # tick whose filter was called (logs.replay.tick_inputs), saved with numpy.savez_compressed
 ARDUCOPTER_TICKS = Path(__file__).parent / "benchdata" / "apex-30-arducopter-7ms.npz"
+# and `groundstation trial --arducopter --speed 7 --clearance 2` (tau 1.25 s, 30 s, the
+# filter's calls after warm-up), 2026-12-24: a decision p99 of 3.2 ms live, 1.8 ms replayed
+ARDUCOPTER_TICKS_WIDE = (
+    Path(__file__).parent / "benchdata" / "apex-30-arducopter-7ms-clearance-2.npz"
+)
 
 
-def arducopter_ticks() -> list[Sample]:
-    """The filter's calls of a real ArduCopter's flight at 7 m/s into `apex-30`'s apex over
-    a 3.5 s horizon (ARDUCOPTER_TICKS), in the order flown: the states whose decisions were
-    slower live than the simulated vehicle's (issue 14), for the bench's
-    `apex-30-arducopter` case (the warm start and the easing carried as in the flight)."""
-    with np.load(ARDUCOPTER_TICKS) as data:
+def arducopter_ticks(path: Path = ARDUCOPTER_TICKS) -> list[Sample]:
+    """The filter's calls of a real ArduCopter's flight at 7 m/s into `apex-30`'s apex
+    (ARDUCOPTER_TICKS: over a 3.5 s horizon; ARDUCOPTER_TICKS_WIDE: tau 1.25 s and a 2 m
+    clearance), in the order flown: the states whose decisions were slower live than the
+    simulated vehicle's (issue 14), for the bench's `apex-30-arducopter` cases (the warm
+    start and the easing carried as in the flight)."""
+    with np.load(path) as data:
         states, inputs, headings = data["states"], data["inputs"], data["headings"]
     return [(states[i], inputs[i], float(headings[i])) for i in range(len(headings))]
 

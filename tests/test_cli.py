@@ -48,7 +48,7 @@ def test_bench_reports_every_case(bench_json: dict[str, object]) -> None:
 def test_bench_times_a_real_arducopter_flights_states(bench_json: dict[str, object]) -> None:
     """The states real ArduCopter SITL reported flying full stick at 7 m/s into apex-30's apex
     (packaged with the bench: an installed copy has them), replayed through the filter."""
-    from groundstation.bench import arducopter_ticks
+    from groundstation.bench import ARDUCOPTER_TICKS_WIDE, arducopter_ticks
 
     ticks = arducopter_ticks()
     assert len(ticks) == 1250
@@ -59,6 +59,13 @@ def test_bench_times_a_real_arducopter_flights_states(bench_json: dict[str, obje
     assert case["calls"] == 1250  # every tick, --quick too
     assert case["statuses"].get("constrained", 0) > 0.8 * case["calls"], case["statuses"]
     assert "apex-30-arducopter_p99_s" in bench_json["targets"]  # type: ignore[operator]
+    # and the flight with a 2 m clearance over tau 1.25 s, where 2 m queries in the fence's
+    # 0.25 m grid made the decision's p99 1.8 ms
+    wide_ticks = arducopter_ticks(ARDUCOPTER_TICKS_WIDE)
+    assert len(wide_ticks) == 600 and all(u.tolist() == [7.0, 0.0, 0.0] for _, u, _ in wide_ticks)
+    wide = {c["name"]: c for c in bench_json["cases"]}["apex-30-arducopter-clearance-2"]  # type: ignore[attr-defined]
+    assert wide["calls"] == 600 and wide["statuses"].get("constrained", 0) > 0.8 * 600, wide
+    assert "apex-30-arducopter-clearance-2_p99_s" in bench_json["targets"]  # type: ignore[operator]
 
 
 def test_bench_times_the_python_loop_and_the_scenarios(bench_json: dict[str, object]) -> None:
@@ -97,7 +104,8 @@ def test_bench_times_every_call_it_reports(bench_json: dict[str, object]) -> Non
     for c in bench_json["cases"]:  # type: ignore[attr-defined]
         # --quick: 300 calls, but a recorded flight's every tick
         assert sum(c["statuses"].values()) == c["calls"]
-        assert c["calls"] == (1250 if c["name"] == "apex-30-arducopter" else 300), c["name"]
+        flown = {"apex-30-arducopter": 1250, "apex-30-arducopter-clearance-2": 600}
+        assert c["calls"] == flown.get(c["name"], 300), c["name"]
         assert 0 < c["median_s"] <= c["p99_s"] <= c["max_s"]
     rand = {c["name"]: c for c in bench_json["cases"]}["lab-ardrone-random-states"]  # type: ignore[attr-defined]
     assert rand["statuses"].get("infeasible", 0) > 0

@@ -127,6 +127,21 @@ def test_a_paths_nearest_approach_is_the_least_point_distance(rng: np.random.Gen
     assert World(np.zeros((0, 3, 3))).nearest_on(np.zeros((3, 3)), 2, 0.7) == 0.7
 
 
+def test_a_paths_nearest_approach_in_a_fence_of_long_walls(rng: np.random.Generator) -> None:
+    # apex-30: 6 triangles of walls 37 m long in 0.25 m cells, where a 2 m query's box spans
+    # 4,913 cells and nearest_on measures every triangle instead: still the least of
+    # distance() over the points, to the bit, near the walls and far from them
+    from groundstation.worlds import load_world
+
+    world = load_world("apex-30")
+    for _ in range(200):
+        start = np.array([rng.uniform(-6, 6), rng.uniform(0, 28), rng.uniform(0.5, 4)])
+        path = start + np.cumsum(rng.normal(scale=0.3, size=(30, 3)), axis=0)
+        for reach in (0.3, 2.0, 6.0):
+            expected = min(world.distance(p, reach) for p in path)
+            assert world.nearest_on(path, 29, reach) == expected
+
+
 def test_visibility_eq_4_5() -> None:
     w = lab(bump=False, protrusion=False)
     vis = w.visible(np.array([0.0, 0.0, 1.0]))
