@@ -890,7 +890,8 @@ class SafetyFilter:
         """How far a predicted path (K+1, 3) comes inside the clearance rho at its points
         (0 when it stays out): a brake's, against which an eased input is weighed."""
         path = positions if self._sample is None else positions[self._sample]
-        nearest = min(self.world.distance(p, rho) for p in path)
+        # the least of world.distance over the points, in one compiled call (to the bit)
+        nearest = self.world.nearest_on(path, len(path) - 1, rho)
         return max(0.0, rho - nearest)
 
     def _nearest_within(
