@@ -35,9 +35,7 @@ needs_arducopter = pytest.mark.skipif(
 async def _fly(trial: Trial, speed: float) -> dict[str, object]:
     assert BINARY is not None
     world = load_world(trial.world)
-    r = await run_trial(
-        trial, world, binary=BINARY, defaults=defaults_for(BINARY), speed_m_s=speed
-    )
+    r = await run_trial(trial, world, binary=BINARY, defaults=defaults_for(BINARY), speed_m_s=speed)
     # every trial flew its whole duration: one that a failsafe landed after a tick (a cold
     # kernel cache once did that here) reported no breach and proved nothing
     assert r["ended_early"] is None, r
