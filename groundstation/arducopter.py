@@ -395,11 +395,7 @@ async def run_trial(
 
 
 def format_report(r: dict[str, object]) -> str:
-    ended = (
-        f"  ENDED EARLY after {r['flown_s']:.1f} of {r['duration_s']:g} s: {r['ended_early']} "
-        "(the failsafe landed the vehicle: the trial was not flown)",
-    )
-    fields = (
+    fields = [
         f"{r['vehicle']}: {r['operator']} in {r['world']} for {r['ticks']} ticks "
         f"(tau {r['tau_s']} s, clearance {r['clearance_m']} m, "
         f"{'filtered' if r['filtered'] else 'UNFILTERED'})",
@@ -410,5 +406,10 @@ def format_report(r: dict[str, object]) -> str:
         f"(longest {r['longest_hover_s']:.2f} s); sent: {r['status']}",
         f"  decision {r['decide_ms_p50']:.2f} ms median, {r['decide_ms_p99']:.2f} ms p99, "
         f"{r['decide_ms_max']:.2f} ms max",
-    )
-    return "\n".join(fields + (ended if r.get("ended_early") else ()))
+    ]
+    if r.get("ended_early"):
+        fields.append(
+            f"  ENDED EARLY after {r['flown_s']:.1f} of {r['duration_s']:g} s: "
+            f"{r['ended_early']} (the failsafe landed the vehicle: the trial was not flown)"
+        )
+    return "\n".join(fields)

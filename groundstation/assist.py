@@ -46,11 +46,16 @@ class AssistedFlight:
     decide_ms: FloatArray | None = None  # (T,) the time each tick's decision took (filter in)
     velocity_m_s: FloatArray | None = None  # (T, 3) as reported
     yaw_rad: FloatArray | None = None  # (T,) the heading the tick's input was turned by
-    ended_early: str | None = None  # the LAND that ended the flight before its duration
 
     @property
     def hovered(self) -> int:
         return sum(s.startswith("hover") for s in self.status)
+
+    @property
+    def ended_early(self) -> str | None:
+        """The policy's LAND that ended the flight before its duration (a LAND is always the
+        last tick: the loop lands and stops on it), None when it flew the whole duration."""
+        return self.status[-1] if self.status and self.status[-1].startswith("land:") else None
 
 
 async def fly_assisted(
@@ -110,7 +115,6 @@ async def fly_assisted(
     vs: list[FloatArray] = []
     yaws: list[float] = []
     skipped = 0
-    ended_early = None
     tick = start
     while (now := loop.time()) - start < duration_s:
         t = driver.telemetry
@@ -143,7 +147,6 @@ async def fly_assisted(
         uo.append(u_op)
         us.append(u_out)
         if cmd.action is Action.LAND:
-            ended_early = status[-1]
             await driver.land()
             break
         tick += period
@@ -164,5 +167,4 @@ async def fly_assisted(
         np.array(dms),
         np.array(vs).reshape(-1, 3),
         np.array(yaws),
-        ended_early,
     )
