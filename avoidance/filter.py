@@ -65,6 +65,12 @@ SCALED_START_RATIO = 1.0
 # halfspaces' answer stands (the lab's campaign at 2 m/s: tried there too, it switched between
 # the two answers from tick to tick, three times the jumps over half an input's range)
 SCALED_START_HORIZON_S = 2.5
+# the scaled start's families are tried first where the halfspaces found nothing clear only
+# at speeds up to this (m/s): near rest, in a corner or an apex. Faster, on ArduCopter at 7 m/s
+# with adversarial sticks, their answer (the last clear input, at the edge of what the model
+# calls clear) let the late-following vehicle 7-16 cm into the clearance where the grid's
+# answer, well inside, had kept it to 2 cm
+FAMILIES_FIRST_SPEED_M_S = 1.0
 # the nearest planes an exit from inside a corner is to leave or not approach (_corner_exits)
 CORNER_PLANES = 6
 
@@ -562,8 +568,32 @@ class SafetyFilter:
             status = FilterStatus.UNRESOLVED
         else:
             status = FilterStatus.CONSTRAINED
-        searched = False
+        searched = tried = False
         inside = any(t_c == 0.0 for _, _, t_c in initial)
+        scaled_args = (xh, p0, rot, level, xa, u0)
+        if (
+            status in (FilterStatus.INFEASIBLE, FilterStatus.UNRESOLVED)
+            and model.saturating
+            and cfg.scaled_start_steps
+            and not inside
+            and math.hypot(float(xa[3]), float(xa[4]), float(xa[5])) <= FAMILIES_FIRST_SPEED_M_S
+        ):
+            # the halfspaces found nothing clear, over any horizon, near rest: the scaled start's
+            # families first (a few compiled checks from the last tick's answer, where the
+            # grid below spends its budget on points 3.5 m/s apart). Resting in a corner with
+            # a diagonal full stick, the second wall's halfspace, linearized at an input the
+            # acceleration limit saturates, had no gradient left, and the grid's nearest clear
+            # point was hover (or its budget ran out and a full reverse was sent) where a
+            # slide toward the corner was clear (issue 12, point 3: ArduCopter held 0.9 m
+            # from the corner of square-20, and 0.7-1.2 m short of the 30 degree apex)
+            tried = True
+            slid = self._scaled_start(
+                *scaled_args, du, heading_rad, rho, initial, inside, constraints, False
+            )
+            if slid is not None:
+                du, safe, extra = slid
+                iterations += extra
+                status, violation, searched = FilterStatus.CONSTRAINED, 0.0, True
         if (
             status in (FilterStatus.INFEASIBLE, FilterStatus.UNRESOLVED)
             and cfg.fallback_grid
@@ -591,14 +621,10 @@ class SafetyFilter:
             and cfg.scaled_start_steps
             and self._n_steps * self._step >= SCALED_START_HORIZON_S
             and status in (FilterStatus.CONSTRAINED, FilterStatus.INFEASIBLE)
+            and not tried
         ):
             better = self._scaled_start(
-                xh,
-                p0,
-                rot,
-                level,
-                xa,
-                u0,
+                *scaled_args,
                 du,
                 heading_rad,
                 rho,

@@ -57,9 +57,10 @@ async def test_full_stick_into_the_30_degree_apex(speed: float) -> None:
     assert float(r["max_into_clearance_m"]) <= 0.02, r  # type: ignore[arg-type]
     assert float(r["hover_tick_fraction"]) == 0.0, r  # type: ignore[arg-type]
     final = np.array(r["final_position_m"])
-    # the room is used: it ends near the reachable apex (0.5 m short at 2 m/s, 1.0-1.1 m at
-    # 7 m/s where it stopped 8.5 m short or breached before), on the bisector
-    short = 1.0 if speed < 5 else 1.5
+    # the room is used: it ends near the reachable apex (0.5 m short at 2 m/s; at 7 m/s 0.2 m,
+    # where it stopped 8.5 m short or breached at first, and 0.7-1.2 m short while the
+    # halfspaces' failures fell back to hover), on the bisector
+    short = 1.0 if speed < 5 else 0.5
     assert final[1] > _reachable_apex_y(1.0) - short and abs(final[0]) < 0.5, r
 
 
@@ -77,7 +78,8 @@ async def test_a_diagonal_stick_at_7_m_s_holds_the_corner() -> None:
     assert not r["breached"], r
     assert float(r["max_into_clearance_m"]) <= 0.02, r  # type: ignore[arg-type]
     final = np.array(r["final_position_m"])[:2]
-    assert np.linalg.norm(final - [8.0, 8.0]) < 1.0, r  # in the corner, not slid away
+    # in the corner (0.16 m from it; 0.9 m while the halfspaces' failures fell back to hover)
+    assert np.linalg.norm(final - [8.0, 8.0]) < 0.5, r
 
 
 @needs_arducopter

@@ -79,3 +79,44 @@ def test_full_stick_into_the_apex_reaches_it(flt: SafetyFilter) -> None:
 def _world(u: np.ndarray) -> np.ndarray:
     # the plant flies world-frame setpoints: facing north, (forward, left) is (-left, forward)
     return np.array([-u[1], u[0], u[2]])
+
+
+# a 90 degree corner (square-20: walls at +-10 m, clearance 2 m) with a diagonal full stick
+# at 7 m/s over the default horizon, the ArduCopter trial's row
+DIAGONAL = np.array([7.0 / math.sqrt(2.0), -7.0 / math.sqrt(2.0), 0.0])  # forward and right
+
+
+@pytest.fixture(scope="module")
+def corner() -> SafetyFilter:
+    model = VelocityModel(VelocityParams(max_speed_xy_m_s=7.0))
+    return SafetyFilter(model, load_world("square-20"), FilterConfig(tau_s=1.25, margin_m=1.7))
+
+
+def test_at_rest_before_a_corner_the_answer_slides_toward_it(corner: SafetyFilter) -> None:
+    # at rest 0.16 m from the east clearance and 0.5 m from the north one, the stick
+    # toward the corner (north-east). The second wall's halfspace, linearized at an input the
+    # acceleration limit saturates, had no gradient left: the answer was a full reverse brake
+    # (-4.1 m/s forward, 7 m/s left), or hover with the last answer warm, where going on north
+    # is clear (ArduCopter SITL held 0.9 m from the corner, tick after tick)
+    x = np.array([7.844, 7.5, 3.0, 0.0, 0.0, 0.0])
+    corner.reset()
+    d = corner(x, DIAGONAL, NORTH)
+    assert d.status is FilterStatus.CONSTRAINED
+    assert corner._clear(x, d.u_safe, NORTH, 2.0)
+    north, east = _world(d.u_safe)[1], _world(d.u_safe)[0]
+    assert north > 0.3, d.u_safe  # on toward the corner
+    assert abs(east) < 0.2, d.u_safe  # not away from it, nor through the east wall
+
+
+def test_a_diagonal_full_stick_into_a_corner_reaches_it(corner: SafetyFilter) -> None:
+    """Flown on the filter's own model at 20 Hz for 30 s from the room's centre."""
+    x = np.array([0.0, 0.0, 3.0, 0.0, 0.0, 0.0])
+    corner.reset()
+    for _ in range(600):
+        d = corner(x, DIAGONAL, NORTH)
+        x = corner.model.advance(x, _world(d.u_safe), 0.05)
+        assert corner.world.distance(x[:3], 3.0) > 2.0 - 0.02  # never 2 cm into the clearance
+    # the corner of the clearance is (8, 8): it stopped 1.05 m from it before, 0.18 m now
+    # (the last clear input of 5 halvings of each family: 0.22 m/s apart at 7 m/s; 8 came to
+    # 2 cm, but then the next tick's answer was a brake more often in the campaigns)
+    assert math.hypot(x[0] - 8.0, x[1] - 8.0) < 0.25, x
