@@ -37,13 +37,14 @@ import numpy as np
 
 from avoidance import FilterConfig, SafetyFilter, World
 from avoidance.geometry import min_distance_brute
+from drivers.mavlink.codec import enu_to_latlon_e7
 from drivers.mavlink.driver import MavlinkDriver
 from drivers.types import Telemetry, rotate_z
 from estimation.identify import VelocityFit, fit_velocity_response
 from groundstation.assist import AssistedFlight, fly_assisted
 from groundstation.vehicles import filter_model, open_vehicle
 from groundstation.warmup import warm_up
-from groundstation.worlds import in_free_space
+from groundstation.worlds import FENCE_OUTLINES, in_free_space
 
 FloatArray = np.ndarray
 _T = TypeVar("_T")
@@ -127,12 +128,20 @@ class Trial:
     altitude_m: float = 3.0
     seed: int = 0
     filtered: bool = True
+    # fly ArduPilot's own avoidance instead of the filter (LOITER, the world as its fence)
+    ac_avoid: bool = False
 
     def __post_init__(self) -> None:
         if self.operator not in OPERATORS:
             raise ValueError(
                 f"operator must be one of {', '.join(OPERATORS)}, got {self.operator!r}"
             )
+        if self.ac_avoid and self.filtered:
+            raise ValueError("a trial flies either the filter or ArduPilot's AC_Avoid, not both")
+
+    @property
+    def avoidance(self) -> str:
+        return "AC_Avoid" if self.ac_avoid else "filter" if self.filtered else "none"
 
 
 def make_operator(
@@ -210,6 +219,7 @@ def summarize(
         "tau_s": trial.tau_s,
         "clearance_m": trial.clearance_m,
         "filtered": trial.filtered,
+        "avoidance": trial.avoidance,
         "ticks": len(run.t_s),
         "flown_s": float(run.t_s[-1]) if len(run.t_s) else 0.0,
         "duration_s": trial.duration_s,
@@ -231,6 +241,99 @@ def summarize(
     }
 
 
+def ac_avoid_parameters(clearance_m: float, speed_m_s: float) -> dict[str, float]:
+    """ArduCopter's own avoidance set up to keep what the filter keeps: the polygon fence
+    only (FENCE_TYPE bit 2), a breach reported and nothing else done (FENCE_ACTION 0: no RTL,
+    so the report sees where the vehicle goes), AC_Avoid on the fence (AVOID_ENABLE bit 0)
+    sliding along it (AVOID_BEHAVE 0), the distance kept from it the clearance
+    (FENCE_MARGIN: AC_Avoid keeps a fence's own margin; AVOID_MARGIN is for proximity
+    sensors), and LOITER's full stick at the profile's speed (LOIT_SPEED, cm/s).
+    FENCE_ENABLE last, once all are set."""
+    return {
+        "FENCE_TYPE": 4.0,
+        "FENCE_ACTION": 0.0,
+        "AVOID_ENABLE": 1.0,
+        "AVOID_BEHAVE": 0.0,
+        "FENCE_MARGIN": float(clearance_m),
+        "LOIT_SPEED": round(100.0 * speed_m_s),
+        "FENCE_ENABLE": 1.0,
+    }
+
+
+def home_origin(home: str = HOME) -> tuple[float, float]:
+    """(latitude, longitude) degrees of a SITL --home string: the EKF origin it boots at."""
+    lat, lon = home.split(",")[:2]
+    return float(lat), float(lon)
+
+
+async def fly_sticks(
+    driver: MavlinkDriver,
+    operator: Callable[[float, Telemetry], FloatArray],
+    speed_m_s: float,
+    duration_s: float,
+    *,
+    rate_hz: float = 20.0,
+) -> AssistedFlight:
+    """Fly the operator on the autopilot's own pilot mode: its stick (heading frame, m/s, full
+    at speed_m_s) goes out as the radio's pitch and roll (throttle and yaw centred) each tick,
+    filtered by nothing here: what the autopilot makes of it is the trial. u_sent is the stick
+    sent, in m/s of full stick; a tick without a position centres the sticks."""
+    loop = asyncio.get_running_loop()
+    start = tick = loop.time()
+    period = 1.0 / rate_hz
+    rows: list[tuple[float, FloatArray, FloatArray, FloatArray, FloatArray, float, str]] = []
+    skipped = 0
+    nan3 = np.full(3, np.nan)
+    while (now := loop.time()) - start < duration_s:
+        t = driver.telemetry
+        if t is None or t.position_m is None or t.velocity_m_s is None:
+            driver.sticks(0.0, 0.0, 0.0, 0.0)
+            u_op, u_out, why = nan3, np.zeros(3), "sticks centred: no position"
+        else:
+            u_op = np.asarray(operator(now - start, t), dtype=float)
+            forward, left = (float(np.clip(v / speed_m_s, -1.0, 1.0)) for v in u_op[:2])
+            driver.sticks(-left, forward, 0.0, 0.0)  # roll right is positive
+            u_out, why = np.array([forward, left, 0.0]) * speed_m_s, "AC_Avoid (LOITER)"
+        pos = nan3 if t is None or t.position_m is None else t.position_m
+        vel = nan3 if t is None or t.velocity_m_s is None else t.velocity_m_s
+        yaw = 0.0 if t is None or t.yaw_rad is None else t.yaw_rad
+        rows.append((now - start, pos, vel, u_op, u_out, yaw, why))
+        tick += period
+        late = loop.time() - tick
+        if late > period:
+            missed = math.floor(late / period)
+            skipped += missed
+            tick += missed * period
+        await asyncio.sleep(max(0.0, tick - loop.time()))
+    driver.sticks(0.0, 0.0, 0.0, 0.0)
+    return AssistedFlight(
+        t_s=np.array([r[0] for r in rows]),
+        position_m=np.array([r[1] for r in rows]).reshape(-1, 3),
+        u_operator=np.array([r[3] for r in rows]).reshape(-1, 3),
+        u_sent=np.array([r[4] for r in rows]).reshape(-1, 3),
+        status=tuple(r[6] for r in rows),
+        skipped_ticks=skipped,
+        velocity_m_s=np.array([r[2] for r in rows]).reshape(-1, 3),
+        yaw_rad=np.array([r[5] for r in rows]),
+    )
+
+
+async def _ac_avoid_on(
+    driver: MavlinkDriver,
+    outline: list[tuple[float, float]],
+    origin_deg: tuple[float, float],
+    trial: Trial,
+    speed_m_s: float,
+) -> None:
+    """The world's outline uploaded as the vehicle's fence, AC_Avoid set up, sticks centred,
+    and LOITER: ArduPilot's own avoidance flying from here on."""
+    await driver.upload_fence([enu_to_latlon_e7(x, y, origin_deg) for x, y in outline])
+    for name, value in ac_avoid_parameters(trial.clearance_m, speed_m_s).items():
+        await driver.set_param(name, value)
+    driver.sticks(0.0, 0.0, 0.0, 0.0)
+    await driver.set_mode("LOITER")
+
+
 async def fly_trial(
     uri: str,
     world: World,
@@ -238,15 +341,35 @@ async def fly_trial(
     *,
     ready_timeout_s: float = 120.0,
     progress: Callable[[str], None] | None = None,
+    origin_deg: tuple[float, float] | None = None,
 ) -> tuple[dict[str, object], AssistedFlight]:
     """Take off at the URI's vehicle and fly the trial (see the module docstring). The
     vehicle's profile (full-stick speed, acceleration, ...) is the URI's. progress, if
-    given, is told each stage as a line of text (warmed up, airborne, landed)."""
+    given, is told each stage as a line of text (warmed up, airborne, landed). A trial of
+    AC_Avoid (trial.ac_avoid) needs a MAVLink ArduCopter, a world that is one inclusion fence
+    (groundstation.worlds.FENCE_OUTLINES) and the vehicle's EKF origin (origin_deg: latitude,
+    longitude) to put that fence on the map."""
     say = progress or (lambda line: None)
     model = filter_model(uri)
     radius = FilterConfig().radius_m
     config = FilterConfig(tau_s=trial.tau_s, margin_m=max(0.0, trial.clearance_m - radius))
     flt = SafetyFilter(model, world, config) if trial.filtered else None
+    make_outline = FENCE_OUTLINES.get(trial.world)
+    outline = None if make_outline is None else make_outline()
+    if trial.ac_avoid:
+        if not uri.startswith("mavlink:"):
+            raise ValueError(
+                f"AC_Avoid is ArduPilot's: a trial of it needs a MAVLink vehicle, not {uri}"
+            )
+        if outline is None:
+            raise ValueError(
+                f"AC_Avoid keeps off a fence: world {trial.world!r} is not one (the fences: "
+                f"{', '.join(FENCE_OUTLINES)})"
+            )
+        if origin_deg is None:
+            raise ValueError(
+                "AC_Avoid's fence needs the vehicle's EKF origin (latitude, longitude)"
+            )
     driver = open_vehicle(uri)
     speed = float(driver.u_max[0])
     operator = make_operator(trial.operator, world, speed, trial.seed)
@@ -262,8 +385,19 @@ async def fly_trial(
             await driver.takeoff(trial.altitude_m, ready_timeout_s=ready_timeout_s)
         else:  # the simulated vehicle takes off to its URI's takeoff_m
             await driver.takeoff()
+        if trial.ac_avoid:
+            assert isinstance(driver, MavlinkDriver) and outline is not None and origin_deg
+            await _ac_avoid_on(driver, outline, origin_deg, trial, speed)
+            say(
+                f"AC_Avoid on: a fence of {len(outline)} vertices, margin "
+                f"{trial.clearance_m:g} m, LOITER at {speed:g} m/s full stick"
+            )
         say(f"airborne: flying {trial.operator} for {trial.duration_s:g} s")
-        run = await fly_assisted(driver, flt, operator, trial.duration_s, warmup=warm)
+        if trial.ac_avoid:
+            assert isinstance(driver, MavlinkDriver)
+            run = await fly_sticks(driver, operator, speed, trial.duration_s)
+        else:
+            run = await fly_assisted(driver, flt, operator, trial.duration_s, warmup=warm)
         say(
             f"ended early after {run.t_s[-1]:.1f} s: {run.ended_early}"
             if run.ended_early is not None and len(run.t_s)
@@ -375,12 +509,17 @@ async def run_trial(
     time_constant_s: float | None = None,
     delay_s: float | None = None,
     progress: Callable[[str], None] | None = None,
+    origin_deg: tuple[float, float] | None = None,
 ) -> dict[str, object]:
     """Fly the trial at uri, or start ArduCopter SITL from binary (with its defaults) and fly
-    it there; the report (see summarize), with the URI flown. progress: see fly_trial."""
+    it there; the report (see summarize), with the URI flown. progress: see fly_trial.
+    origin_deg: the vehicle's EKF origin for an AC_Avoid trial's fence (default with a
+    binary: the home it is started at)."""
+    if origin_deg is None and uri is None:
+        origin_deg = home_origin()
 
     async def job(flown: str) -> dict[str, object]:
-        return (await fly_trial(flown, world, trial, progress=progress))[0]
+        return (await fly_trial(flown, world, trial, progress=progress, origin_deg=origin_deg))[0]
 
     where, report = await on_vehicle(
         job,
@@ -394,19 +533,29 @@ async def run_trial(
     return {"vehicle": where, **report}
 
 
+_AVOIDANCE_SHOWN = {
+    "filter": "filtered",
+    "none": "UNFILTERED",
+    "AC_Avoid": "ArduPilot's AC_Avoid in LOITER, the world as its fence; the filter off",
+}
+
+
 def format_report(r: dict[str, object]) -> str:
     fields = [
         f"{r['vehicle']}: {r['operator']} in {r['world']} for {r['ticks']} ticks "
         f"(tau {r['tau_s']} s, clearance {r['clearance_m']} m, "
-        f"{'filtered' if r['filtered'] else 'UNFILTERED'})",
+        f"{_AVOIDANCE_SHOWN[str(r['avoidance'])]})",
         f"  breached: {'YES' if r['breached'] else 'no'}; deepest into the clearance "
         f"{r['max_into_clearance_m']:+.3f} m; beyond the wall {r['beyond_wall_m']:.2f} m",
         f"  top speed {r['top_speed_m_s']:.2f} m/s; final position {r['final_position_m']}",
         f"  hover {100 * float(r['hover_tick_fraction']):.1f} % of ticks "  # type: ignore[arg-type]
         f"(longest {r['longest_hover_s']:.2f} s); sent: {r['status']}",
-        f"  decision {r['decide_ms_p50']:.2f} ms median, {r['decide_ms_p99']:.2f} ms p99, "
-        f"{r['decide_ms_max']:.2f} ms max",
     ]
+    if r["decide_ms_p50"] is not None:
+        fields.append(
+            f"  decision {r['decide_ms_p50']:.2f} ms median, {r['decide_ms_p99']:.2f} ms p99, "
+            f"{r['decide_ms_max']:.2f} ms max"
+        )
     if r.get("ended_early"):
         fields.append(
             f"  ENDED EARLY after {r['flown_s']:.1f} of {r['duration_s']:g} s: "

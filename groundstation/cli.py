@@ -548,10 +548,17 @@ def _trial(args: argparse.Namespace) -> int:
             args.duration,
             args.altitude,
             args.seed,
-            not args.unfiltered,
+            not (args.unfiltered or args.ac_avoid),
+            args.ac_avoid,
         )
         report = asyncio.run(
-            run_trial(trial, world, **where, progress=_say("trial"))  # type: ignore[arg-type]
+            run_trial(
+                trial,
+                world,
+                **where,  # type: ignore[arg-type]
+                progress=_say("trial"),
+                origin_deg=args.origin,
+            )
         )
     except (WorldFileError, DriverError, ValueError, RuntimeError) as exc:
         print(f"groundstation trial: {exc}", file=sys.stderr)
@@ -566,6 +573,16 @@ def _trial(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     return 1 if report["breached"] or report["ended_early"] else 0
+
+
+def _latlon(text: str) -> tuple[float, float]:
+    try:
+        lat, lon = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LAT,LON in degrees, got {text!r}") from None
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a latitude and longitude")
+    return lat, lon
 
 
 def _say(command: str) -> Callable[[str], None]:
@@ -1125,7 +1142,23 @@ def build_parser() -> argparse.ArgumentParser:
     tri.add_argument("--duration", type=_positive, default=30.0, help="seconds of flight")
     tri.add_argument("--altitude", type=_positive_speed, default=3.0, help="take-off height, m")
     tri.add_argument("--seed", type=int, default=0, help="the adversarial operator's seed")
-    tri.add_argument("--unfiltered", action="store_true", help="fly without the filter")
+    avoid = tri.add_mutually_exclusive_group()
+    avoid.add_argument("--unfiltered", action="store_true", help="fly without the filter")
+    avoid.add_argument(
+        "--ac-avoid",
+        action="store_true",
+        help="fly ArduPilot's own avoidance instead of the filter, to compare: the world "
+        "(apex-30 or square-20) uploaded as the vehicle's fence, FENCE_MARGIN the clearance, "
+        "the operator's stick as RC override in LOITER",
+    )
+    tri.add_argument(
+        "--origin",
+        type=_latlon,
+        default=None,
+        help="LAT,LON: the vehicle's EKF origin, where --ac-avoid's fence is put on the map "
+        "(default with --arducopter: the home it starts at); a southern latitude needs the = "
+        "form, --origin=-35.36,149.17",
+    )
     tri.add_argument("--json", action="store_true", help="print one JSON object")
     tri.set_defaults(func=_trial)
 

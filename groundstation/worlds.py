@@ -127,22 +127,34 @@ def slot() -> World:
     )
 
 
-def apex_30() -> World:
-    """The real-autopilot trial's wedge: walls only, 37 m long, meeting at 30 degrees 30 m
-    north (ENU +y) of the origin, from 5 m below to 30 m above it."""
+def _apex_30_outline() -> list[tuple[float, float]]:
     half, length, apex = math.radians(15.0), 37.0, (0.0, 30.0)
-    outline = [
+    return [
         apex,
         (apex[0] - length * math.sin(half), apex[1] - length * math.cos(half)),
         (apex[0] + length * math.sin(half), apex[1] - length * math.cos(half)),
     ]
-    return World.union(prism(outline, -5.0, 30.0, caps=False), name="apex-30")
+
+
+def apex_30() -> World:
+    """The real-autopilot trial's wedge: walls only, 37 m long, meeting at 30 degrees 30 m
+    north (ENU +y) of the origin, from 5 m below to 30 m above it."""
+    return World.union(prism(_apex_30_outline(), -5.0, 30.0, caps=False), name="apex-30")
 
 
 def square_20() -> World:
     """The real-autopilot trial's square fence: walls only at x, y = +-10 m."""
-    outline = [(-10.0, -10.0), (10.0, -10.0), (10.0, 10.0), (-10.0, 10.0)]
-    return World.union(prism(outline, -5.0, 30.0, caps=False), name="square-20")
+    return World.union(
+        prism(FENCE_OUTLINES["square-20"](), -5.0, 30.0, caps=False), name="square-20"
+    )
+
+
+# the shipped worlds that are one inclusion fence (walls only), by their outline (ENU x, y m,
+# in order around it): what an autopilot's own fence is given to compare its avoidance
+FENCE_OUTLINES: dict[str, Callable[[], list[tuple[float, float]]]] = {
+    "apex-30": _apex_30_outline,
+    "square-20": lambda: [(-10.0, -10.0), (10.0, -10.0), (10.0, 10.0), (-10.0, 10.0)],
+}
 
 
 SHIPPED: dict[str, Callable[[], World]] = {

@@ -73,6 +73,23 @@ async def test_the_unfiltered_stick_flies_through_the_apex() -> None:
 
 @needs_arducopter
 @pytest.mark.asyncio
+async def test_arducopters_own_avoidance_keeps_off_the_fence_it_is_given() -> None:
+    """`trial --ac-avoid`: the world uploaded as ArduPilot's fence, its margin the clearance,
+    the same stick as RC override in LOITER. Unfiltered, this stick flies 1 m beyond the
+    wall (above); here ArduPilot holds it off, so the fence, its margin and the sticks
+    reached it. The figures beside the filter's are the README's (AC_Avoid)."""
+    r = await _fly(Trial("apex-30", "forward", 1.25, 1.0, 25.0, filtered=False, ac_avoid=True), 2.0)
+    assert r["avoidance"] == "AC_Avoid" and r["status"] == {"AC_Avoid (LOITER)": r["ticks"]}, r
+    assert not r["breached"], r
+    final = np.array(r["final_position_m"])
+    # it flew up into the wedge (at 2 m/s in 25 s), and stopped near the margin, not at
+    # FENCE_MARGIN's default of 2 m: 7.7 m short of the apex (clearance 2 m) would be y 22.3
+    assert final[1] > _reachable_apex_y(1.0) - 1.5, r
+    assert float(r["max_into_clearance_m"]) > -0.5, r  # type: ignore[arg-type]
+
+
+@needs_arducopter
+@pytest.mark.asyncio
 async def test_a_diagonal_stick_at_7_m_s_holds_the_corner() -> None:
     r = await _fly(Trial("square-20", "diagonal", 1.25, 2.0, 30.0), 7.0)
     assert not r["breached"], r

@@ -384,3 +384,99 @@ def test_a_velocity_target_without_yaw_turns_the_nose_and_a_held_yaw_keeps_it() 
     assert abs(math.remainder(p.core.vehicle.yaw_rad - yaw0, math.tau)) < 0.01
     v = p.core.vehicle.state[3:6]
     assert v[0] == pytest.approx(1.0, abs=0.1) and v[1] == pytest.approx(1.0, abs=0.1)  # ENU
+
+
+def test_a_fence_upload_is_answered_item_by_item_and_a_refusal_is_named() -> None:
+    from drivers.mavlink.session import FenceUploaded
+
+    p = Pair()
+    p.step(0.2)
+    vertices = [(-353632610, 1491652300), (-353631712, 1491653402), (-353629915, 1491652300)]
+    p.session.upload_fence(vertices)
+    p.step(0.1)
+    done = [e for e in p.events if isinstance(e, FenceUploaded)]
+    assert len(done) == 1 and done[0].accepted
+    assert p.core.fence == vertices
+    with pytest.raises(ValueError, match="3 or more vertices"):
+        p.session.upload_fence(vertices[:2])
+    # the vehicle refuses: the event names its MAV_MISSION_RESULT
+    p.session.upload_fence(vertices)
+    ack = mav.MAVLink_mission_ack_message(
+        target_system=255,
+        target_component=190,
+        type=mav.MAV_MISSION_NO_SPACE,
+        mission_type=mav.MAV_MISSION_TYPE_FENCE,
+    )
+    events = p.session.receive(p.vcodec.encode(ack), p.now)
+    refused = [e for e in events if isinstance(e, FenceUploaded)]
+    assert len(refused) == 1 and not refused[0].accepted
+    assert refused[0].describe() == "MAV_MISSION_NO_SPACE"
+    # an ack for no upload in progress is not an event
+    assert not [
+        e for e in p.session.receive(p.vcodec.encode(ack), p.now) if isinstance(e, FenceUploaded)
+    ]
+
+
+def test_the_vehicle_refuses_missions_and_out_of_order_fence_items() -> None:
+    p = Pair()
+    p.step(0.1)
+
+    def acks() -> list[int]:
+        return [m.type for m in p.core.messages_to_send(p.now) if m.get_type() == "MISSION_ACK"]
+
+    count = p.gcs_codec.mav.mission_count_encode(
+        target_system=1, target_component=1, count=2, mission_type=mav.MAV_MISSION_TYPE_MISSION
+    )
+    p.core.handle(count, p.now)
+    assert acks() == [mav.MAV_MISSION_UNSUPPORTED]
+    count.mission_type = mav.MAV_MISSION_TYPE_FENCE
+    p.core.handle(count, p.now)
+    p.core.messages_to_send(p.now)
+
+    def item(seq: int, command: int) -> object:
+        return p.gcs_codec.mav.mission_item_int_encode(
+            target_system=1,
+            target_component=1,
+            seq=seq,
+            frame=mav.MAV_FRAME_GLOBAL,
+            command=command,
+            current=0,
+            autocontinue=0,
+            param1=2.0,
+            param2=0.0,
+            param3=0.0,
+            param4=0.0,
+            x=1,
+            y=2,
+            z=0.0,
+            mission_type=mav.MAV_MISSION_TYPE_FENCE,
+        )
+
+    p.core.handle(item(1, mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION), p.now)
+    assert acks() == [mav.MAV_MISSION_INVALID_SEQUENCE]
+    p.core.handle(item(0, mav.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION), p.now)
+    assert acks() == [mav.MAV_MISSION_UNSUPPORTED]
+    assert p.core.fence == []
+
+
+def test_a_local_point_on_the_map_is_as_far_from_the_origin_as_a_great_circle_says() -> None:
+    """enu_to_latlon_e7 against the haversine distance and bearing on a sphere of ArduPilot's
+    radius (6,378,100 m): a fence put on the map lands where the local frame has it."""
+    origin = (-35.363261, 149.165230)
+    radius = 6378100.0
+    rng = np.random.default_rng(4)
+    # fences of up to 100 m: the flat-earth offset is within the 1e-7 degree rounding there
+    for east, north in [(0.0, 30.0), (37.0, -12.0), *rng.uniform(-100, 100, (20, 2))]:
+        lat, lon = codec.enu_to_latlon_e7(east, north, origin)
+        p1, p2 = math.radians(origin[0]), math.radians(lat * 1e-7)
+        dl = math.radians(lon * 1e-7 - origin[1])
+        h = math.sin((p2 - p1) / 2) ** 2 + math.cos(p1) * math.cos(p2) * math.sin(dl / 2) ** 2
+        d = 2 * radius * math.asin(math.sqrt(h))
+        bearing = math.atan2(
+            math.sin(dl) * math.cos(p2),
+            math.cos(p1) * math.sin(p2) - math.sin(p1) * math.cos(p2) * math.cos(dl),
+        )
+        assert d == pytest.approx(math.hypot(east, north), abs=0.012)
+        assert d * math.sin(bearing) == pytest.approx(east, abs=0.012)  # bearing from north
+        assert d * math.cos(bearing) == pytest.approx(north, abs=0.012)
+        assert codec.latlon_e7_to_enu(lat, lon, origin) == pytest.approx((east, north), abs=0.012)

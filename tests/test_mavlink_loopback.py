@@ -248,3 +248,71 @@ async def test_a_serial_link_through_a_pseudo_terminal(sitl: Factory) -> None:
         os.close(master)
         os.close(slave)
     assert server.core.mode == "GUIDED" and not server.core.armed
+
+
+@pytest.mark.asyncio
+@pytest.mark.parametrize("link", ["tcp", "udpin"])
+async def test_a_fence_uploaded_over_the_link_is_the_vehicles(sitl: Factory, link: str) -> None:
+    """The mission protocol's fence upload, every vertex asked for and answered, on TCP and
+    UDP; the vehicle holds the vertices sent, and a fence put on the map comes back to the
+    local outline it was made from within the 1e-7 degree rounding (about a centimetre)."""
+    from drivers.mavlink.codec import enu_to_latlon_e7, latlon_e7_to_enu
+    from groundstation.worlds import FENCE_OUTLINES
+
+    server = await sitl(link)
+    origin = (-35.363261, 149.165230)
+    outline = FENCE_OUTLINES["apex-30"]()
+    vertices = [enu_to_latlon_e7(x, y, origin) for x, y in outline]
+    async with MavlinkDriver(parse_uri(_uri(server))) as drone:
+        await drone.upload_fence(vertices)
+        assert server.core.fence == vertices
+        assert server.core.stats.messages["MISSION_ITEM_INT"] == len(vertices)
+        square = [enu_to_latlon_e7(x, y, origin) for x, y in FENCE_OUTLINES["square-20"]()]
+        await drone.upload_fence(square)  # a second upload replaces the first
+        assert server.core.fence == square
+    back = [latlon_e7_to_enu(lat, lon, origin) for lat, lon in vertices]
+    assert np.abs(np.array(back) - np.array(outline)).max() < 0.012
+
+
+@pytest.mark.asyncio
+async def test_sticks_go_out_as_rc_override_and_centre_when_the_caller_goes_quiet(
+    sitl: Factory,
+) -> None:
+    server = await sitl("tcp")
+    async with MavlinkDriver(parse_uri(_uri(server))) as drone:
+        drone.sticks(roll=1.0, pitch=1.0, throttle=0.0, yaw=-0.5)  # right, forward, yaw left
+        await asyncio.sleep(0.2)
+        # pitch forward is the low end, as a radio sends it; channels 5-8 left to the radio
+        assert server.core.rc_override == (2000, 1000, 1500, 1250, *(0xFFFF,) * 4)
+        drone.sticks(roll=-0.3, pitch=-0.2, throttle=0.1, yaw=0.0)
+        await asyncio.sleep(0.2)
+        assert server.core.rc_override == (1350, 1600, 1550, 1500, *(0xFFFF,) * 4)
+        await asyncio.sleep(drone.command_timeout_s + 0.3)  # the caller said nothing since
+        assert server.core.rc_override == (1500, 1500, 1500, 1500, *(0xFFFF,) * 4)
+        for bad in (1.2, math.nan):
+            with pytest.raises(ValueError, match="stick pitch must be in"):
+                drone.sticks(0.0, bad, 0.0, 0.0)
+
+
+@pytest.mark.asyncio
+async def test_an_ac_avoid_trials_operator_goes_out_as_the_radios_sticks(sitl: Factory) -> None:
+    """fly_sticks (`trial --ac-avoid`'s loop): the operator's stick, full at the profile's
+    speed, as pitch and roll each tick (left is roll to the left, below 1500 us), and the
+    sticks centred once the flight ends."""
+    from groundstation.arducopter import fly_sticks
+
+    server = await sitl("tcp")
+    seen: list[tuple[int, ...] | None] = []
+
+    def operator(t: float, tel: Telemetry) -> np.ndarray:
+        seen.append(server.core.rc_override)
+        return np.array([2.0, 1.0, 0.0])  # full forward, half left, at 2 m/s full stick
+
+    async with MavlinkDriver(parse_uri(_uri(server))) as drone:
+        await _until(drone, lambda t: t.position_m is not None)
+        run = await fly_sticks(drone, operator, 2.0, 1.0)
+        await asyncio.sleep(0.2)
+        assert server.core.rc_override == (1500, 1500, 1500, 1500, *(0xFFFF,) * 4)
+    assert 15 <= len(run.t_s) <= 21 and set(run.status) == {"AC_Avoid (LOITER)"}
+    assert run.u_sent[-1] == pytest.approx([2.0, 1.0, 0.0])
+    assert (1250, 1000, 1500, 1500, *(0xFFFF,) * 4) in seen[2:]

@@ -200,3 +200,31 @@ def test_a_trial_on_a_vehicle_whose_position_is_seconds_old_lands_and_fails(
     assert "ENDED EARLY" in out.out and "stale position" in out.out, out.out
     assert "breached: no" in out.out, out.out  # it fails for being cut short, not a breach
     assert "airborne" in out.err and "failsafe ended the flight" in out.err, out.err
+
+
+def test_a_trial_of_arducopters_own_avoidance_names_what_it_needs(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """--ac-avoid flies ArduPilot's AC_Avoid (tests/test_arducopter.py flies it): it needs a
+    MAVLink vehicle, a world that is a fence, and the vehicle's origin to map it; each missing
+    one is named before anything connects (nothing listens on port 9)."""
+    mav_uri = "mavlink:tcp:127.0.0.1:9"
+    cases = [
+        (["--vehicle", SIM, "--world", "square-20"], "needs a MAVLink vehicle, not sim://"),
+        (
+            ["--vehicle", mav_uri, "--world", "lab", "--origin=-35.36,149.16"],
+            "world 'lab' is not one (the fences: apex-30, square-20)",
+        ),
+        (["--vehicle", mav_uri, "--world", "apex-30"], "needs the vehicle's EKF origin"),
+    ]
+    for extra, why in cases:
+        assert main(["trial", *extra, "--ac-avoid"]) == 2
+        assert why in capsys.readouterr().err
+    for bad, why in [
+        (["--ac-avoid", "--unfiltered"], "not allowed with argument"),
+        (["--ac-avoid", "--origin", "95,10"], "is not a latitude and longitude"),
+        (["--ac-avoid", "--origin", "north"], "expected LAT,LON in degrees"),
+    ]:
+        with pytest.raises(SystemExit) as exited:
+            main(["trial", "--vehicle", mav_uri, *bad])
+        assert exited.value.code == 2 and why in capsys.readouterr().err

@@ -181,3 +181,33 @@ def yaw_enu_from_ned(yaw_ned: float) -> float:
 def yaw_ned_from_enu(yaw_enu: float) -> float:
     """Yaw counter-clockwise from east -> heading clockwise from north (the same map)."""
     return math.remainder(math.pi / 2 - yaw_enu, math.tau)
+
+
+# ArduPilot's metres per 1e-7 degree of latitude (a sphere of 6,378,100 m): with it a point
+# put on the map here comes back to the same local offset in the autopilot, to the millimetre
+LATLON_TO_M = 0.011131884502145034
+
+
+def enu_to_latlon_e7(
+    east_m: float, north_m: float, origin_deg: tuple[float, float]
+) -> tuple[int, int]:
+    """A point of the local ENU frame (m from the vehicle's origin; ArduPilot's EKF origin, the
+    home it boots at) as (latitude, longitude) in 1e-7 degrees: flat-earth offsets with the
+    longitude scaled at the mid latitude, as ArduPilot offsets a location (good over the
+    kilometres a fence spans)."""
+    lat0 = round(origin_deg[0] * 1e7)
+    lon0 = round(origin_deg[1] * 1e7)
+    dlat = north_m / LATLON_TO_M
+    scale = max(0.01, math.cos(math.radians((lat0 + dlat / 2) * 1e-7)))
+    dlon = east_m / LATLON_TO_M / scale
+    return round(lat0 + dlat), round(lon0 + dlon)
+
+
+def latlon_e7_to_enu(
+    lat_e7: int, lon_e7: int, origin_deg: tuple[float, float]
+) -> tuple[float, float]:
+    """The inverse: (east, north) m of a location from the origin."""
+    lat0 = round(origin_deg[0] * 1e7)
+    lon0 = round(origin_deg[1] * 1e7)
+    scale = max(0.01, math.cos(math.radians((lat_e7 + lat0) / 2 * 1e-7)))
+    return (lon_e7 - lon0) * LATLON_TO_M * scale, (lat_e7 - lat0) * LATLON_TO_M

@@ -44,6 +44,7 @@ from drivers.mavlink.session import (
     FORCE_DISARM,
     CommandResult,
     Event,
+    FenceUploaded,
     MavlinkConfig,
     MavlinkSession,
     ParamValue,
@@ -135,8 +136,10 @@ class MavlinkDriver(VehicleDriver):
         self._changed = asyncio.Event()
         self._results: dict[int, asyncio.Future[CommandResult]] = {}
         self._params: dict[str, list[asyncio.Future[float]]] = {}
+        self._fence_done: asyncio.Future[FenceUploaded] | None = None
         self._last_send_s = -math.inf
         self._streaming = False
+        self._sticking = False  # sticks off centre are streamed (RC_CHANNELS_OVERRIDE)
         self._hold_yaw: float | None = None
         self.events: list[Event] = []
         self._texts: list[str] = []  # the vehicle's last 50 STATUSTEXTs
@@ -170,6 +173,9 @@ class MavlinkDriver(VehicleDriver):
                 fut = self._results.pop(e.command, None)
                 if fut is not None and not fut.done():
                     fut.set_result(e)
+            elif isinstance(e, FenceUploaded):
+                if self._fence_done is not None and not self._fence_done.done():
+                    self._fence_done.set_result(e)
             elif isinstance(e, ParamValue):
                 for waiting in self._params.pop(e.name, []):
                     if not waiting.done():
@@ -219,6 +225,8 @@ class MavlinkDriver(VehicleDriver):
             s.codec.set_time(time.time())
             if self._streaming and now - self._last_send_s > self.command_timeout_s:
                 self.hover()  # the caller went quiet: hold still
+            if self._sticking and now - self._last_send_s > self.command_timeout_s:
+                self.sticks(0.0, 0.0, 0.0, 0.0)  # the same with the radio's sticks: centred
             self._on_events(s.handle_timer(now))
             for d in s.datagrams_to_send(now):
                 self._link.send(d)
@@ -307,6 +315,45 @@ class MavlinkDriver(VehicleDriver):
             raise CommandRejected(f"parameter {name}", f"set {value}, vehicle has {got}")
         return got
 
+    async def upload_fence(
+        self, vertices_e7: list[tuple[int, int]], timeout_s: float = 5.0
+    ) -> None:
+        """Replace the vehicle's fence with one inclusion polygon ((latitude, longitude) in
+        1e-7 degrees, in order around it) and wait for its MISSION_ACK: CommandRejected
+        unless the vehicle accepted it. The fence takes effect with FENCE_ENABLE and a
+        FENCE_TYPE that includes polygons (ArduCopter: bit 2)."""
+        fut: asyncio.Future[FenceUploaded] = asyncio.get_running_loop().create_future()
+        self._fence_done = fut
+        self.session.upload_fence(vertices_e7)
+        try:
+            result = await asyncio.wait_for(fut, timeout_s)
+        except TimeoutError:
+            raise CommandRejected("fence upload", f"no MISSION_ACK in {timeout_s} s") from None
+        finally:
+            self._fence_done = None
+        if not result.accepted:
+            raise CommandRejected("fence upload", result.describe())
+
+    def sticks(self, roll: float, pitch: float, throttle: float, yaw: float) -> None:
+        """Stream the radio's sticks by RC_CHANNELS_OVERRIDE, each in [-1, 1] (roll right,
+        pitch forward, throttle up, yaw right positive; 0 centred), for the autopilot's own
+        pilot modes (LOITER). Channels 1-4 at 1500 +- 500 us; pitch forward is the low end,
+        as a radio sends it. A value outside [-1, 1] or not finite is refused (ValueError)."""
+        vals = (roll, pitch, throttle, yaw)
+        for name, v in zip(("roll", "pitch", "throttle", "yaw"), vals, strict=True):
+            if not (math.isfinite(v) and -1.0 <= v <= 1.0):
+                raise ValueError(f"stick {name} must be in [-1, 1], got {v}")
+        pwm = (
+            round(1500 + 500 * roll),
+            round(1500 - 500 * pitch),
+            round(1500 + 500 * throttle),
+            round(1500 + 500 * yaw),
+        )
+        self.session.set_rc_override(pwm)
+        self._streaming = False
+        self._sticking = any(v != 1500 for v in pwm)
+        self._last_send_s = self._now()
+
     async def set_mode(self, mode: str) -> None:
         """Switch flight mode by name and wait until the heartbeat shows it: ArduPilot's names
         (GUIDED = custom mode 4, LOITER, LAND, ...) or, on PX4, PX4's (OFFBOARD, POSCTL, LAND,
@@ -379,7 +426,7 @@ class MavlinkDriver(VehicleDriver):
     async def land(self) -> None:
         """LAND mode, and wait until the vehicle has disarmed on the ground."""
         self.session.stop_setpoints()
-        self._streaming = False
+        self._streaming = self._sticking = False
         await self.set_mode("LAND")
         await self._wait(lambda t: t.armed is False, self.maneuver_timeout_s, "landing")
 
@@ -421,6 +468,7 @@ class MavlinkDriver(VehicleDriver):
             s.set_attitude(rotation_enu_to_quaternion_wxyz(r), thrust, cmd.t_s)
         self._last_send_s = cmd.t_s
         self._streaming = True
+        self._sticking = False
 
     def hover(self) -> None:
         """Stream zero velocity (or a level attitude holding the climb rate at zero)."""
@@ -433,3 +481,4 @@ class MavlinkDriver(VehicleDriver):
             r = Rotation.from_euler("ZYX", [hold, 0.0, 0.0])
             s.set_attitude(rotation_enu_to_quaternion_wxyz(r), 0.5, now)
         self._streaming = False
+        self._sticking = False

@@ -10,7 +10,10 @@ after `get_timer()`, and send what `datagrams_to_send(now)` returns. It
   confirmation after `command_timeout_s`, finished by COMMAND_ACK (IN_PROGRESS keeps it open)
   or by running out of tries; each ends in a `CommandResult` event;
 - streams the latest setpoint every `setpoint_period_s` (velocity by
-  SET_POSITION_TARGET_LOCAL_NED, attitude by SET_ATTITUDE_TARGET);
+  SET_POSITION_TARGET_LOCAL_NED, attitude by SET_ATTITUDE_TARGET, sticks by
+  RC_CHANNELS_OVERRIDE);
+- uploads a polygon inclusion fence by the mission protocol (MISSION_COUNT, the vehicle's
+  MISSION_REQUEST_INT answered item by item, MISSION_ACK), ending in a `FenceUploaded` event;
 - turns telemetry into `Telemetry` in ENU/FLU (LOCAL_POSITION_NED, ATTITUDE,
   ATTITUDE_QUATERNION, ODOMETRY, SYS_STATUS, EXTENDED_SYS_STATE, HEARTBEAT).
 """
@@ -144,7 +147,32 @@ class TelemetryUpdated:
     telemetry: Telemetry
 
 
-Event = VehicleFound | VehicleLost | CommandResult | StatusText | ParamValue | TelemetryUpdated
+@dataclass(frozen=True)
+class FenceUploaded:
+    """The end of a fence upload: result is the MISSION_ACK's MAV_MISSION_RESULT."""
+
+    result: int
+
+    @property
+    def accepted(self) -> bool:
+        return self.result == mav.MAV_MISSION_ACCEPTED
+
+    def describe(self) -> str:
+        entry = mav.enums["MAV_MISSION_RESULT"].get(self.result)
+        return entry.name if entry is not None else f"result {self.result}"
+
+
+Event = (
+    VehicleFound
+    | VehicleLost
+    | CommandResult
+    | StatusText
+    | ParamValue
+    | TelemetryUpdated
+    | FenceUploaded
+)
+RC_IGNORE = 0xFFFF  # RC_CHANNELS_OVERRIDE: leave this channel to the radio
+FENCE = mav.MAV_MISSION_TYPE_FENCE
 
 
 @dataclass(frozen=True)
@@ -206,6 +234,7 @@ class MavlinkSession:
         self._yaw: float | None = None
         self.telemetry: Telemetry | None = None
         self._boot_ms0 = now
+        self._fence: list[tuple[int, int]] | None = None  # (lat, lon) 1e-7 deg, being uploaded
 
     # -- commands and setpoints ------------------------------------------------------------------
     def _target(self) -> tuple[int, int]:
@@ -298,6 +327,60 @@ class MavlinkSession:
             thrust=float(thrust),
         )
         self._next_setpoint_s = now
+
+    def set_rc_override(self, pwm: tuple[int, int, int, int]) -> None:
+        """Stream RC_CHANNELS_OVERRIDE for channels 1-4 (roll, pitch, throttle, yaw in
+        ArduCopter's default map; PWM us, 1500 centred); the others are left to the radio.
+        ArduCopter takes it only from the GCS id its SYSID_MYGCS names (default 255, ours)."""
+        sys_id, comp_id = self._target()
+        for ch, v in enumerate(pwm, 1):
+            if not 800 <= int(v) <= 2200:
+                raise ValueError(f"RC channel {ch}: PWM {v} outside 800-2200 us")
+        channels = {f"chan{i}_raw": int(v) for i, v in enumerate(pwm, 1)}
+        channels.update({f"chan{i}_raw": RC_IGNORE for i in range(5, 9)})
+        self._setpoint = self.codec.mav.rc_channels_override_encode(
+            target_system=sys_id, target_component=comp_id, **channels
+        )
+
+    def upload_fence(self, vertices_e7: list[tuple[int, int]]) -> None:
+        """Start uploading one inclusion polygon, its vertices (latitude, longitude) in 1e-7
+        degrees in order around it; it replaces the vehicle's fence. The vehicle asks for
+        each vertex; the end comes as a FenceUploaded event."""
+        if len(vertices_e7) < 3:
+            raise ValueError(f"an inclusion fence needs 3 or more vertices, got {len(vertices_e7)}")
+        self._fence = [(int(a), int(b)) for a, b in vertices_e7]
+        sys_id, comp_id = self._target()
+        msg = self.codec.mav.mission_count_encode(
+            target_system=sys_id,
+            target_component=comp_id,
+            count=len(self._fence),
+            mission_type=FENCE,
+        )
+        self._queue.append(self.codec.encode(msg))
+
+    def _fence_item(self, seq: int) -> bytes | None:
+        if self._fence is None or not 0 <= seq < len(self._fence):
+            return None
+        lat, lon = self._fence[seq]
+        sys_id, comp_id = self._target()
+        msg = self.codec.mav.mission_item_int_encode(
+            target_system=sys_id,
+            target_component=comp_id,
+            seq=seq,
+            frame=mav.MAV_FRAME_GLOBAL,
+            command=mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+            current=0,
+            autocontinue=0,
+            param1=float(len(self._fence)),  # the polygon's vertex count
+            param2=0.0,
+            param3=0.0,
+            param4=0.0,
+            x=lat,
+            y=lon,
+            z=0.0,
+            mission_type=FENCE,
+        )
+        return self.codec.encode(msg)
 
     def param_request(self, name: str) -> None:
         """PARAM_REQUEST_READ by name; the answer comes as a ParamValue event."""
@@ -397,6 +480,13 @@ class MavlinkSession:
         elif kind == "EXTENDED_SYS_STATE":
             self._landed = _LANDED.get(msg.landed_state, FlightState.UNKNOWN)
             updated = True
+        elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and msg.mission_type == FENCE:
+            item = self._fence_item(msg.seq)
+            if item is not None:
+                self._queue.append(item)
+        elif kind == "MISSION_ACK" and msg.mission_type == FENCE and self._fence is not None:
+            self._fence = None
+            events.append(FenceUploaded(msg.type))
         elif kind == "PARAM_VALUE":
             name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
             events.append(ParamValue(name.rstrip("\x00"), float(msg.param_value)))

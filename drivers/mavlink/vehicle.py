@@ -26,6 +26,12 @@ ArduCopter, with ArduCopter's numbers:
   the air; either times out after GUID_TIMEOUT s and the vehicle holds position.
 - PARAM_REQUEST_READ (by name or index), PARAM_REQUEST_LIST, PARAM_SET; COMMAND_ACK with
   accepted / denied / unsupported / failed.
+- A fence upload by the mission protocol (MISSION_COUNT of mission type FENCE, each vertex
+  asked for by MISSION_REQUEST_INT, MISSION_ACK at the end; polygon inclusion vertices only,
+  anything else answered UNSUPPORTED, an item out of order INVALID_SEQUENCE): kept as `fence`,
+  (latitude, longitude) in 1e-7 degrees. It is stored, not flown: this vehicle has no fence
+  avoidance, and other mission types are refused. RC_CHANNELS_OVERRIDE is kept as
+  `rc_override` (channels 1-8) and not flown either.
 """
 
 from __future__ import annotations
@@ -165,6 +171,10 @@ class SitlVehicleCore:
         # a mocap bridge that died) while the rest of the link stays alive
         self.muted: set[int] = set()
         self._outbox: list[Message] = []
+        self.fence: list[tuple[int, int]] = []  # the last fence uploaded (1e-7 deg)
+        self.rc_override: tuple[int, ...] | None = None  # the last RC_CHANNELS_OVERRIDE, 1-8
+        self._fence_in: list[tuple[int, int]] | None = None  # one being uploaded
+        self._fence_count = 0
         self._next_heartbeat_s = now
         self._ready_announced = False
         self.min_air_clearance_m = math.inf  # while flying, take-off and landing aside
@@ -261,6 +271,12 @@ class SitlVehicleCore:
             if name in self.params and math.isfinite(msg.param_value):
                 self.params[name] = float(msg.param_value)
                 self._param_value(name)
+        elif kind == "RC_CHANNELS_OVERRIDE":  # kept, not flown: no pilot modes here
+            self.rc_override = tuple(int(getattr(msg, f"chan{i}_raw")) for i in range(1, 9))
+        elif kind == "MISSION_COUNT":
+            self._mission_count(msg)
+        elif kind == "MISSION_ITEM_INT":
+            self._mission_item(msg)
         elif kind == "REQUEST_DATA_STREAM":
             rate = float(msg.req_message_rate)
             for msg_id in STREAMABLE:
@@ -268,6 +284,56 @@ class SitlVehicleCore:
                     self._streams[msg_id] = [1.0 / rate, now]
                 else:
                     self._streams.pop(msg_id, None)
+
+    def _mission_ack(self, mission_type: int, result: int) -> None:
+        self._outbox.append(
+            mav.MAVLink_mission_ack_message(
+                target_system=0,
+                target_component=0,
+                type=result,
+                mission_type=mission_type,
+            )
+        )
+
+    def _request_item(self, seq: int) -> None:
+        self._outbox.append(
+            mav.MAVLink_mission_request_int_message(
+                target_system=0,
+                target_component=0,
+                seq=seq,
+                mission_type=mav.MAV_MISSION_TYPE_FENCE,
+            )
+        )
+
+    def _mission_count(self, msg: Message) -> None:
+        if msg.mission_type != mav.MAV_MISSION_TYPE_FENCE:
+            self._mission_ack(msg.mission_type, mav.MAV_MISSION_UNSUPPORTED)
+            return
+        self._fence_in, self._fence_count = [], int(msg.count)
+        if self._fence_count == 0:  # an empty upload clears the fence
+            self.fence, self._fence_in = [], None
+            self._mission_ack(msg.mission_type, mav.MAV_MISSION_ACCEPTED)
+        else:
+            self._request_item(0)
+
+    def _mission_item(self, msg: Message) -> None:
+        if msg.mission_type != mav.MAV_MISSION_TYPE_FENCE or self._fence_in is None:
+            self._mission_ack(msg.mission_type, mav.MAV_MISSION_DENIED)
+            return
+        if msg.seq != len(self._fence_in):
+            self._mission_ack(msg.mission_type, mav.MAV_MISSION_INVALID_SEQUENCE)
+            self._request_item(len(self._fence_in))
+            return
+        if msg.command != mav.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION:
+            self._fence_in = None
+            self._mission_ack(msg.mission_type, mav.MAV_MISSION_UNSUPPORTED)
+            return
+        self._fence_in.append((int(msg.x), int(msg.y)))
+        if len(self._fence_in) < self._fence_count:
+            self._request_item(len(self._fence_in))
+        else:
+            self.fence, self._fence_in = self._fence_in, None
+            self._mission_ack(msg.mission_type, mav.MAV_MISSION_ACCEPTED)
 
     def _param_value(self, name: str) -> None:
         names = sorted(self.params)
