@@ -83,7 +83,8 @@ class FilterConfig:
     bisect this many times for the largest clear share of the operator's input (from hover)
     and solve once more linearized there; the nearer clear answer is kept (issue 12 point 3:
     an answer linearized at a saturated input can reverse where the nearest clear input goes
-    on more slowly). 0: off (the thesis);
+    on more slowly). Over horizons of 2.5 s or more, and over any horizon near rest (up to
+    1 m/s). 0: off (the thesis);
     smooth_step: how far the filter's correction (the sent input less the operator's) may move
     from one call to the next, as a fraction of each input's range: a cleared answer that
     moves it further is replaced by the correction moved this far (or twice this far) toward

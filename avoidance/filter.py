@@ -63,7 +63,10 @@ SCALED_START_RATIO = 1.0
 # and only over horizons this long or longer (a long tau, or a high speed's stopping time):
 # where most of the path is flown at the acceleration limit. Over shorter ones the
 # halfspaces' answer stands (the lab's campaign at 2 m/s: tried there too, it switched between
-# the two answers from tick to tick, three times the jumps over half an input's range)
+# the two answers from tick to tick, three times the jumps over half an input's range), except
+# near rest (at up to FAMILIES_FIRST_SPEED_M_S): at rest on one wall of a 30 degree apex with
+# full stick at 2 m/s, tau 1.25 s, the halfspaces answered backward (-0.86 m/s) where sliding
+# on along the wall at 0.4 m/s was clear, and the vehicle stopped 0.49 m short of the apex
 SCALED_START_HORIZON_S = 2.5
 # the scaled start's families are tried first where the halfspaces found nothing clear only
 # at speeds up to this (m/s): near rest, in a corner or an apex. Faster, on ArduCopter at 7 m/s
@@ -73,6 +76,10 @@ SCALED_START_HORIZON_S = 2.5
 FAMILIES_FIRST_SPEED_M_S = 1.0
 # the nearest planes an exit from inside a corner is to leave or not approach (_corner_exits)
 CORNER_PLANES = 6
+# an infeasible call's exits from inside are tried at this share of their speed, and its
+# square, too (least real violation: the slower ones where the full one runs into the next
+# obstacle)
+EXIT_SLOWER = 0.5
 
 
 def _least_velocity(
@@ -607,8 +614,14 @@ class SafetyFilter:
             # the linearized least violation checked against a few inputs on their real paths
             others = [u0, self._hover] + ([warm] if warm is not None else [])
             if inside:  # and a gentle exit, alone and with the operator's slide
-                others += self._exits(u0, rot, initial)
-                others += self._corner_exits(u0, xa[0:3], rot, rho)
+                exits = self._exits(u0, rot, initial) + self._corner_exits(u0, xa[0:3], rot, rho)
+                # each at a half and a quarter of its speed too: in clutter, under a box's edge
+                # and over the floor, the corner exit that leaves the edge at exit_speed_m_s
+                # (0.89 m/s, with the edge's normal half along the floor) ran into a box 1 m
+                # beyond, hover was the least violation, and a gust drifted the vehicle onto
+                # the edge where a slower exit (0.2-0.4 m/s) left cleanly
+                others += exits + [EXIT_SLOWER * u for u in exits]
+                others += [EXIT_SLOWER * EXIT_SLOWER * u for u in exits]
             better = self._least_real_violation(xh, p0, rot, level, u0 + du, others, constraints)
             if better is not None:
                 du, safe, violation = better[0] - u0, better[1], better[2]
@@ -619,7 +632,10 @@ class SafetyFilter:
         if (
             model.saturating
             and cfg.scaled_start_steps
-            and self._n_steps * self._step >= SCALED_START_HORIZON_S
+            and (
+                self._n_steps * self._step >= SCALED_START_HORIZON_S
+                or math.hypot(float(xa[3]), float(xa[4]), float(xa[5])) <= FAMILIES_FIRST_SPEED_M_S
+            )
             and status in (FilterStatus.CONSTRAINED, FilterStatus.INFEASIBLE)
             and not tried
         ):

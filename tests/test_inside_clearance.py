@@ -185,3 +185,35 @@ def test_the_corner_exit_is_the_nearest_velocity_that_meets_the_planes(trial: in
     # as near the base as the general solver's answer (to its tolerance), and the same point
     assert np.linalg.norm(got - base) <= np.linalg.norm(want - base) + 1e-5
     assert np.allclose(got, want, atol=1e-4), (got, want)
+
+
+def test_under_a_boxs_edge_over_the_floor_the_brake_leaves_slower_than_the_corner_exit() -> None:
+    """clutter: 11 cm inside the clearance of a box's bottom edge (the edge's normal half
+    along the floor, 6 cm of room above the floor's clearance), the operator's stick back,
+    right and down, into the box (a campaign flight's state: seed 3329827014, tick 440, with
+    the scaled start near rest). No input met the planes. The corner exit leaves the edge at
+    exit_speed_m_s only by going north at 0.89 m/s, which ran into a box a metre on, so of the
+    brakes tried hover violated least, and a gust drifted the vehicle 1.4 cm onto the edge.
+    The brake must leave the edge (north, here at half the gentle exit, and down), no faster
+    than the box beyond allows."""
+    from groundstation.worlds import load_world
+
+    world = load_world("clutter")
+    flt = SafetyFilter(VelocityModel(), world, FilterConfig(tau_s=1.0))
+    x = np.array([-0.65650, -0.73793, 0.45875, -0.06069, -0.05240, -0.00567])
+    d = flt(x, np.array([-2.0, -1.069, -0.405]))
+    start = world.distance(x[:3], 2.0)
+    assert start < flt.config.clearance_m  # (inside, as the flight was)
+    assert d.u_safe[1] > 0.1, d.u_safe  # north, away from the edge: not hover
+    near = [world.distance(p, 2.0) for p in d.safe_path]
+    assert min(near) >= start - 2e-3, (d.u_safe, min(near))  # no nearer anything
+    assert near[-1] > start + 0.02, (d.u_safe, near[-1])  # and away by the horizon
+
+
+def test_the_clutter_flight_that_hovered_under_a_boxs_edge_does_not_collide() -> None:
+    """The flight of the state above, whole (`campaign --world clutter --vehicle velocity
+    --runs 300 --seed 11`): 1.4 cm onto the edge before the slower exits."""
+    from groundstation.campaign import fly_one
+
+    r = fly_one("clutter", "best", 3329827014, vehicle="velocity")
+    assert not r.collided and r.min_clearance_m > 0.0, r

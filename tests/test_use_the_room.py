@@ -120,3 +120,42 @@ def test_a_diagonal_full_stick_into_a_corner_reaches_it(corner: SafetyFilter) ->
     # (the last clear input of 5 halvings of each family: 0.22 m/s apart at 7 m/s; 8 came to
     # 2 cm, but then the next tick's answer was a brake more often in the campaigns)
     assert math.hypot(x[0] - 8.0, x[1] - 8.0) < 0.25, x
+
+
+# the ArduCopter trial's own model at the defaults: full stick 2 m/s, tau 1.25 s, clearance 1 m
+@pytest.fixture(scope="module")
+def apex_2() -> SafetyFilter:
+    from groundstation.vehicles import filter_model
+
+    model = filter_model("mavlink:tcp:127.0.0.1:5760?speed=2")
+    return SafetyFilter(model, load_world("apex-30"), FilterConfig(tau_s=1.25, margin_m=0.7))
+
+
+def test_at_rest_on_one_wall_of_the_apex_the_answer_slides_on_toward_it(
+    apex_2: SafetyFilter,
+) -> None:
+    """At rest on the east wall's clearance, 0.25 m from the west one's, with full forward
+    stick: the nearest clear input slides along the east wall toward the apex (about 0.4 m/s
+    is clear). The halfspaces, linearized where the acceleration limit saturates, answered
+    (-0.86, 0.05): backward, farther from the stick than stopping."""
+    x = np.array([0.13, 25.648, 3.0, 0.0, 0.0, 0.0])
+    apex_2.reset()
+    d = apex_2(x, np.array([2.0, 0.0, 0.0]), NORTH)
+    assert d.status is FilterStatus.CONSTRAINED
+    assert apex_2._clear(x, d.u_safe, NORTH, 1.0)
+    assert d.u_safe[0] > 0.2, d.u_safe  # forward, toward the apex
+    assert d.u_safe[1] > 0.0, d.u_safe  # and left, along the east wall
+
+
+def test_at_the_default_speed_full_stick_into_the_apex_reaches_it(apex_2: SafetyFilter) -> None:
+    """Flown on the model for 30 s from the back of the wedge: it ends within 0.2 m of the
+    reachable apex (it stopped 0.49 m short, as ArduCopter did, before the scaled start ran
+    near rest at every horizon) and never more than 2 cm into the clearance."""
+    x = np.array([0.0, 0.0, 3.0, 0.0, 0.0, 0.0])
+    apex_2.reset()
+    reachable = 30.0 - 1.0 / math.sin(math.radians(15.0))
+    for _ in range(600):
+        d = apex_2(x, np.array([2.0, 0.0, 0.0]), NORTH)
+        x = apex_2.model.advance(x, _world(d.u_safe), 0.05)
+        assert apex_2.world.distance(x[:3], 2.0) > 1.0 - 0.02
+    assert reachable - x[1] < 0.2, f"stopped {reachable - x[1]:.2f} m short of the reachable apex"
