@@ -41,7 +41,7 @@ from drivers.mavlink.codec import enu_to_latlon_e7
 from drivers.mavlink.driver import MavlinkDriver
 from drivers.types import Telemetry, rotate_z
 from estimation.identify import VelocityFit, fit_velocity_response
-from groundstation.assist import AssistedFlight, fly_assisted
+from groundstation.assist import AssistedFlight, fly_assisted, next_tick
 from groundstation.vehicles import filter_model, open_vehicle
 from groundstation.warmup import warm_up
 from groundstation.worlds import FENCE_OUTLINES, in_free_space
@@ -298,13 +298,8 @@ async def fly_sticks(
         vel = nan3 if t is None or t.velocity_m_s is None else t.velocity_m_s
         yaw = 0.0 if t is None or t.yaw_rad is None else t.yaw_rad
         rows.append((now - start, pos, vel, u_op, u_out, yaw, why))
-        tick += period
-        late = loop.time() - tick
-        if late > period:
-            missed = math.floor(late / period)
-            skipped += missed
-            tick += missed * period
-        await asyncio.sleep(max(0.0, tick - loop.time()))
+        tick, missed = await next_tick(tick, period)
+        skipped += missed
     driver.sticks(0.0, 0.0, 0.0, 0.0)
     return AssistedFlight(
         t_s=np.array([r[0] for r in rows]),

@@ -58,6 +58,18 @@ class AssistedFlight:
         return self.status[-1] if self.status and self.status[-1].startswith("land:") else None
 
 
+async def next_tick(tick: float, period: float) -> tuple[float, int]:
+    """Sleep until the tick after `tick` (event-loop time) and return it, with the number of
+    ticks skipped: after a stall the schedule resumes from now, without a burst."""
+    loop = asyncio.get_running_loop()
+    tick += period
+    late = loop.time() - tick
+    missed = math.floor(late / period) if late > period else 0
+    tick += missed * period
+    await asyncio.sleep(max(0.0, tick - loop.time()))
+    return tick, missed
+
+
 async def fly_assisted(
     driver: VehicleDriver,
     flt: SafetyFilter | None,
@@ -149,13 +161,8 @@ async def fly_assisted(
         if cmd.action is Action.LAND:
             await driver.land()
             break
-        tick += period
-        late = loop.time() - tick
-        if late > period:  # a stall: resume the schedule from now, without a burst
-            missed = math.floor(late / period)
-            skipped += missed
-            tick += missed * period
-        await asyncio.sleep(max(0.0, tick - loop.time()))
+        tick, missed = await next_tick(tick, period)
+        skipped += missed
     return AssistedFlight(
         np.array(ts),
         np.array(ps),

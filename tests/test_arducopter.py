@@ -57,10 +57,11 @@ async def test_full_stick_into_the_30_degree_apex(speed: float) -> None:
     assert float(r["max_into_clearance_m"]) <= 0.02, r  # type: ignore[arg-type]
     assert float(r["hover_tick_fraction"]) == 0.0, r  # type: ignore[arg-type]
     final = np.array(r["final_position_m"])
-    # the room is used: it ends near the reachable apex (0.5 m short at 2 m/s; at 7 m/s 0.2 m,
-    # where it stopped 8.5 m short or breached at first, and 0.7-1.2 m short while the
-    # halfspaces' failures fell back to hover), on the bisector
-    short = 1.0 if speed < 5 else 0.5
+    # the room is used: it ends near the reachable apex (at 2 m/s 0.05 m short, 0.49 m before
+    # the scaled start ran near rest at every horizon; at 7 m/s 0.2 m, where it stopped 8.5 m
+    # short or breached at first, and 0.7-1.2 m short while the halfspaces' failures fell back
+    # to hover), on the bisector
+    short = 0.2 if speed < 5 else 0.5
     assert final[1] > _reachable_apex_y(1.0) - short and abs(final[0]) < 0.5, r
 
 
