@@ -152,7 +152,8 @@ def test_warm_start_or_refinement_bring_a_saturating_model_to_the_wall() -> None
     from avoidance import VelocityModel
 
     results = []
-    for options in ({"warm_start": False}, {"warm_start": False, "refine_steps": 4}, {}):
+    plain = {"warm_start": False, "scaled_start_steps": 0}  # the thesis's linearization alone
+    for options in (plain, {**plain, "refine_steps": 4}, {}, {"warm_start": False}):
         flt = SafetyFilter(
             VelocityModel(), lab(bump=False, protrusion=False), FilterConfig(**options)
         )
@@ -163,9 +164,11 @@ def test_warm_start_or_refinement_bring_a_saturating_model_to_the_wall() -> None
         results.append(run.min_clearance_m)
     # linearized at the saturated operator input the answer stops far short; the bisection
     # finds the clear input nearest the operator's on the same segment, and the warm start
-    # (linearized at the last tick's answer, on the boundary) stops at the margin (0.1 m)
-    cold, refined, warm = results
+    # (linearized at the last tick's answer, on the boundary) stops at the margin (0.1 m); so
+    # does the scaled start without it, which near rest runs over any horizon
+    cold, refined, warm, scaled = results
     assert cold > 0.4 and refined < 0.2 and 0.1 - 1e-3 < warm < 0.15
+    assert 0.1 - 1e-3 < scaled < 0.15
 
 
 def test_warm_start_saves_iterations_along_a_wall() -> None:
