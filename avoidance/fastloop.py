@@ -607,25 +607,12 @@ def _make_filter_loop(integrators: Any) -> Any:
 
     member_clear = compile_tagged(member_clear, tag, stamp)
 
-    def bisect(xh, p0, rot, level, base, span, lo, known_clear, bisections, guess, prm, step,
-               n, world, offset, sample, radius):  # fmt: skip
-        """The last clear input of the family base + s span, s in [lo, 1], in one call
-        (SafetyFilter._scaled_start): (whether base + lo span is clear, s). When it is not, s
-        is lo and nothing more is tried; otherwise s is the largest s found clear on the grid
-        that `bisections` halvings of [lo, 1] reach (1 itself is never tried). known_clear:
-        base + lo span is already known to be clear (it is not checked again). guess: where
-        the last call's answer was (s), or negative for none: the search then starts there
-        and gallops (search.family_last_clear, of which this is the compiled copy): the same
-        s as the bisection's wherever the family's clear inputs are one interval from its
-        base, in 2 checks instead of `bisections` when the answer did not move."""
-        work = workspace(n, sample.shape[0])
-        u = np.empty(base.shape[0])
-        if not known_clear and not member_clear(
-            xh, p0, rot, level, base, span, lo, u, prm, step, n, world, offset, sample, radius, work
-        ):
-            return False, lo
+    def grid_last_clear(xh, p0, rot, level, base, span, lo, end, bisections, guess, u, prm,
+                        step, n, world, offset, sample, radius, work):  # fmt: skip
+        """search._grid_last_clear compiled: the last clear s of the family's grid on [lo,
+        end] (lo clear, end never tried) and the grid's next point above it."""
         if guess < 0.0 or bisections > GALLOP_MAX_BISECTIONS:
-            hi = 1.0
+            hi = end
             for _ in range(bisections):
                 mid = 0.5 * (lo + hi)
                 if member_clear(xh, p0, rot, level, base, span, mid, u, prm, step, n, world,
@@ -633,20 +620,20 @@ def _make_filter_loop(integrators: Any) -> Any:
                     lo = mid
                 else:
                     hi = mid
-            return True, lo
+            return lo, hi
         top = 1 << bisections
         grid = np.empty(top + 1)  # the bisection's midpoints, each from its own two ends
-        grid[0], grid[top] = lo, 1.0
+        grid[0], grid[top] = lo, end
         half = top // 2
         while half >= 1:
             for k in range(half, top, 2 * half):
                 grid[k] = 0.5 * (grid[k - half] + grid[k + half])
             half //= 2
         k0 = 0
-        if 1.0 - lo > 0.0:
-            k0 = math.floor((guess - lo) / (1.0 - lo) * top + 0.5)
+        if end - lo > 0.0:
+            k0 = math.floor((guess - lo) / (end - lo) * top + 0.5)
         k0 = min(max(k0, 0), top - 1)
-        good, bad = 0, top  # grid[good] is clear; grid[bad] is not (or is 1: never tried)
+        good, bad = 0, top  # grid[good] is clear; grid[bad] is not (or is end: never tried)
         up = True
         if k0 > 0:
             if member_clear(xh, p0, rot, level, base, span, grid[k0], u, prm, step, n, world,
@@ -682,7 +669,36 @@ def _make_filter_loop(integrators: Any) -> Any:
                 good = k
             else:
                 bad = k
-        return True, grid[good]
+        return grid[good], grid[bad]
+
+    grid_last_clear = compile_tagged(grid_last_clear, tag, stamp)
+
+    def bisect(xh, p0, rot, level, base, span, lo, known_clear, bisections, guess, prm, step,
+               n, world, offset, sample, radius):  # fmt: skip
+        """The last clear input of the family base + s span, s in [lo, 1], in one call
+        (SafetyFilter._scaled_start): (whether base + lo span is clear, s). When it is not, s
+        is lo and nothing more is tried; otherwise s is the largest s found clear on the grid
+        that `bisections` halvings of [lo, 1] reach (1 itself is never tried), or where no
+        point of it above lo is clear, on the grid of as many halvings of its first interval.
+        known_clear: base + lo span is already known to be clear (it is not checked again).
+        guess: where the last call's answer was (s), or negative for none: the search then
+        starts there and gallops (search.family_last_clear, of which this is the compiled
+        copy): the same s as the bisection's wherever the family's clear inputs are one
+        interval from its base, in 2 checks instead of `bisections` when the answer did not
+        move."""
+        work = workspace(n, sample.shape[0])
+        u = np.empty(base.shape[0])
+        if not known_clear and not member_clear(
+            xh, p0, rot, level, base, span, lo, u, prm, step, n, world, offset, sample, radius, work
+        ):
+            return False, lo
+        s, above = grid_last_clear(xh, p0, rot, level, base, span, lo, 1.0, bisections, guess,
+                                   u, prm, step, n, world, offset, sample, radius, work)  # fmt: skip
+        if s == lo and above < 1.0:
+            s, above = grid_last_clear(xh, p0, rot, level, base, span, lo, above, bisections,
+                                       guess, u, prm, step, n, world, offset, sample, radius,
+                                       work)  # fmt: skip
+        return True, s
 
     bisect = compile_tagged(bisect, tag, stamp)
 

@@ -85,29 +85,45 @@ def family_last_clear(
     """The last clear s of a family of inputs (clear(s): whether the input at s has a clear
     path; s = lo is clear, s = 1 is never tried) on the grid that `bisections` halvings of
     [lo, 1] reach, each point the midpoint of its two ends as the bisection computes it.
+    Where no point of that grid above lo is clear, the first interval [lo, g1] is searched
+    the same way (its own `bisections` halvings, g1 never tried): near rest in front of a
+    wall the clear inputs are a sliver of the family (at 7 m/s full stick over a 3.5 s
+    horizon, below 0.22 m/s), and without it the answer was the base, hover, until the
+    vehicle was 0.97 m short of the wall (issue 12, point 3).
     guess: where the last call's answer was (negative: none, plain bisection). From it the
     search gallops: one check at the guess, then steps doubling away from it until the
     answer is bracketed, then halving. Where the clear inputs are one interval from lo it
     answers the bisection's s exactly, in 2 checks instead of `bisections` when the answer
-    did not move (the compiled copy: fastloop's bisect)."""
+    did not move (3 in the first interval; the compiled copy: fastloop's bisect)."""
+    s, above = _grid_last_clear(clear, lo, 1.0, bisections, guess)
+    if s == lo and above < 1.0:
+        s, _ = _grid_last_clear(clear, lo, above, bisections, guess)
+    return s
+
+
+def _grid_last_clear(
+    clear: Callable[[float], bool], lo: float, end: float, bisections: int, guess: float
+) -> tuple[float, float]:
+    """family_last_clear on [lo, end] (end never tried): (the last clear s of the grid, the
+    grid's next point above it, which is not clear or is end)."""
     if guess < 0.0 or bisections > GALLOP_MAX_BISECTIONS:
-        hi = 1.0
+        hi = end
         for _ in range(bisections):
             mid = 0.5 * (lo + hi)
             if clear(mid):
                 lo = mid
             else:
                 hi = mid
-        return lo
+        return lo, hi
     top = 1 << bisections
     grid = [0.0] * (top + 1)
-    grid[0], grid[top] = lo, 1.0
+    grid[0], grid[top] = lo, end
     half = top // 2
     while half >= 1:
         for k in range(half, top, 2 * half):
             grid[k] = 0.5 * (grid[k - half] + grid[k + half])
         half //= 2
-    k0 = math.floor((guess - lo) / (1.0 - lo) * top + 0.5) if 1.0 - lo > 0.0 else 0
+    k0 = math.floor((guess - lo) / (end - lo) * top + 0.5) if end - lo > 0.0 else 0
     k0 = min(max(k0, 0), top - 1)
     good, bad = 0, top
     up = True
@@ -138,7 +154,7 @@ def family_last_clear(
             good = k
         else:
             bad = k
-    return grid[good]
+    return grid[good], grid[bad]
 
 
 def refine(

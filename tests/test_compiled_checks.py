@@ -73,23 +73,28 @@ def test_a_path_that_is_not_finite_is_never_clear_to_the_compiled_check() -> Non
 def _python_bisect(
     flt: SafetyFilter, x: np.ndarray, psi: float, base: np.ndarray, span: np.ndarray, lo: float
 ) -> tuple[bool, float]:
-    """The scaled start's bisection as filter.py writes it for the Python loop."""
+    """The scaled start's bisection as the filter's docs state it: halvings of [lo, 1]; where
+    none above lo is clear, as many halvings again of [lo, the last one tried]."""
     if not _python_clear(flt, x, base + lo * span, psi):
         return False, lo
-    hi = 1.0
-    for _ in range(flt.config.scaled_start_steps):
-        mid = 0.5 * (lo + hi)
-        if _python_clear(flt, x, base + mid * span, psi):
-            lo = mid
-        else:
-            hi = mid
+    start, hi = lo, 1.0
+    for _ in range(2):
+        for _ in range(flt.config.scaled_start_steps):
+            mid = 0.5 * (lo + hi)
+            if _python_clear(flt, x, base + mid * span, psi):
+                lo = mid
+            else:
+                hi = mid
+        if lo != start:
+            break
     return True, lo
 
 
 def test_the_compiled_bisection_finds_the_python_ones_input() -> None:
     flt = _apex_filter()
     assert flt.config.scaled_start_steps > 0
-    found, refused = 0, 0
+    found, refused, fine = 0, 0, 0
+    first_interval = 0.5**flt.config.scaled_start_steps
     for x, u, psi in _apex_states(120, seed=5):
         flt._horizon_for(x)
         rng = np.random.default_rng(int(abs(x[1]) * 1000))
@@ -101,13 +106,14 @@ def test_the_compiled_bisection_finds_the_python_ones_input() -> None:
         assert got == want, (x, u, psi, base, lo)
         if want[0]:
             found += want[1] > lo
+            fine += lo < want[1] < lo + first_interval * (1.0 - lo)  # from the first interval's
             # told that the base is clear, it skips that check and finds the same input
             assert (
                 flt._bisect_compiled(x, psi, base, span, lo, True, flt.config.clearance_m) == want
             )
         else:
             refused += 1
-    assert found > 10 and refused > 5
+    assert found > 10 and refused > 5 and fine > 0, (found, refused, fine)
 
 
 def _count_checks(threshold: float) -> tuple[list[int], object]:
@@ -124,20 +130,31 @@ def _count_checks(threshold: float) -> tuple[list[int], object]:
 def test_the_galloping_search_finds_the_bisections_s_from_any_guess(lo: float) -> None:
     """search.family_last_clear on a family whose clear inputs are one interval [lo, t):
     from every guess, the bisection's s to the bit, and in 2 checks (not 5) where the guess
-    is the answer; a guess far off costs no more than about twice the bisection's checks."""
+    is the answer; a guess far off costs no more than about twice the bisection's checks.
+    Where t is within the first of the grid's 32 intervals, that interval's own grid: an s
+    above lo wherever one of its points is clear, in 3 checks where the guess is the answer."""
     steps = 5
-    for threshold in np.linspace(lo + 1e-6, 1.2, 97):
+    width = (1.0 - lo) / 32
+    thresholds = [*np.linspace(lo + 1e-6, 1.2, 97), *np.linspace(lo + 1e-6, lo + width, 41)]
+    for threshold in thresholds:
         calls, clear = _count_checks(float(threshold))
         want = search.family_last_clear(clear, lo, steps, -1.0)  # the bisection
-        assert len(calls) == steps
-        grid = sorted({want} | {lo + k * (1.0 - lo) / 32 for k in range(33)})
+        fine = threshold <= lo + width
+        assert len(calls) == (2 * steps if fine else steps)
+        # the answer is the largest grid point below the threshold, on the fine grid near lo
+        cell = width / 32 if fine else width
+        assert want < threshold and want + cell * (1 + 1e-9) >= min(threshold, lo + 32 * width)
+        coarse = [lo + k * width for k in range(33)]
+        grid = sorted({want} | set(coarse) | {lo + k * width / 32 for k in range(33)})
         for guess in [*grid, -0.5, 2.0]:
             calls, clear = _count_checks(float(threshold))
             got = search.family_last_clear(clear, lo, steps, guess)
             assert got == want, (threshold, guess)
-            assert len(calls) <= 2 * steps + 1
-            if guess == want and want < lo + 31 * (1.0 - lo) / 32:
-                assert len(calls) <= 2, (threshold, guess, len(calls))
+            assert len(calls) <= 2 * (2 * steps + 1)
+            if not fine:
+                assert len(calls) <= 2 * steps + 1
+            if guess == want and want < lo + 31 * width:
+                assert len(calls) <= (3 if fine else 2), (threshold, guess, len(calls))
 
 
 def test_the_compiled_galloping_search_answers_as_the_python_one() -> None:
