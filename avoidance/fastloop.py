@@ -673,13 +673,14 @@ def _make_filter_loop(integrators: Any) -> Any:
 
     grid_last_clear = compile_tagged(grid_last_clear, tag, stamp)
 
-    def bisect(xh, p0, rot, level, base, span, lo, known_clear, bisections, guess, prm, step,
-               n, world, offset, sample, radius):  # fmt: skip
+    def bisect(xh, p0, rot, level, base, span, lo, known_clear, bisections, guess, fine_radius,
+               prm, step, n, world, offset, sample, radius):  # fmt: skip
         """The last clear input of the family base + s span, s in [lo, 1], in one call
         (SafetyFilter._scaled_start): (whether base + lo span is clear, s). When it is not, s
         is lo and nothing more is tried; otherwise s is the largest s found clear on the grid
         that `bisections` halvings of [lo, 1] reach (1 itself is never tried), or where no
-        point of it above lo is clear, on the grid of as many halvings of its first interval.
+        point of it above lo is clear and fine_radius > 0, on the grid of as many halvings of
+        its first interval, each point checked with the sphere's radius fine_radius.
         known_clear: base + lo span is already known to be clear (it is not checked again).
         guess: where the last call's answer was (s), or negative for none: the search then
         starts there and gallops (search.family_last_clear, of which this is the compiled
@@ -692,12 +693,13 @@ def _make_filter_loop(integrators: Any) -> Any:
             xh, p0, rot, level, base, span, lo, u, prm, step, n, world, offset, sample, radius, work
         ):
             return False, lo
-        s, above = grid_last_clear(xh, p0, rot, level, base, span, lo, 1.0, bisections, guess,
-                                   u, prm, step, n, world, offset, sample, radius, work)  # fmt: skip
-        if s == lo and above < 1.0:
+        s, above = grid_last_clear(xh, p0, rot, level, base, span, lo, 1.0, bisections,
+                                   guess, u, prm, step, n, world, offset, sample, radius,
+                                   work)  # fmt: skip
+        if fine_radius > 0.0 and s == lo and above < 1.0:
             s, above = grid_last_clear(xh, p0, rot, level, base, span, lo, above, bisections,
-                                       guess, u, prm, step, n, world, offset, sample, radius,
-                                       work)  # fmt: skip
+                                       guess, u, prm, step, n, world, offset, sample,
+                                       fine_radius, work)  # fmt: skip
         return True, s
 
     bisect = compile_tagged(bisect, tag, stamp)

@@ -60,6 +60,17 @@ _KINDS = ("position", "velocity")  # fastloop's constraint kinds by number
 # the scaled start only for an answer at least this much farther from the operator's input
 # than hover is: one worse than stopping
 SCALED_START_RATIO = 1.0
+# where no point of a family's grid above its base is clear, its first interval is searched
+# on a grid of its own (search.family_last_clear), each input kept this much farther from
+# everything than the clearance: a creep whose path ends at the clearance was followed late
+# by ArduCopter (0.3 s), which drifted on into the clearance where even hover was then not
+# clear, and the halfspaces' answer was a reverse at 0.8 m/s
+FIRST_INTERVAL_SLACK_M = 0.02
+# and only where the grid's first point above the base would fly farther than this over the
+# horizon: at ArduCopter's default 2 m/s (0.0625 m/s over 1.25 s: 8 cm) the grid's own
+# resolution kept the vehicle 5 cm short of the apex, never in the clearance, where the
+# first interval's creep, followed late, ended in the same reverses (0.49 m short)
+FIRST_INTERVAL_MIN_M = 0.1
 # and only over horizons this long or longer (a long tau, or a high speed's stopping time):
 # where most of the path is flown at the acceleration limit. Over shorter ones the
 # halfspaces' answer stands (the lab's campaign at 2 m/s: tried there too, it switched between
@@ -1056,6 +1067,19 @@ class SafetyFilter:
         # each outside family's search starts where the same family's answer was the last
         # time (search.family_last_clear): the answer moves little from tick to tick
         guesses, self._family_s = self._family_s, []
+        # the first interval near rest only: braking at speed, the interval's inputs are
+        # hover's own brake a little eased, which a vehicle late by its delay (the model told)
+        # followed 1.1 cm into the clearance, where the grid's hover kept out of it
+        near_rest = math.hypot(float(xa[3]), float(xa[4]), float(xa[5])) <= FAMILIES_FIRST_SPEED_M_S
+        # and only from outside the wider clearance it checks with, which first_contact cannot
+        # see a path start inside of (from 1 mm outside the clearance a 0.21 m/s creep into
+        # the wall was "clear", and a vehicle late by its delay went 1.1 cm into it)
+        wide = rho + FIRST_INTERVAL_SLACK_M
+        near_rest = (
+            near_rest
+            and not inside
+            and self.world.distance(xa[0:3], wide + 0.1) > wide + TOUCH_TOLERANCE_M
+        )
 
         def on_family(b: FloatArray, d: FloatArray) -> Callable[[float], bool]:
             return lambda s: ok(b + s * d)
@@ -1066,9 +1090,14 @@ class SafetyFilter:
             at_hover = not inside and lo_s == 0.0 and base.tolist() == self._hover.tolist()
             known = at_hover and hover_clear is True
             guess = -1.0 if inside or i >= len(guesses) else guesses[i]
+            fine = (
+                near_rest
+                and not inside
+                and self._first_interval_room(span, lo_s) > FIRST_INTERVAL_MIN_M
+            )
             if self._bisect_kernel is not None and not inside:
                 base_ok, lo_s = self._bisect_compiled(
-                    xa, heading_rad, base, span, lo_s, known, rho, guess, (xh, p0, rot)
+                    xa, heading_rad, base, span, lo_s, known, rho, guess, (xh, p0, rot), fine
                 )
                 if at_hover:
                     if not base_ok:
@@ -1082,6 +1111,7 @@ class SafetyFilter:
                         lo_s,
                         self.config.scaled_start_steps,
                         guess,
+                        self._slack_check(xa, heading_rad, base, span, rho) if fine else None,
                     )
             if not inside:
                 self._family_s.append(lo_s if base_ok else -1.0)
@@ -1103,6 +1133,25 @@ class SafetyFilter:
                 best_u, best_d = cand, dist(cand - u0)
         return best_u - u0, self.predict(xa, best_u, heading_rad).positions, 1 + r.iterations
 
+    def _first_interval_room(self, span: FloatArray, lo_s: float) -> float:
+        """How far the first point of a family's grid above its base would fly over the
+        horizon at the speed it adds to the base's (m; 0 for a model whose input is no
+        velocity): where that is short, the grid's resolution is the room's already."""
+        ask = self.model.input_velocity(span)
+        if ask is None:
+            return 0.0
+        first = (1.0 - lo_s) * 0.5**self.config.scaled_start_steps
+        speed = math.hypot(float(ask[0]), float(ask[1]), float(ask[2]))
+        return first * speed * self._n_steps * self._step
+
+    def _slack_check(
+        self, xa: FloatArray, heading_rad: float, base: FloatArray, span: FloatArray, rho: float
+    ) -> Callable[[float], bool]:
+        """The check of a family's first interval (search.family_last_clear's fine): clear
+        with FIRST_INTERVAL_SLACK_M more clearance."""
+        wide = rho + FIRST_INTERVAL_SLACK_M
+        return lambda s: self._clear(xa, base + s * span, heading_rad, wide)
+
     def _bisect_compiled(
         self,
         xa: FloatArray,
@@ -1114,12 +1163,15 @@ class SafetyFilter:
         rho: float,
         guess: float = -1.0,
         frame: tuple[FloatArray, FloatArray, FloatArray] | None = None,
+        first_interval: bool = True,
     ) -> tuple[bool, float]:
         """The scaled start's search of the family base + s span in one compiled call
         (fastloop's bisect, every check as _clear makes it): (whether base + lo_s span is
-        clear, the last clear s), from guess (the last call's s; negative: bisection). The
-        horizon is the one set for xa (_horizon_for). frame: _heading_state(xa, heading_rad)
-        where the caller has it already."""
+        clear, the last clear s), from guess (the last call's s; negative: bisection), and
+        where no point of the grid above lo_s is clear, in the first interval with
+        FIRST_INTERVAL_SLACK_M more clearance (first_interval False: not there). The horizon
+        is the one set for xa (_horizon_for). frame: _heading_state(xa, heading_rad) where
+        the caller has it already."""
         assert self._bisect_kernel is not None
         xh, p0, rot = self._heading_state(xa, heading_rad) if frame is None else frame
         ok, s = self._bisect_kernel(
@@ -1133,6 +1185,7 @@ class SafetyFilter:
             bool(known_clear),
             int(self.config.scaled_start_steps),
             float(guess),
+            rho + FIRST_INTERVAL_SLACK_M - TOUCH_TOLERANCE_M if first_interval else -1.0,
             *search.path_check_args(self, rho),
         )
         return bool(ok), float(s)

@@ -80,24 +80,29 @@ def first_clear(
 
 
 def family_last_clear(
-    clear: Callable[[float], bool], lo: float, bisections: int, guess: float
+    clear: Callable[[float], bool],
+    lo: float,
+    bisections: int,
+    guess: float,
+    fine: Callable[[float], bool] | None = None,
 ) -> float:
     """The last clear s of a family of inputs (clear(s): whether the input at s has a clear
     path; s = lo is clear, s = 1 is never tried) on the grid that `bisections` halvings of
     [lo, 1] reach, each point the midpoint of its two ends as the bisection computes it.
-    Where no point of that grid above lo is clear, the first interval [lo, g1] is searched
-    the same way (its own `bisections` halvings, g1 never tried): near rest in front of a
-    wall the clear inputs are a sliver of the family (at 7 m/s full stick over a 3.5 s
-    horizon, below 0.22 m/s), and without it the answer was the base, hover, until the
-    vehicle was 0.97 m short of the wall (issue 12, point 3).
+    fine: where no point of that grid above lo is clear, the first interval [lo, g1] is
+    searched the same way with this check (its own `bisections` halvings, g1 never tried;
+    None: not searched): near rest in front of a wall the clear inputs are a sliver of the
+    family (at 7 m/s full stick over a 3.5 s horizon, below 0.22 m/s), and without it the
+    answer was the base, hover, until the vehicle was 0.97 m short of the wall (issue 12,
+    point 3). The filter's fine check keeps FIRST_INTERVAL_SLACK_M more clearance.
     guess: where the last call's answer was (negative: none, plain bisection). From it the
     search gallops: one check at the guess, then steps doubling away from it until the
     answer is bracketed, then halving. Where the clear inputs are one interval from lo it
     answers the bisection's s exactly, in 2 checks instead of `bisections` when the answer
     did not move (3 in the first interval; the compiled copy: fastloop's bisect)."""
     s, above = _grid_last_clear(clear, lo, 1.0, bisections, guess)
-    if s == lo and above < 1.0:
-        s, _ = _grid_last_clear(clear, lo, above, bisections, guess)
+    if fine is not None and s == lo and above < 1.0:
+        s, _ = _grid_last_clear(fine, lo, above, bisections, guess)
     return s
 
 

@@ -16,13 +16,17 @@ import pytest
 
 from avoidance import FilterConfig, SafetyFilter, VelocityModel, lab, make_model, search
 from avoidance.dynamics import ardrone_f, integrators_for, velocity_f
+from avoidance.filter import FIRST_INTERVAL_SLACK_M
 from avoidance.models import VelocityParams
 from groundstation.worlds import load_world
 
 
-def _python_clear(flt: SafetyFilter, x: np.ndarray, u: np.ndarray, psi: float) -> bool:
-    """The check as the Python code makes it: the whole path predicted, then first_contact."""
-    return flt._path_clear(flt.predict(x, u, psi).positions, flt.config.clearance_m)
+def _python_clear(
+    flt: SafetyFilter, x: np.ndarray, u: np.ndarray, psi: float, slack: float = 0.0
+) -> bool:
+    """The check as the Python code makes it: the whole path predicted, then first_contact
+    (slack: that much more clearance)."""
+    return flt._path_clear(flt.predict(x, u, psi).positions, flt.config.clearance_m + slack)
 
 
 def _apex_filter(config: FilterConfig | None = None) -> SafetyFilter:
@@ -74,14 +78,15 @@ def _python_bisect(
     flt: SafetyFilter, x: np.ndarray, psi: float, base: np.ndarray, span: np.ndarray, lo: float
 ) -> tuple[bool, float]:
     """The scaled start's bisection as the filter's docs state it: halvings of [lo, 1]; where
-    none above lo is clear, as many halvings again of [lo, the last one tried]."""
+    none above lo is clear, as many halvings again of [lo, the last one tried], each with
+    FIRST_INTERVAL_SLACK_M more clearance."""
     if not _python_clear(flt, x, base + lo * span, psi):
         return False, lo
     start, hi = lo, 1.0
-    for _ in range(2):
+    for slack in (0.0, FIRST_INTERVAL_SLACK_M):
         for _ in range(flt.config.scaled_start_steps):
             mid = 0.5 * (lo + hi)
-            if _python_clear(flt, x, base + mid * span, psi):
+            if _python_clear(flt, x, base + mid * span, psi, slack):
                 lo = mid
             else:
                 hi = mid
@@ -131,14 +136,16 @@ def test_the_galloping_search_finds_the_bisections_s_from_any_guess(lo: float) -
     """search.family_last_clear on a family whose clear inputs are one interval [lo, t):
     from every guess, the bisection's s to the bit, and in 2 checks (not 5) where the guess
     is the answer; a guess far off costs no more than about twice the bisection's checks.
-    Where t is within the first of the grid's 32 intervals, that interval's own grid: an s
-    above lo wherever one of its points is clear, in 3 checks where the guess is the answer."""
+    Where t is within the first of the grid's 32 intervals, that interval's own grid (told
+    a check for it: the filter's keeps FIRST_INTERVAL_SLACK_M more clearance; here the same):
+    an s above lo wherever one of its points is clear, in 3 checks where the guess is the
+    answer; not told one, lo."""
     steps = 5
     width = (1.0 - lo) / 32
     thresholds = [*np.linspace(lo + 1e-6, 1.2, 97), *np.linspace(lo + 1e-6, lo + width, 41)]
     for threshold in thresholds:
         calls, clear = _count_checks(float(threshold))
-        want = search.family_last_clear(clear, lo, steps, -1.0)  # the bisection
+        want = search.family_last_clear(clear, lo, steps, -1.0, clear)  # the bisection
         fine = threshold <= lo + width
         assert len(calls) == (2 * steps if fine else steps)
         # the answer is the largest grid point below the threshold, on the fine grid near lo
@@ -148,13 +155,16 @@ def test_the_galloping_search_finds_the_bisections_s_from_any_guess(lo: float) -
         grid = sorted({want} | set(coarse) | {lo + k * width / 32 for k in range(33)})
         for guess in [*grid, -0.5, 2.0]:
             calls, clear = _count_checks(float(threshold))
-            got = search.family_last_clear(clear, lo, steps, guess)
+            got = search.family_last_clear(clear, lo, steps, guess, clear)
             assert got == want, (threshold, guess)
             assert len(calls) <= 2 * (2 * steps + 1)
             if not fine:
                 assert len(calls) <= 2 * steps + 1
             if guess == want and want < lo + 31 * width:
                 assert len(calls) <= (3 if fine else 2), (threshold, guess, len(calls))
+        calls, clear = _count_checks(float(threshold))
+        alone = search.family_last_clear(clear, lo, steps, -1.0)  # no check for the interval
+        assert alone == (lo if fine else want) and len(calls) == steps
 
 
 def test_the_compiled_galloping_search_answers_as_the_python_one() -> None:
@@ -180,6 +190,9 @@ def test_the_compiled_galloping_search_answers_as_the_python_one() -> None:
                 lo,
                 flt.config.scaled_start_steps,
                 guess,
+                lambda s, b=base, d=span, x=x, psi=psi: _python_clear(
+                    flt, x, b + s * d, psi, FIRST_INTERVAL_SLACK_M
+                ),
             )
             got = flt._bisect_compiled(x, psi, base, span, lo, True, rho, guess)
             assert got == (True, want), (x, u, psi, lo, guess)
