@@ -81,7 +81,8 @@ class FilterConfig:
     never from inside the clearance (a path that starts inside is not seen entering it);
     scaled_start_steps: for a saturating model, when the answer is constrained or infeasible,
     bisect this many times for the largest clear share of the operator's input (from hover;
-    where no share above hover is clear, the first interval is bisected as many times again)
+    near rest, where no share above hover is clear, the first interval is bisected as many
+    times again, with 2 cm more clearance: avoidance.filter.FIRST_INTERVAL_SLACK_M)
     and solve once more linearized there; the nearer clear answer is kept (issue 12 point 3:
     an answer linearized at a saturated input can reverse where the nearest clear input goes
     on more slowly). Over horizons of 2.5 s or more, and over any horizon near rest (up to

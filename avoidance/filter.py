@@ -1067,9 +1067,8 @@ class SafetyFilter:
         # each outside family's search starts where the same family's answer was the last
         # time (search.family_last_clear): the answer moves little from tick to tick
         guesses, self._family_s = self._family_s, []
-        # the first interval near rest only: braking at speed, the interval's inputs are
-        # hover's own brake a little eased, which a vehicle late by its delay (the model told)
-        # followed 1.1 cm into the clearance, where the grid's hover kept out of it
+        # the first interval near rest only (a precaution: braking at speed its inputs are
+        # hover's own brake a little eased; the stall it is for is at rest)
         near_rest = math.hypot(float(xa[3]), float(xa[4]), float(xa[5])) <= FAMILIES_FIRST_SPEED_M_S
         # and only from outside the wider clearance it checks with, which first_contact cannot
         # see a path start inside of (from 1 mm outside the clearance a 0.21 m/s creep into
