@@ -1069,16 +1069,11 @@ class SafetyFilter:
         guesses, self._family_s = self._family_s, []
         # the first interval near rest only (a precaution: braking at speed its inputs are
         # hover's own brake a little eased; the stall it is for is at rest)
-        near_rest = math.hypot(float(xa[3]), float(xa[4]), float(xa[5])) <= FAMILIES_FIRST_SPEED_M_S
-        # and only from outside the wider clearance it checks with, which first_contact cannot
-        # see a path start inside of (from 1 mm outside the clearance a 0.21 m/s creep into
-        # the wall was "clear", and a vehicle late by its delay went 1.1 cm into it)
-        wide = rho + FIRST_INTERVAL_SLACK_M
         near_rest = (
-            near_rest
-            and not inside
-            and self.world.distance(xa[0:3], wide + 0.1) > wide + TOUCH_TOLERANCE_M
+            not inside
+            and math.hypot(float(xa[3]), float(xa[4]), float(xa[5])) <= FAMILIES_FIRST_SPEED_M_S
         )
+        outside_wide: bool | None = None  # (one world query, made where it is needed)
 
         def on_family(b: FloatArray, d: FloatArray) -> Callable[[float], bool]:
             return lambda s: ok(b + s * d)
@@ -1089,11 +1084,15 @@ class SafetyFilter:
             at_hover = not inside and lo_s == 0.0 and base.tolist() == self._hover.tolist()
             known = at_hover and hover_clear is True
             guess = -1.0 if inside or i >= len(guesses) else guesses[i]
-            fine = (
-                near_rest
-                and not inside
-                and self._first_interval_room(span, lo_s) > FIRST_INTERVAL_MIN_M
-            )
+            fine = near_rest and self._first_interval_room(span, lo_s) > FIRST_INTERVAL_MIN_M
+            if fine and outside_wide is None:
+                # and only from outside the wider clearance it checks with, which first_contact
+                # cannot see a path start inside of (from 1 mm outside the clearance a 0.21 m/s
+                # creep into the wall was "clear", and a vehicle late by its delay went 1.1 cm
+                # into it)
+                wide = rho + FIRST_INTERVAL_SLACK_M
+                outside_wide = self.world.distance(xa[0:3], wide + 0.1) > wide + TOUCH_TOLERANCE_M
+            fine = fine and bool(outside_wide)
             if self._bisect_kernel is not None and not inside:
                 base_ok, lo_s = self._bisect_compiled(
                     xa, heading_rad, base, span, lo_s, known, rho, guess, (xh, p0, rot), fine
