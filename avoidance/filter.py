@@ -148,6 +148,18 @@ class SafetyFilter:
         # a linear model's halfspaces are exact: nothing to refine
         self._linear = isinstance(model, LinearModel)
         self._warm: FloatArray | None = None
+        # this call's iteration: (warm, lin, result, planes, state, input); _scaled_start
+        self._iterated: (
+            tuple[
+                list[float] | None,
+                list[float],
+                IterationResult,
+                list[tuple[FloatArray, FloatArray, float]],
+                FloatArray,
+                FloatArray,
+            ]
+            | None
+        ) = None
         # the last call's correction (its answer less the operator's input): smooth_step
         # (lists: a few numbers each, compared every call)
         self._last_delta: list[float] | None = None
@@ -362,6 +374,7 @@ class SafetyFilter:
         self._last_u0 = None
         self._held_calls = 0
         self._family_s = []
+        self._iterated = None
 
     # ---- prediction in the world frame ----------------------------------------------------
 
@@ -559,6 +572,10 @@ class SafetyFilter:
         # hover: never at a saturated input, where a saturating model has no gradient left
         lin = warm if warm is not None else self._hover
         r = iterate(xh, p0, rot, level, u0, initial, warm, lin)
+        # the iteration's starting points and its result, for the scaled start: its own
+        # iteration from the families' answer is this one wherever that answer is the last
+        # tick's (parked at ArduCopter's apex, 772 of its 962 on the bench's flight)
+        self._iterated = (None if warm is None else warm.tolist(), lin.tolist(), r, initial, xh, u0)
         if (
             model.saturating
             and not r.feasible
@@ -571,6 +588,7 @@ class SafetyFilter:
             # velocity) that input has no gradient along the acceleration it already asks. Once
             # more from hover, where it has (the warm start's job, with no last answer)
             again = iterate(xh, p0, rot, level, u0, initial, self._hover, lin)
+            self._iterated = (self._hover.tolist(), lin.tolist(), again, initial, xh, u0)
             if again.feasible and not again.nonfinite:
                 r = again._replace(iterations=r.iterations + again.iterations)
         du, iterations, violation = r.du, r.iterations, r.violation_m
@@ -1004,7 +1022,9 @@ class SafetyFilter:
         of the path are the same for 3 and for 7 m/s), and their answer can be a reverse where
         the nearest clear input goes on more slowly (issue 12 point 3: 8.5 m short of an
         apex). A family of inputs from a safe base toward the operator's is bisected for the
-        last clear one, and the iteration is run once more linearized there; the nearer clear
+        last clear one, and the iteration is run once more linearized there (or, where that
+        input is the one the call's own iteration started from and was linearized at, that
+        iteration's result is taken: the same arguments, the same answer); the nearer clear
         of the two, if nearer u0 than u0 + du, is returned. The base is hover; from inside the
         clearance it is a gentle exit (exit_speed_m_s along the overlapped planes' normal) and
         the family slides along them, each checked out of the clearance by the exit step and
@@ -1123,8 +1143,20 @@ class SafetyFilter:
                 return None
         if best_u is None:
             return None
-        iterate = self._iterate_compiled if self._loop is not None else self._iterate
-        r = iterate(xh, p0, rot, level, u0, initial, best_u, best_u)
+        start = best_u.tolist()
+        done = self._iterated
+        if (
+            done is not None
+            and done[0] == start
+            and done[1] == start
+            and done[3] is initial
+            and done[4] is xh
+            and done[5] is u0
+        ):
+            r = done[2]  # the same iteration (the same state, input, planes and start) ran already
+        else:
+            iterate = self._iterate_compiled if self._loop is not None else self._iterate
+            r = iterate(xh, p0, rot, level, u0, initial, best_u, best_u)
         if r.feasible and not r.nonfinite and not r.contact_left:
             cand = np.minimum(np.maximum(u0 + r.du, u_lo), u_hi)
             if dist(cand - u0) < best_d and ok(cand):

@@ -26,6 +26,7 @@ from avoidance.scenes import indoor_scene
 from groundstation.closedloop import run_closed_loop
 from groundstation.fly import PRECISE_WAKE_S, rehearsal_lead
 from groundstation.scenarios import SCENARIOS, run_scenario
+from groundstation.warmup import warm_up
 
 Sample = tuple[np.ndarray, np.ndarray, float]  # state, operator input, heading
 
@@ -111,11 +112,17 @@ def _time_calls(
     spacing_s: float = 0.0,
     twin: SafetyFilter | None = None,
 ) -> CaseResult:
-    """Time `calls` filter calls on samples (cycled), after 50 warm-up calls. spacing_s: idle
-    that long before each (as a loop's tick does); twin: with it, `fly`'s rehearsal in that
-    idle time (FlyConfig.rehearse: a second filter called on the previous sample, given
+    """Time `calls` filter calls on samples (cycled), after `fly`'s warm-up (every kernel a
+    flight can reach: groundstation.warmup) and 50 untimed calls. spacing_s: idle that long
+    before each (as a loop's tick does); twin: with it, `fly`'s rehearsal in that idle time
+    (FlyConfig.rehearse: a second filter called on the previous sample, given
     fly.rehearsal_lead before the precise wake, PRECISE_WAKE_S before the call)."""
-    for x, u, psi in samples[: min(50, len(samples))]:  # warm the compiled kernels
+    # (the 50 calls alone left kernels to load in the timed calls: a recorded ArduCopter
+    # flight's first family search at tick 288 loaded two from the cache, 30 ms, as its max_s)
+    warm_up(flt)
+    if twin is not None:
+        warm_up(twin)
+    for x, u, psi in samples[: min(50, len(samples))]:  # the processor's caches
         flt(x, u, psi)
     flt.reset()
     times = np.empty(calls)
@@ -361,6 +368,7 @@ def run_bench(quick: bool = False, seed: int = 0) -> dict[str, object]:
             "apex-30-velocity-7_p99_s": 1e-3,
             "apex-30-velocity-7-flown_p99_s": 1e-3,
             "apex-30-arducopter_p99_s": 1e-3,
+            "apex-30-arducopter-first-interval_p99_s": 1e-3,
             "apex-30-arducopter-clearance-2_p99_s": 1e-3,
             "scenario_realtime_factor": 100.0,
         },
@@ -394,6 +402,12 @@ def _large_geometry(quick: bool, calls: int) -> list[CaseResult]:
     flown = _time_calls(flt, ticks, calls, "apex-30-velocity-7-flown", reset_each=False)
     real_ticks = arducopter_ticks()  # every one, --quick too: its slowest come late (at the apex)
     real = _time_calls(flt, real_ticks, len(real_ticks), "apex-30-arducopter", reset_each=False)
+    # the same flight flown with the scaled start's first interval (113cb05), which comes
+    # nearer the apex and searches more there: its states, not the older flight's
+    near_ticks = arducopter_ticks(ARDUCOPTER_TICKS_FIRST_INTERVAL)
+    near = _time_calls(
+        flt, near_ticks, len(near_ticks), "apex-30-arducopter-first-interval", reset_each=False
+    )
     # the 2 m clearance over tau 1.25 s (the README's trial row): the query boxes of 2 m
     # spanned thousands of the fence's 0.25 m grid cells
     wide = SafetyFilter(
@@ -405,7 +419,7 @@ def _large_geometry(quick: bool, calls: int) -> list[CaseResult]:
     real_wide = _time_calls(
         wide, wide_ticks, len(wide_ticks), "apex-30-arducopter-clearance-2", reset_each=False
     )
-    return [reset, flown, real, real_wide]
+    return [reset, flown, real, near, real_wide]
 
 
 # one flight of real ArduCopter SITL (ArduPilot 90700977, `--model +`): `groundstation fly
@@ -413,6 +427,11 @@ def _large_geometry(quick: bool, calls: int) -> list[CaseResult]:
 # --tau 3.5 --duration 25 --log DIR`, 2026-12-23; the states it reported and the inputs, every
 # tick whose filter was called (logs.replay.tick_inputs), saved with numpy.savez_compressed
 ARDUCOPTER_TICKS = Path(__file__).parent / "benchdata" / "apex-30-arducopter-7ms.npz"
+# the same command flown on be8f1e6 (the scaled start's first interval: it parks 0.17 m from
+# the apex's clearance where the older flight parked 0.29 m from it), 2026-12-24
+ARDUCOPTER_TICKS_FIRST_INTERVAL = (
+    Path(__file__).parent / "benchdata" / "apex-30-arducopter-7ms-first-interval.npz"
+)
 # and `groundstation trial --arducopter --speed 7 --clearance 2` (tau 1.25 s, 30 s, the
 # filter's calls after warm-up), 2026-12-24: a decision p99 of 3.2 ms live, 1.8 ms replayed
 ARDUCOPTER_TICKS_WIDE = (

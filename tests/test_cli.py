@@ -48,7 +48,11 @@ def test_bench_reports_every_case(bench_json: dict[str, object]) -> None:
 def test_bench_times_a_real_arducopter_flights_states(bench_json: dict[str, object]) -> None:
     """The states real ArduCopter SITL reported flying full stick at 7 m/s into apex-30's apex
     (packaged with the bench: an installed copy has them), replayed through the filter."""
-    from groundstation.bench import ARDUCOPTER_TICKS_WIDE, arducopter_ticks
+    from groundstation.bench import (
+        ARDUCOPTER_TICKS_FIRST_INTERVAL,
+        ARDUCOPTER_TICKS_WIDE,
+        arducopter_ticks,
+    )
 
     ticks = arducopter_ticks()
     assert len(ticks) == 1250
@@ -59,6 +63,13 @@ def test_bench_times_a_real_arducopter_flights_states(bench_json: dict[str, obje
     assert case["calls"] == 1250  # every tick, --quick too
     assert case["statuses"].get("constrained", 0) > 0.8 * case["calls"], case["statuses"]
     assert "apex-30-arducopter_p99_s" in bench_json["targets"]  # type: ignore[operator]
+    # the same command flown with the scaled start's first interval, nearer the apex
+    near_ticks = arducopter_ticks(ARDUCOPTER_TICKS_FIRST_INTERVAL)
+    assert len(near_ticks) == 1250
+    assert all(u.tolist() == [7.0, 0.0, 0.0] for _, u, _ in near_ticks)
+    near = {c["name"]: c for c in bench_json["cases"]}["apex-30-arducopter-first-interval"]  # type: ignore[attr-defined]
+    assert near["calls"] == 1250 and near["statuses"].get("constrained", 0) > 0.8 * 1250, near
+    assert "apex-30-arducopter-first-interval_p99_s" in bench_json["targets"]  # type: ignore[operator]
     # and the flight with a 2 m clearance over tau 1.25 s, where 2 m queries in the fence's
     # 0.25 m grid made the decision's p99 1.8 ms
     wide_ticks = arducopter_ticks(ARDUCOPTER_TICKS_WIDE)
@@ -104,7 +115,11 @@ def test_bench_times_every_call_it_reports(bench_json: dict[str, object]) -> Non
     for c in bench_json["cases"]:  # type: ignore[attr-defined]
         # --quick: 300 calls, but a recorded flight's every tick
         assert sum(c["statuses"].values()) == c["calls"]
-        flown = {"apex-30-arducopter": 1250, "apex-30-arducopter-clearance-2": 600}
+        flown = {
+            "apex-30-arducopter": 1250,
+            "apex-30-arducopter-first-interval": 1250,
+            "apex-30-arducopter-clearance-2": 600,
+        }
         assert c["calls"] == flown.get(c["name"], 300), c["name"]
         assert 0 < c["median_s"] <= c["p99_s"] <= c["max_s"]
     rand = {c["name"]: c for c in bench_json["cases"]}["lab-ardrone-random-states"]  # type: ignore[attr-defined]

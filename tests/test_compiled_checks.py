@@ -6,7 +6,9 @@ kernel inlined, the collision check of one input (SafetyFilter._clear, with the 
 search's kernel), and the scaled start's bisection of a family of inputs (and its galloping
 search from the last answer, against `search.family_last_clear`). Each must answer
 exactly what the Python form answers; these tests compare them on states where both answers
-occur, in the large world where the speed matters and in the lab.
+occur, in the large world where the speed matters and in the lab. And one piece of work is
+not repeated: the scaled start's own iteration, where it would start from where the call's
+first one did (its result is reused: the same decisions as running it again).
 """
 
 from __future__ import annotations
@@ -234,3 +236,50 @@ def test_a_state_of_the_wrong_size_is_refused_by_the_sized_integration() -> None
 def test_the_lab_filter_uses_the_sized_integration() -> None:
     flt = SafetyFilter(make_model("ardrone"), lab())
     assert type(flt.model).integrators.tag.endswith("_n12")
+
+
+class _NoReuse(SafetyFilter):
+    """The filter that always runs the scaled start's own iteration (the reference of the
+    reuse): the call's first iteration is forgotten before each scaled start."""
+
+    def _scaled_start(self, *args):  # type: ignore[no-untyped-def]
+        self._iterated = None
+        return super()._scaled_start(*args)
+
+
+def test_the_scaled_starts_reused_iteration_answers_as_running_it_again() -> None:
+    """Where the families' answer is the input the call's iteration started from (the last
+    tick's answer: parked at the apex), the scaled start's own iteration is that iteration
+    again, and its result is reused. Over a real ArduCopter flight's states every decision
+    (input, status, iterations, path) is the same as with the iteration run again, and the
+    reuse saved most of the second iterations."""
+    from groundstation.bench import ARDUCOPTER_TICKS_FIRST_INTERVAL, arducopter_ticks
+
+    model = VelocityModel(VelocityParams(max_speed_xy_m_s=7.0))
+    config = FilterConfig(tau_s=3.5)
+    world = load_world("apex-30")
+    fast, ref = SafetyFilter(model, world, config), _NoReuse(model, world, config)
+    runs = {"fast": 0, "ref": 0}
+
+    def counted(flt: SafetyFilter, key: str) -> None:
+        inner = flt._iterate_compiled
+
+        def run(*a, **k):  # type: ignore[no-untyped-def]
+            runs[key] += 1
+            return inner(*a, **k)
+
+        flt._iterate_compiled = run  # type: ignore[method-assign]
+
+    counted(fast, "fast")
+    counted(ref, "ref")
+    for x, u, psi in arducopter_ticks(ARDUCOPTER_TICKS_FIRST_INTERVAL)[::2]:
+        a, b = fast(x, u, psi), ref(x, u, psi)
+        assert a.u_safe.tolist() == b.u_safe.tolist()
+        assert (a.status, a.iterations, a.searched, a.smoothed) == (
+            b.status,
+            b.iterations,
+            b.searched,
+            b.smoothed,
+        )
+        assert a.safe_path.tobytes() == b.safe_path.tobytes()
+    assert runs["ref"] - runs["fast"] > 0.2 * 625, runs
