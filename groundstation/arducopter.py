@@ -50,6 +50,13 @@ FloatArray = np.ndarray
 _T = TypeVar("_T")
 # ArduPilot's autotest home (Canberra model flying club); heading 0: the nose points north
 HOME = "-35.363261,149.165230,584,0"
+# the command delay the filter's model is told when it flies ArduCopter SITL (the profile's
+# `delay`, unless --delay names one): ArduCopter follows a GUIDED velocity setpoint late (its
+# jerk-limited shaping; the 2 m/s fit's delay, README "The command delay in the model").
+# Without it, at tau 0.5 s and 7 m/s two of five flights went 9.5 and 22.2 cm into the
+# apex's clearance (the vehicle let have full stick while it backed away, then accelerating
+# on for 0.6 s after the stop was sent); with it none of three entered it (2026-12-24)
+ARDUCOPTER_DELAY_S = 0.3
 OPERATORS = ("forward", "diagonal", "adversarial")
 
 
@@ -482,14 +489,16 @@ async def on_vehicle(
 ) -> tuple[str, _T]:
     """Run job(uri) on the vehicle at uri, or on ArduCopter SITL started from binary; the
     URI flown (with the profile's speed, time constant and command delay, with_profile) and
-    the job's result."""
+    the job's result. On ArduCopter SITL the command delay is ARDUCOPTER_DELAY_S unless
+    delay_s names one (0: none)."""
     if uri is not None:
         flown = with_profile(uri, speed_m_s, time_constant_s, delay_s)
         return flown, await job(flown)
     if binary is None:
         raise ValueError("name a vehicle URI or an arducopter binary")
+    delay = ARDUCOPTER_DELAY_S if delay_s is None else delay_s
     async with arducopter(binary, defaults) as sitl:
-        flown = with_profile(sitl, speed_m_s, time_constant_s, delay_s)
+        flown = with_profile(sitl, speed_m_s, time_constant_s, delay)
         return f"arducopter SITL, {flown}", await job(flown)
 
 

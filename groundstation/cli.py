@@ -1216,7 +1216,8 @@ def _vehicle_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="S",
         help="how long after a setpoint is sent the vehicle starts to follow it, as the "
-        "filter's model assumes, s (profile; 0: at once, the default)",
+        "filter's model assumes, s (profile; 0: at once, the default for --vehicle; 0.3 "
+        "for --arducopter)",
     )
 
 

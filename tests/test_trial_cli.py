@@ -228,3 +228,35 @@ def test_a_trial_of_arducopters_own_avoidance_names_what_it_needs(
         with pytest.raises(SystemExit) as exited:
             main(["trial", "--vehicle", mav_uri, *bad])
         assert exited.value.code == 2 and why in capsys.readouterr().err
+
+
+@pytest.mark.asyncio
+@pytest.mark.parametrize(
+    ("delay", "expected"), [(None, "&delay=0.3"), (0.0, "&delay=0"), (0.5, "&delay=0.5")]
+)
+async def test_arducopter_sitl_is_flown_with_its_command_delay_unless_one_is_named(
+    monkeypatch: pytest.MonkeyPatch, delay: float | None, expected: str
+) -> None:
+    """On ArduCopter SITL the filter's model is told ArduCopter's command delay
+    (ARDUCOPTER_DELAY_S) unless --delay names one; a vehicle URI keeps the profile's own (0).
+    (The launcher is replaced by one that yields SITL's URI: the flights themselves are
+    tests/test_arducopter.py's, where a binary is.)"""
+    import contextlib
+    from pathlib import Path
+
+    from groundstation import arducopter as ac
+
+    @contextlib.asynccontextmanager
+    async def sitl(binary, defaults=None):  # type: ignore[no-untyped-def]
+        yield "mavlink:tcp:127.0.0.1:5760"
+
+    monkeypatch.setattr(ac, "arducopter", sitl)
+
+    async def job(uri: str) -> str:
+        return uri
+
+    where, flown = await ac.on_vehicle(job, binary=Path("arducopter"), speed_m_s=7.0, delay_s=delay)
+    assert flown == "mavlink:tcp:127.0.0.1:5760?speed=7" + expected
+    assert where == f"arducopter SITL, {flown}"
+    uri, _ = await ac.on_vehicle(job, uri="mavlink:tcp:127.0.0.1:5760", speed_m_s=7.0)
+    assert uri == "mavlink:tcp:127.0.0.1:5760?speed=7"
