@@ -55,7 +55,7 @@ HOME = "-35.363261,149.165230,584,0"
 # jerk-limited shaping; the 2 m/s fit's delay, README "The command delay in the model").
 # Without it, at tau 0.5 s and 7 m/s two of five flights went 9.5 and 22.2 cm into the
 # apex's clearance (the vehicle let have full stick while it backed away, then accelerating
-# on for 0.6 s after the stop was sent); with it none of three entered it (2026-12-24)
+# on for 0.6 s after the stop was sent); with it none of five entered it (2026-12-24)
 ARDUCOPTER_DELAY_S = 0.3
 OPERATORS = ("forward", "diagonal", "adversarial")
 

@@ -427,8 +427,8 @@ def _large_geometry(quick: bool, calls: int) -> list[CaseResult]:
 # --tau 3.5 --duration 25 --log DIR`, 2026-12-23; the states it reported and the inputs, every
 # tick whose filter was called (logs.replay.tick_inputs), saved with numpy.savez_compressed
 ARDUCOPTER_TICKS = Path(__file__).parent / "benchdata" / "apex-30-arducopter-7ms.npz"
-# the same command flown on be8f1e6 (the scaled start's first interval: it parks 0.17 m from
-# the apex's clearance where the older flight parked 0.29 m from it), 2026-12-24
+# the same command flown with the scaled start's first interval (be8f1e6's decisions: it
+# parks 0.17 m from the apex's clearance where the older flight parked 0.29 m), 2026-12-24
 ARDUCOPTER_TICKS_FIRST_INTERVAL = (
     Path(__file__).parent / "benchdata" / "apex-30-arducopter-7ms-first-interval.npz"
 )
