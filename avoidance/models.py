@@ -96,14 +96,14 @@ class VehicleModel(ABC):
 
     # Whether a loop measures this model's error in flight and predicts with it by default
     # (estimation.DisturbanceObserver, SafetyFilter.set_disturbance): the observer compares
-    # the acceleration seen with the model's for the command in force, so it needs a model
-    # whose response to a command is what the vehicle does within the next tick. The AR.Drone's
-    # acceleration is mostly its tilt, a measured state. The velocity vehicle's model lacks an
-    # autopilot's shaping delay (0.3-0.5 s on ArduCopter): while the vehicle is slow to follow
-    # a command toward a wall the observer reads a push away from it. On ArduCopter SITL at
-    # 7 m/s (`fly --world apex-30 --input script://forward`, 30 s) the vehicle came to +0.063
-    # m of its radius with the observer, 3.7 cm into the 10 cm margin, and to +0.111 m, outside
-    # it, without: off for it
+    # the acceleration seen with the model's for the command in force (for a model with a
+    # command delay, the one sent that long ago), so it needs a model whose response to that
+    # command is what the vehicle does within the next tick. The AR.Drone's acceleration is
+    # mostly its tilt, a measured state. The velocity vehicle's model lacks an autopilot's
+    # shaping of a setpoint (0.3-0.5 s on ArduCopter): the observer reads that shaping as a
+    # push, and where the vehicle is later than the model is told (0.3 s in the simulator)
+    # the campaign collided in 15 flights of 200 with the observer, 3 without (README: "The
+    # model's error", "For the AR.Drone only"): off for it
     disturbance_observable: bool = False
 
     # Whether the dynamics saturate inside the input bounds (an acceleration limit): there an

@@ -202,11 +202,20 @@ def observe_disturbance(
     e: StateEstimate,
     u_in_force: FloatArray,
     heading_rad: float,
+    decide: CommandPolicy | None = None,
+    now_s: float = 0.0,
 ) -> None:
     """One tick's disturbance: the estimate's acceleration against the model's at the estimate
-    under the input in force (the last command's: avoidance.policy.sent_input) at the heading
-    the filter is given, folded into the observer, and the filter told the result before it
-    is asked. The closed loop and `fly` both call this, so they fly the same filter."""
+    under the input in force at the heading the filter is given, folded into the observer,
+    and the filter told the result before it is asked. The input in force is the last
+    command's (u_in_force: avoidance.policy.sent_input), or for a filter whose model follows
+    each input its command delay late (SafetyFilter.command_delay_s) the one that delay old
+    (decide.in_force at the tick's time now_s, on the clock decide.tick is given): the
+    vehicle still flies it, and the newest one read against it would be a push that is not
+    there. The closed loop and `fly` both call this, so they fly the same filter."""
+    delay = float(getattr(flt, "command_delay_s", 0.0))
+    if delay > 0.0 and decide is not None:
+        u_in_force = decide.in_force(now_s, delay)
     flt.set_disturbance(observer.update(e.t_s, e.x, e.acceleration, u_in_force, heading_rad))
 
 
@@ -308,7 +317,7 @@ def run_closed_loop(
                 v_age = e.velocity_age_s
                 health = Health(e.position_age_s, e.position_age_s if v_age is None else v_age)
                 if observer is not None:
-                    observe_disturbance(observer, flt, e, u_in_force, heading)
+                    observe_disturbance(observer, flt, e, u_in_force, heading, decide, t)
         if d_seen is not None:
             d_now = flt.disturbance  # type: ignore[attr-defined]
             if d_now is not None:

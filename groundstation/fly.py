@@ -1126,7 +1126,15 @@ class Flight:
             clearance = float(self.world.distance(x[:3], far)) - radius
             self.min_clearance = min(self.min_clearance, clearance)
             if self.observer is not None:  # before the filter is asked
-                observe_disturbance(self.observer, self.flt, e, self._u_in_force, heading)
+                observe_disturbance(
+                    self.observer,
+                    self.flt,
+                    e,
+                    self._u_in_force,
+                    heading,
+                    self.policy,
+                    now - self.t0,
+                )
         health = Health(pos_age, vel_age, input_age)
         t_f = time.perf_counter()
         filtered = False

@@ -199,3 +199,51 @@ def test_a_flight_with_a_delay_replays_to_the_bit(tmp_path: Path) -> None:
     finally:
         rp._model = model
     assert told_none["differing"] > 0
+
+
+def test_in_force_is_the_input_the_delay_has_let_through() -> None:
+    p = _policy()
+    assert not p.in_force(0.5, 0.3).any()  # nothing sent yet: hover
+    for t, u in ((0.0, A), (0.02, B), (0.04, C)):
+        p.record_sent(t, u, 0.0, keep_s=0.5)
+    assert np.array_equal(p.in_force(0.04, 0.0), C)  # no delay: the newest
+    assert np.array_equal(p.in_force(0.33, 0.3), B)  # sent at 0.02, flown from 0.32
+    assert np.array_equal(p.in_force(0.29, 0.3), np.zeros(3))  # A is flown from 0.30 only
+    assert np.array_equal(p.in_force(0.30, 0.3), A)
+    assert np.array_equal(p.in_force(0.34, 0.3), C)
+    # the same input as in_flight's first segment, the one flown now
+    for now in (0.31, 0.33, 0.36):
+        assert np.array_equal(p.in_force(now, 0.3), p.in_flight(now, 0.3, 0.0)[0][1])
+
+
+def test_the_disturbance_observer_of_a_late_vehicle_reads_the_input_it_flies() -> None:
+    """A plant that is the filter's model but for following each command 0.3 s late, with no
+    wind: told the delay, the observer compares the vehicle's acceleration with the model's
+    under the input the vehicle is flying (the one sent a delay ago), so it measures almost
+    nothing; compared with the newest input, a full-stick start or a stop would read as a
+    push of the acceleration limit, there for the delay (the check fails without it)."""
+    from estimation import DisturbanceConfig
+    from groundstation.campaign import estimator_for
+
+    delay = 0.3
+    params = VelocityParams(max_speed_xy_m_s=4.0, command_delay_s=delay)
+    flt = SafetyFilter(
+        VelocityModel(params), load_world("square-20"), FilterConfig(tau_s=1.25, margin_m=0.7)
+    )
+    sim = SimConfig(floor_z_m=None, command_latency_s=delay)
+    run = run_closed_loop(
+        flt,
+        np.array([0.0, -6.0, 3.0, 0.0, 0.0, 0.0]),
+        lambda t, x: np.array([4.0 if t < 4.0 else -4.0, 0.0, 0.0]),
+        6.0,
+        plant=VelocityModel(VelocityParams(max_speed_xy_m_s=4.0)),
+        sim=sim,
+        estimator=estimator_for(sim),
+        disturbance=DisturbanceConfig(time_constant_s=0.1, max_m_s2=3.0),
+    )
+    assert run.disturbance_seen is not None
+    measured = np.linalg.norm(run.disturbance_seen, axis=1)
+    assert np.isfinite(measured[100:]).all()
+    # (the newest input read against it: 3 m/s^2, the bound, on a tenth of the ticks)
+    assert np.nanpercentile(measured, 90) < 0.5 and np.nanmax(measured) < 1.0, measured
+    assert not run.collided
