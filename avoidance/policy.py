@@ -172,18 +172,6 @@ class CommandPolicy:
         while len(sent) > 1 and sent[1][0] <= now_s - keep_s:
             sent.popleft()
 
-    def in_force(self, now_s: float, delay_s: float) -> FloatArray:
-        """The input a vehicle that follows each input delay_s after it was sent flies at
-        now_s: the newest one put in force (record_sent) at or before now_s - delay_s, hover
-        if none was (the first segment of in_flight)."""
-        start = now_s - delay_s + AGE_TOLERANCE_S
-        u = self.u_hover
-        for t_sent, u_sent, _ in self._sent:
-            if t_sent > start:
-                break
-            u = u_sent
-        return u
-
     def in_flight(
         self, now_s: float, delay_s: float, heading_rad: float
     ) -> list[tuple[float, FloatArray, float]]:

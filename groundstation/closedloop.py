@@ -210,12 +210,13 @@ def observe_disturbance(
     and the filter told the result before it is asked. The input in force is the last
     command's (u_in_force: avoidance.policy.sent_input), or for a filter whose model follows
     each input its command delay late (SafetyFilter.command_delay_s) the one that delay old
-    (decide.in_force at the tick's time now_s, on the clock decide.tick is given): the
+    (the first of decide.in_flight at the tick's time now_s, on the clock decide.tick is
+    given): the
     vehicle still flies it, and the newest one read against it would be a push that is not
     there. The closed loop and `fly` both call this, so they fly the same filter."""
     delay = float(getattr(flt, "command_delay_s", 0.0))
     if delay > 0.0 and decide is not None:
-        u_in_force = decide.in_force(now_s, delay)
+        u_in_force = decide.in_flight(now_s, delay, heading_rad)[0][1]
     flt.set_disturbance(observer.update(e.t_s, e.x, e.acceleration, u_in_force, heading_rad))
 
 

@@ -201,19 +201,21 @@ def test_a_flight_with_a_delay_replays_to_the_bit(tmp_path: Path) -> None:
     assert told_none["differing"] > 0
 
 
-def test_in_force_is_the_input_the_delay_has_let_through() -> None:
+def test_the_input_flown_now_is_the_one_the_delay_has_let_through() -> None:
+    """in_flight's first segment is the input the vehicle flies now (the one the disturbance
+    observer reads the vehicle against)."""
+
+    def now_flown(p: CommandPolicy, now: float) -> np.ndarray:
+        return p.in_flight(now, 0.3, 0.0)[0][1]
+
     p = _policy()
-    assert not p.in_force(0.5, 0.3).any()  # nothing sent yet: hover
+    assert not now_flown(p, 0.5).any()  # nothing sent yet: hover
     for t, u in ((0.0, A), (0.02, B), (0.04, C)):
         p.record_sent(t, u, 0.0, keep_s=0.5)
-    assert np.array_equal(p.in_force(0.04, 0.0), C)  # no delay: the newest
-    assert np.array_equal(p.in_force(0.33, 0.3), B)  # sent at 0.02, flown from 0.32
-    assert np.array_equal(p.in_force(0.29, 0.3), np.zeros(3))  # A is flown from 0.30 only
-    assert np.array_equal(p.in_force(0.30, 0.3), A)
-    assert np.array_equal(p.in_force(0.34, 0.3), C)
-    # the same input as in_flight's first segment, the one flown now
-    for now in (0.31, 0.33, 0.36):
-        assert np.array_equal(p.in_force(now, 0.3), p.in_flight(now, 0.3, 0.0)[0][1])
+    assert np.array_equal(now_flown(p, 0.33), B)  # sent at 0.02, flown from 0.32
+    assert np.array_equal(now_flown(p, 0.29), np.zeros(3))  # A is flown from 0.30 only
+    assert np.array_equal(now_flown(p, 0.30), A)
+    assert np.array_equal(now_flown(p, 0.34), C)
 
 
 def test_the_disturbance_observer_of_a_late_vehicle_reads_the_input_it_flies() -> None:
