@@ -63,22 +63,85 @@ def ardrone_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) -> 
     dx[11] = -kp3 * x[11]
 
 
+# ArduPilot's CORNER_ACCELERATION_RATIO (AP_Math/control.cpp shape_vel_accel_xy): the share
+# of the acceleration limit kept for the part of the correction across the commanded velocity
+CORNER_ACCEL_RATIO = 1.0 / math.sqrt(2.0)
+# below this commanded horizontal speed (m/s) the ArduCopter shaping fades into the plain
+# clip it uses for a zero command, so the path stays continuous in the input
+CORNER_FADE_M_S = 0.2
+
+
 @njit(cache=True, fastmath=FASTMATH)
 def velocity_f(x: np.ndarray, u: np.ndarray, prm: np.ndarray, dx: np.ndarray) -> None:
     """First-order velocity tracking: dv/dt = (u - v)/T, its norm clipped to a_max; plus
     prm[2:5], a constant acceleration of the air and the model's error (heading frame, m/s^2,
-    not limited by the loop's a_max; zero but for a filter told it)."""
+    not limited by the loop's a_max; zero but for a filter told it).
+
+    prm[5] = 1 (VelocityParams.shaping "arducopter"): the horizontal and vertical loops are
+    apart, as ArduCopter's position controller has them (shape_vel_accel_xy, _z): vertically
+    the correction is clipped to prm[6]; horizontally, once the correction saturates, its
+    size follows the square-root controller (gain 1/T, jerk a_max/T) and the limit is shared
+    as ArduCopter shares it: the part across the commanded velocity keeps up to a_max/sqrt(2)
+    and the part along it what is left. So a vehicle told to reverse at speed first kills
+    the velocity across the new command, faster than a plain clip would (a wall it slid
+    along comes nearer: README, "Braking across the command")."""
     inv_t = 1.0 / prm[0]
     amax = prm[1]
     a0 = (u[0] - x[3]) * inv_t
     a1 = (u[1] - x[4]) * inv_t
     a2 = (u[2] - x[5]) * inv_t
-    n = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-    if n > amax:
-        s = amax / n
-        a0 *= s
-        a1 *= s
-        a2 *= s
+    if prm[5] < 0.5:
+        n = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        if n > amax:
+            s = amax / n
+            a0 *= s
+            a1 *= s
+            a2 *= s
+    else:
+        amax_z = prm[6]
+        if a2 > amax_z:
+            a2 = amax_z
+        elif a2 < -amax_z:
+            a2 = -amax_z
+        nh = math.sqrt(a0 * a0 + a1 * a1)
+        if nh > amax:
+            # the square-root controller's size for this velocity error
+            err = nh * prm[0]
+            m = math.sqrt(2.0 * amax * inv_t * (err - 0.5 * amax * prm[0]))
+            r0 = a0 * (m / nh)
+            r1 = a1 * (m / nh)
+            # the plain clip (ArduCopter's for a zero command)
+            c0 = a0 * (amax / nh)
+            c1 = a1 * (amax / nh)
+            nu = math.sqrt(u[0] * u[0] + u[1] * u[1])
+            w = nu / CORNER_FADE_M_S
+            if w > 1.0:
+                w = 1.0
+            k0 = c0
+            k1 = c1
+            if nu > 0.0:
+                e0 = u[0] / nu
+                e1 = u[1] / nu
+                along = e0 * r0 + e1 * r1
+                x0 = r0 - e0 * along
+                x1 = r1 - e1 * along
+                cross2 = x0 * x0 + x1 * x1
+                if along * along > cross2:
+                    lim = CORNER_ACCEL_RATIO * amax
+                    if cross2 > lim * lim:
+                        f = lim / math.sqrt(cross2)
+                        x0 *= f
+                        x1 *= f
+                        cross2 = lim * lim
+                    top = math.sqrt(max(amax * amax - cross2, 0.0))
+                    if along > top:
+                        along = top
+                    elif along < -top:
+                        along = -top
+                    k0 = x0 + e0 * along
+                    k1 = x1 + e1 * along
+            a0 = w * k0 + (1.0 - w) * c0
+            a1 = w * k1 + (1.0 - w) * c1
     dx[0] = x[3]
     dx[1] = x[4]
     dx[2] = x[5]

@@ -14,6 +14,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from scipy.linalg import expm
@@ -523,6 +524,11 @@ def linear_ardrone_model(params: ArDroneParams | None = None) -> LinearModel:
 MAX_COMMAND_DELAY_S = 2.0  # the longest command delay a profile may name
 
 
+# how a velocity vehicle shares out its acceleration limit (VelocityParams.shaping; the
+# index is velocity_f's prm[5])
+SHAPINGS = ("clip", "arducopter")
+
+
 @dataclass(frozen=True)
 class VelocityParams:
     """The profile of a vehicle flown by velocity setpoints, as a MAVLink GUIDED copter is:
@@ -541,6 +547,16 @@ class VelocityParams:
     from where the setpoints already sent leave the vehicle, one delay ahead
     (SafetyFilter.set_commands_in_flight, fed by avoidance.policy.CommandPolicy.tick). 0 (the
     default, and the simulated velocity vehicle's own): a setpoint acts at once.
+    shaping: how the acceleration limit is shared out once the correction saturates.
+    "clip" (the default, the simulated vehicle's): the whole correction, vertical with
+    horizontal, is scaled to max_accel_m_s2. "arducopter": as ArduCopter's position
+    controller does (AP_Math shape_vel_accel_xy): the vertical loop apart, limited to
+    max_accel_z_m_s2 (ArduCopter's WPNAV_ACCEL_Z, 1 m/s^2 by default), and horizontally
+    the part across the commanded velocity first (up to max_accel_m_s2 / sqrt 2). Measured
+    on ArduCopter SITL: told to reverse while it slid along a wall at 4 m/s, it killed the
+    velocity across its new command at 0.9 m/s^2 where the plain clip says 0.1 the other
+    way, and came 13 cm past the margin (README, "Braking across the command").
+    max_accel_z_m_s2: the vertical limit of the "arducopter" shaping (unused by "clip").
     """
 
     time_constant_s: float = 0.4
@@ -549,9 +565,18 @@ class VelocityParams:
     max_speed_z_m_s: float = 1.0
     max_yaw_rate_rad_s: float = 1.0
     command_delay_s: float = 0.0
+    shaping: str = "clip"
+    max_accel_z_m_s2: float = 1.0
 
     def __post_init__(self) -> None:
+        if self.shaping not in SHAPINGS:
+            raise InvalidInputError(
+                f"vehicle profile: shaping must be one of {', '.join(SHAPINGS)}, "
+                f"got {self.shaping!r}"
+            )
         for f in dataclasses.fields(self):
+            if f.name == "shaping":
+                continue
             v = getattr(self, f.name)
             ok = isinstance(v, int | float) and math.isfinite(v)
             if f.name == "command_delay_s":
@@ -565,7 +590,10 @@ class VelocityParams:
 
     def vector(self) -> FloatArray:
         # then the disturbance's acceleration (VelocityModel.disturbance_slot)
-        return np.array([self.time_constant_s, self.max_accel_m_s2, 0.0, 0.0, 0.0])
+        # then the shaping (0 clip, 1 arducopter) and the vertical limit it uses
+        shaping = float(SHAPINGS.index(self.shaping))
+        t, a, az = self.time_constant_s, self.max_accel_m_s2, self.max_accel_z_m_s2
+        return np.array([t, a, 0.0, 0.0, 0.0, shaping, az])
 
 
 # the URI keys of a profile, and the field each sets
@@ -576,7 +604,10 @@ PROFILE_KEYS = {
     "time_constant": "time_constant_s",
     "yaw_rate": "max_yaw_rate_rad_s",
     "delay": "command_delay_s",
+    "accel_z": "max_accel_z_m_s2",
 }
+# the profile keys whose value is a word, and the words each takes
+PROFILE_CHOICES = {"shaping": SHAPINGS}
 # the profile keys that may be 0 (every other one must be > 0)
 PROFILE_KEYS_ZERO_OK = frozenset({"delay"})
 
@@ -586,7 +617,13 @@ def profile_from_query(
 ) -> VelocityParams:
     """A profile from a URI's parsed query (urllib.parse.parse_qs): the PROFILE_KEYS given
     override base (default VelocityParams()); InvalidInputError names a bad key's value."""
-    values: dict[str, float] = {}
+    values: dict[str, Any] = {}
+    for key, words in PROFILE_CHOICES.items():
+        if key in query:
+            word = query[key][-1]
+            if word not in words:
+                raise InvalidInputError(f"{key} must be one of {', '.join(words)}, got {word!r}")
+            values[key] = word
     for key, field in PROFILE_KEYS.items():
         if key in query:
             text = query[key][-1]
@@ -634,10 +671,15 @@ class VelocityModel(RK4Model):
         return np.array(u, dtype=float)
 
     def stopping_time_s(self, velocity: FloatArray) -> float:
-        """The time constant, then the acceleration limit all the way down: T + |v| / a_max."""
+        """The time constant, then the acceleration limit all the way down: T + |v| / a_max
+        (the "arducopter" shaping: the longer of the horizontal and the vertical stop)."""
         p = self.params
-        speed = math.hypot(float(velocity[0]), float(velocity[1]), float(velocity[2]))
-        return p.time_constant_s + speed / p.max_accel_m_s2
+        if p.shaping == "clip":
+            speed = math.hypot(float(velocity[0]), float(velocity[1]), float(velocity[2]))
+            return p.time_constant_s + speed / p.max_accel_m_s2
+        speed_xy = math.hypot(float(velocity[0]), float(velocity[1]))
+        slowest = max(speed_xy / p.max_accel_m_s2, abs(float(velocity[2])) / p.max_accel_z_m_s2)
+        return p.time_constant_s + slowest
 
 
 def make_model(name: str) -> VehicleModel:

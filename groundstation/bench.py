@@ -6,7 +6,7 @@ from __future__ import annotations
 import gc
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -400,6 +400,12 @@ def _large_geometry(quick: bool, calls: int) -> list[CaseResult]:
     reset = _time_calls(flt, _flights(flt, *flights), calls, "apex-30-velocity-7")
     ticks = _flights(flt, *flights, every_tick=True)
     flown = _time_calls(flt, ticks, calls, "apex-30-velocity-7-flown", reset_each=False)
+    # the ArduCopter flights' ticks through the model a `mavlink:` vehicle gets (ArduCopter's
+    # shaping of its acceleration limit: groundstation.vehicles.MAVLINK_PROFILE)
+    from groundstation.vehicles import MAVLINK_PROFILE
+
+    model = VelocityModel(replace(MAVLINK_PROFILE, max_speed_xy_m_s=7.0))
+    flt = SafetyFilter(model, load_world("apex-30"), FilterConfig(tau_s=3.5))
     real_ticks = arducopter_ticks()  # every one, --quick too: its slowest come late (at the apex)
     real = _time_calls(flt, real_ticks, len(real_ticks), "apex-30-arducopter", reset_each=False)
     # the same flight flown with the scaled start's first interval (113cb05), which comes

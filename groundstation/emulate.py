@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from avoidance import ArDroneModel, ArDroneParams, VelocityModel, World
+from avoidance import ArDroneModel, ArDroneParams, VelocityModel, VelocityParams, World
 from drivers.ardrone.emulator import ArDroneEmulatorCore, EmulatorConfig
 from drivers.ardrone.server import ArDroneEmulator
 from drivers.mavlink.sitl import SitlServer
@@ -103,6 +103,11 @@ def make_ardrone(
     return EmulatedDrone(ArDroneEmulatorCore(vehicle, config), world, vehicle.state[:3].copy())
 
 
+# ArduCopter's velocity loop: VelocityParams' defaults with ArduCopter's shaping of its
+# acceleration limit (the emulated SITL vehicle's plant, and a `mavlink:` URI's defaults)
+ARDUCOPTER_PROFILE = VelocityParams(shaping="arducopter")
+
+
 def make_sitl(
     world_spec: str = "lab",
     model: PlantKind = "velocity",
@@ -112,11 +117,12 @@ def make_sitl(
     config: SitlConfig | None = None,
 ) -> tuple[SitlVehicleCore, World]:
     """The SITL vehicle on the floor of a world: the velocity model (a GUIDED copter's
-    velocity loop) or the AR.Drone model flown by attitude, with ArduCopter's 30 degrees of
-    tilt and 2.5 m/s climb."""
+    velocity loop, with ArduCopter's shaping of its acceleration limit: the profile a
+    `mavlink:` URI names by default) or the AR.Drone model flown by attitude, with
+    ArduCopter's 30 degrees of tilt and 2.5 m/s climb."""
     plant: VelocityModel | ArDroneModel
     if model == "velocity":
-        plant = VelocityModel()
+        plant = VelocityModel(ARDUCOPTER_PROFILE)
     else:
         plant = ArDroneModel(ArDroneParams(max_tilt_rad=0.52, max_vz_m_s=2.5))
     cfg = config or SitlConfig()

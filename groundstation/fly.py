@@ -248,8 +248,9 @@ class FlyConfig:
     json: bool = False
     mapping: GamepadMapping = field(default_factory=GamepadMapping)
     # the [vehicle] table: a velocity vehicle's profile (speed, climb, accel, time_constant,
-    # yaw_rate, delay), added to the vehicle URI's query where it does not name them itself
-    profile: tuple[tuple[str, float], ...] = ()
+    # yaw_rate, delay, accel_z; shaping a word), added to the vehicle URI's query where it
+    # does not name them itself
+    profile: tuple[tuple[str, float | str], ...] = ()
     # predict with the model's error as a disturbance observer measures it (its part that
     # tightens the constraints: FilterConfig.disturbance_one_sided_m), where the model allows
     # (groundstation.closedloop.default_disturbance: the AR.Drone's); false: the model alone,
@@ -276,7 +277,11 @@ class FlyConfig:
             return self.vehicle
         head, _, query = self.vehicle.partition("?")
         given = {kv.partition("=")[0] for kv in query.split("&") if kv}
-        extra = [f"{k}={v:g}" for k, v in self.profile if k not in given]
+        extra = [
+            f"{k}={v}" if isinstance(v, str) else f"{k}={v:g}"
+            for k, v in self.profile
+            if k not in given
+        ]
         if not extra:
             return self.vehicle
         return head + "?" + "&".join([q for q in query.split("&") if q] + extra)
@@ -358,17 +363,22 @@ def load_config(path: str | Path, base: FlyConfig | None = None) -> FlyConfig:
             )
         off = key in ("zenoh", "log", "live") and value in ("off", False)
         values[key] = None if off else str(value) if key == "live" else value
-    from avoidance.models import PROFILE_KEYS, PROFILE_KEYS_ZERO_OK
+    from avoidance.models import PROFILE_CHOICES, PROFILE_KEYS, PROFILE_KEYS_ZERO_OK
 
     vehicle = doc.get("vehicle", {})
     if not isinstance(vehicle, dict):
         raise FlyConfigError(f"{p}: vehicle must be a table")
-    profile = []
+    profile: list[tuple[str, float | str]] = []
     for key, value in vehicle.items():
+        if key in PROFILE_CHOICES:
+            if value not in PROFILE_CHOICES[key]:
+                words = ", ".join(PROFILE_CHOICES[key])
+                raise FlyConfigError(f"{p}: vehicle.{key} must be one of {words}, got {value!r}")
+            profile.append((key, str(value)))
+            continue
         if key not in PROFILE_KEYS:
-            raise FlyConfigError(
-                f"{p}: unknown key vehicle.{key}; known: {', '.join(sorted(PROFILE_KEYS))}"
-            )
+            known = sorted(PROFILE_KEYS.keys() | PROFILE_CHOICES.keys())
+            raise FlyConfigError(f"{p}: unknown key vehicle.{key}; known: {', '.join(known)}")
         zero_ok = key in PROFILE_KEYS_ZERO_OK
         if (
             isinstance(value, bool)

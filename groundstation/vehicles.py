@@ -13,7 +13,10 @@ A velocity-flown vehicle (``mavlink:`` with control=velocity, ``sim://...?model=
 takes its profile from the same URI: ``speed`` (full stick, m/s), ``climb`` (m/s), ``accel``
 (m/s^2), ``time_constant`` (s), ``yaw_rate`` (rad/s), ``delay`` (s: how long after a setpoint
 is sent the vehicle starts to follow it; a simulated vehicle then follows its commands that
-late, on top of its own ``latency_s``, which the filter is not told), avoidance.VelocityParams.
+late, on top of its own ``latency_s``, which the filter is not told), ``shaping`` (clip or
+arducopter: how the acceleration limit is shared out) and ``accel_z`` (m/s^2, the vertical
+limit of the arducopter shaping; a `mavlink:` vehicle's default is arducopter, a simulated
+one's clip), avoidance.VelocityParams.
 The driver's
 input bounds, the filter's model (`filter_model`) and the stick mapping
 (`LoiterMapping.for_profile(vehicle_profile(uri))`) are all made from it, so they agree.
@@ -29,13 +32,13 @@ import numpy as np
 
 from avoidance import ArDroneModel, ArDroneParams, VehicleModel, VelocityModel, VelocityParams
 from avoidance.errors import InvalidInputError
-from avoidance.models import PROFILE_KEYS, profile_from_query
+from avoidance.models import PROFILE_CHOICES, PROFILE_KEYS, profile_from_query
 from drivers.base import VehicleDriver
 from drivers.errors import DriverError, UriError
 from drivers.registry import register_vehicle, vehicle_driver
 from drivers.sim import SimConfig, SimVehicle
 from drivers.sim.driver import SimDriver
-from groundstation.emulate import HULL_RADIUS_M, floor_under
+from groundstation.emulate import ARDUCOPTER_PROFILE, HULL_RADIUS_M, floor_under
 from groundstation.worlds import WorldFileError, load_world
 
 _FLOATS = {
@@ -51,16 +54,25 @@ _FLOATS = {
 }
 
 
+# a `mavlink:` vehicle's profile before its URI's keys: the driver flies ArduPilot's GUIDED
+# mode, whose position controller shares its acceleration limit out its own way
+# (VelocityParams.shaping; `shaping=clip` for an autopilot that clips the whole correction)
+MAVLINK_PROFILE = ARDUCOPTER_PROFILE
+
+
 def split_profile(uri: str) -> tuple[str, VelocityParams]:
     """The URI without its profile keys, and the vehicle profile they name (the defaults for
-    those not given); UriError naming a bad value."""
+    those not given: MAVLINK_PROFILE's for `mavlink:`, VelocityParams()'s otherwise);
+    UriError naming a bad value."""
     head, _, query_text = uri.partition("?")
     query = parse_qs(query_text, keep_blank_values=True)
+    base = MAVLINK_PROFILE if head.partition(":")[0].lower() == "mavlink" else None
     try:
-        profile = profile_from_query(query)
+        profile = profile_from_query(query, base)
     except InvalidInputError as exc:
         raise UriError(f"{uri}: {exc}") from None
-    rest = [(k, v) for k, vs in query.items() if k not in PROFILE_KEYS for v in vs]
+    profile_keys = PROFILE_KEYS.keys() | PROFILE_CHOICES.keys()
+    rest = [(k, v) for k, vs in query.items() if k not in profile_keys for v in vs]
     return (f"{head}?{urlencode(rest)}" if rest else head), profile
 
 

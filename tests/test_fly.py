@@ -436,6 +436,7 @@ def test_not_ready_to_arm_says_what_it_waits_for() -> None:
         ("[vehicle]\ntop_speed = 3\n", "unknown key vehicle.top_speed"),
         ("[vehicle]\nspeed = -3\n", "vehicle.speed must be a number > 0"),
         ("[vehicle]\ndelay = -0.1\n", "vehicle.delay must be a number >= 0"),
+        ("[vehicle]\nshaping = 'px4'\n", "vehicle.shaping must be one of clip, arducopter"),
     ],
 )
 def test_a_bad_config_names_the_file_and_the_key(tmp_path: Path, text: str, message: str) -> None:
@@ -451,11 +452,11 @@ def test_the_config_file_flies_and_flags_override_it(tmp_path: Path) -> None:
     f.write_text(
         "[fly]\nvehicle = 'sim://corridor?model=velocity'\ninput = 'script://diagonal'\n"
         "duration_s = 30\nzenoh = 'off'\nrate_hz = 40\n"
-        "[vehicle]\nspeed = 1.5\n"
+        "[vehicle]\nspeed = 1.5\nshaping = 'arducopter'\n"
     )
     code, _events, s = _fly("--config", str(f), "--duration", "3")
     assert code == 0
-    assert s["vehicle"] == "sim://corridor?model=velocity&speed=1.5"
+    assert s["vehicle"] == "sim://corridor?model=velocity&speed=1.5&shaping=arducopter"
     assert s["world"] == "corridor" and s["rate_hz"] == 40 and s["input"] == "script://diagonal"
     assert s["flight_s"] == pytest.approx(3.0, abs=0.1)  # the flag, not the file's 30
     assert s["published"] is False  # zenoh = 'off' in the file

@@ -16,15 +16,23 @@ from groundstation.vehicles import filter_model, open_vehicle, split_profile, ve
 
 
 @pytest.mark.parametrize(
-    "uri",
+    ("uri", "shaping"),
     [
-        "mavlink:tcp:127.0.0.1:5760?speed=7&climb=1.5&accel=3&time_constant=0.6&yaw_rate=0.8",
-        "sim://lab?model=velocity&speed=7&climb=1.5&accel=3&time_constant=0.6&yaw_rate=0.8",
+        (
+            "mavlink:tcp:127.0.0.1:5760?speed=7&climb=1.5&accel=3&time_constant=0.6&yaw_rate=0.8",
+            "arducopter",  # a MAVLink vehicle's default: ArduPilot's GUIDED
+        ),
+        (
+            "sim://lab?model=velocity&speed=7&climb=1.5&accel=3&time_constant=0.6&yaw_rate=0.8",
+            "clip",
+        ),
     ],
 )
-def test_the_uri_sets_one_profile_that_driver_model_and_mapping_share(uri: str) -> None:
+def test_the_uri_sets_one_profile_that_driver_model_and_mapping_share(
+    uri: str, shaping: str
+) -> None:
     p = vehicle_profile(uri)
-    assert p == VelocityParams(0.6, 3.0, 7.0, 1.5, 0.8)
+    assert p == VelocityParams(0.6, 3.0, 7.0, 1.5, 0.8, shaping=shaping)
     driver, model = open_vehicle(uri), filter_model(uri)
     np.testing.assert_allclose(driver.u_max, [7.0, 7.0, 1.5])
     np.testing.assert_allclose(model.u_max, driver.u_max)
@@ -59,6 +67,8 @@ def test_the_profile_keys_leave_the_uri_the_driver_parses() -> None:
         ("speed=-2", "speed must be a number > 0"),
         ("accel=fast", "accel must be a number > 0"),
         ("time_constant=nan", "time_constant must be"),
+        ("shaping=px4", "shaping must be one of clip, arducopter, got 'px4'"),
+        ("accel_z=0", "accel_z must be a number > 0"),
     ],
 )
 def test_a_bad_profile_value_names_the_key(query: str, message: str) -> None:
