@@ -554,8 +554,8 @@ class VelocityParams:
     max_accel_z_m_s2 (ArduCopter's WPNAV_ACCEL_Z, 1 m/s^2 by default), and horizontally
     the part across the commanded velocity first (up to max_accel_m_s2 / sqrt 2). Measured
     on ArduCopter SITL: told to reverse while it slid along a wall at 4 m/s, it killed the
-    velocity across its new command at 0.9 m/s^2 where the plain clip says 0.1 the other
-    way, and came 13 cm past the margin (README, "Braking across the command").
+    velocity across its new command at 0.9-1.0 m/s^2 where the plain clip says 0.27, and
+    came 13 cm past the margin (README, "Braking across the command").
     max_accel_z_m_s2: the vertical limit of the "arducopter" shaping (unused by "clip").
     """
 
