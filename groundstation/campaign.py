@@ -31,7 +31,7 @@ from avoidance import (
     VelocityParams,
     World,
 )
-from avoidance.models import MAX_COMMAND_DELAY_S, VehicleModel
+from avoidance.models import MAX_COMMAND_DELAY_S, SHAPINGS, VehicleModel
 from avoidance.policy import PolicyConfig
 from avoidance.stopslide import StopSlideFilter
 from drivers.sim import SimConfig
@@ -87,19 +87,26 @@ def make_vehicle(
     spread: float = MISMATCH,
     speed_m_s: float | None = None,
     delay_s: float = 0.0,
+    shaping: str = "clip",
 ) -> tuple[VehicleModel, VehicleModel]:
     """(the filter's model, the plant): the plant's gains each off by up to +-spread, drawn
     from rng (the same as the model without one); speed_m_s: the top horizontal speed at full
     stick, None the vehicle's default (the velocity vehicle's setpoint limit; the AR.Drone's
     tilt limit, set to the tilt whose steady speed g tan(tilt) / k_drag it is); delay_s: the
     velocity vehicle's command delay, which its model knows (VelocityParams.command_delay_s;
-    the plant's lateness itself is the simulator's, fly_flight)."""
+    the plant's lateness itself is the simulator's, fly_flight); shaping: how the velocity
+    vehicle, plant and model alike, shares out its acceleration limit (VelocityParams.shaping:
+    clip, or arducopter as ArduCopter does)."""
     if speed_m_s is not None and not (math.isfinite(speed_m_s) and speed_m_s > 0):
         raise ValueError(f"speed must be a positive number of m/s, got {speed_m_s}")
     if not (math.isfinite(delay_s) and 0 <= delay_s <= MAX_COMMAND_DELAY_S):
         raise ValueError(f"delay must be in [0, {MAX_COMMAND_DELAY_S}] s, got {delay_s}")
     if delay_s and vehicle != "velocity":
         raise ValueError("a command delay is the velocity vehicle's (--vehicle velocity)")
+    if shaping not in SHAPINGS:
+        raise ValueError(f"shaping must be one of {', '.join(SHAPINGS)}, got {shaping!r}")
+    if shaping != "clip" and vehicle != "velocity":
+        raise ValueError("a shaping is the velocity vehicle's (--vehicle velocity)")
     if not (math.isfinite(spread) and 0 <= spread < 1):
         raise ValueError(f"mismatch must be in [0, 1), got {spread}")
 
@@ -130,7 +137,7 @@ def make_vehicle(
         )
         return ArDroneModel(p), plant
     if vehicle == "velocity":
-        q = VelocityParams(command_delay_s=delay_s)
+        q = VelocityParams(command_delay_s=delay_s, shaping=shaping)
         if speed_m_s is not None:
             q = dataclasses.replace(q, max_speed_xy_m_s=speed_m_s)
         g = k(2)
@@ -287,6 +294,7 @@ def fly_flight(
     disturbance: bool = True,
     delay_s: float = 0.0,
     latency_s: float = 0.0,
+    shaping: str = "clip",
 ) -> tuple[RunResult, ScenarioRun]:
     """One adversarial flight of a campaign and the flight itself (its arrays, model,
     filter and world: what a log is written from). tau_s None: the filter's default;
@@ -305,14 +313,14 @@ def fly_flight(
     (an option, off by default); False: the model alone. delay_s: the velocity vehicle
     follows each command this much later (on top of the drawn latency), and its model
     knows it (make_vehicle); latency_s: the vehicle (either) follows each command this much
-    later again, which the filter is not told."""
+    later again, which the filter is not told; shaping: see make_vehicle."""
     from groundstation.scenarios import ScenarioRun
     from groundstation.worlds import load_world
 
     check_estimate(estimate)
     world = _world_cache(world_spec, load_world)
     rng = np.random.default_rng(seed)
-    model, plant = make_vehicle(vehicle, rng, mismatch, speed_m_s, delay_s)
+    model, plant = make_vehicle(vehicle, rng, mismatch, speed_m_s, delay_s, shaping)
     flt = make_filter(filter_kind, model, world, tau_s)
     config = flt.config
     policy = POLICIES[int(rng.integers(len(POLICIES)))]
@@ -570,6 +578,7 @@ Work = tuple[
     bool,
     float,
     float,
+    str,
 ]
 LOOPS = ("closed", "fly")
 
@@ -597,15 +606,26 @@ def run_campaign(
     log_dir: str | Path | None = None,
     loop: str = "closed",
     disturbance: bool = True,
+    shaping: str = "clip",
 ) -> dict[str, object]:
     """runs flights with seeds derived from seed; the report of the README (tau_s None: each
     filter's default horizon, default_tau; on_uncleared: see fly_one; speed_m_s, mismatch:
     see make_vehicle; gust_max_m_s2: see draw_disturbances; estimate, loop, disturbance: see
-    fly_flight).
+    fly_flight; shaping: see make_vehicle).
     cluster: None flies on `jobs` local processes; "auto" or "ray://HOST:PORT" on Ray
     (groundstation.cluster): the same flights, the same report. log_dir: write the logs of
     the runs that collided and of the nearest one there (write_logs; the report's "logs")."""
-    case = Case(filter_kind, tau_s, speed_m_s, mismatch, gust_max_m_s2, estimate, loop, disturbance)
+    case = Case(
+        filter_kind,
+        tau_s,
+        speed_m_s,
+        mismatch,
+        gust_max_m_s2,
+        estimate,
+        loop,
+        disturbance,
+        shaping=shaping,
+    )
     work = campaign_work(world_spec, runs, seed, case, vehicle, duration_s, on_uncleared)
     t0 = time.perf_counter()
     results = execute(work, jobs, progress, cluster)
@@ -634,6 +654,7 @@ class Case:
     disturbance: bool = True
     delay_s: float = 0.0
     latency_s: float = 0.0
+    shaping: str = "clip"
 
 
 def campaign_work(
@@ -654,7 +675,7 @@ def campaign_work(
     if case.filter_kind == "stop-slide" and vehicle != "velocity":
         raise ValueError("--filter stop-slide limits velocity setpoints: use --vehicle velocity")
     # an unknown vehicle, bad values
-    make_vehicle(vehicle, None, case.mismatch, case.speed_m_s, case.delay_s)
+    make_vehicle(vehicle, None, case.mismatch, case.speed_m_s, case.delay_s, case.shaping)
     tau_s = case.tau_s
     if tau_s is not None and not (math.isfinite(tau_s) and tau_s > 0):
         raise ValueError(f"the horizon must be a positive number of seconds, got {tau_s}")
@@ -687,6 +708,7 @@ def campaign_work(
             case.disturbance,
             case.delay_s,
             case.latency_s,
+            case.shaping,
         )
         for s in seeds
     ]
@@ -732,7 +754,9 @@ def report(
     cluster: str | None = None,
 ) -> dict[str, object]:
     """A campaign's report (README, `groundstation campaign`)."""
-    model, _ = make_vehicle(vehicle, None, case.mismatch, case.speed_m_s, case.delay_s)
+    model, _ = make_vehicle(
+        vehicle, None, case.mismatch, case.speed_m_s, case.delay_s, case.shaping
+    )
     clear = np.array([r.min_clearance_m for r in results])
     ticks = max(1, sum(r.ticks for r in results))
     return {
@@ -745,6 +769,7 @@ def report(
         "gust_max_m_s2": case.gust_max_m_s2,
         "delay_s": case.delay_s,
         "latency_s": case.latency_s,
+        "shaping": case.shaping,
         "estimate": case.estimate,
         "disturbance": default_disturbance(model, case.disturbance, case.estimate) is not None,
         "loop": case.loop,
@@ -842,6 +867,7 @@ def run_sweep(
     log_dir: str | Path | None = None,
     loop: str = "closed",
     disturbance: bool = True,
+    shaping: str = "clip",
 ) -> dict[str, object]:
     """Every combination of the axes (tau, speed, mismatch, gust, delay, latency; one not
     swept keeps the campaign's value) flown on the same `runs` seeds, all in one pool (or
@@ -863,6 +889,7 @@ def run_sweep(
                 disturbance,
                 v.get("delay", 0.0),
                 v.get("latency", 0.0),
+                shaping,
             )
         )
     works = [

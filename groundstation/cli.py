@@ -109,6 +109,7 @@ def _sweep(args: argparse.Namespace, progress: Callable[[int, int], None]) -> in
         log_dir=args.log_dir,
         loop=args.loop,
         disturbance=args.disturbance,
+        shaping=args.shaping,
     )
     if args.json:
         print(json.dumps({"sweep": r}))
@@ -154,6 +155,7 @@ def _campaigns(
             log_dir=args.log_dir,
             loop=args.loop,
             disturbance=args.disturbance,
+            shaping=args.shaping,
         )
         for kind in kinds
     ]
@@ -876,6 +878,14 @@ def build_parser() -> argparse.ArgumentParser:
         "command that much later again, unknown to the filter); repeatable",
     )
     _add_estimate(camp)
+    camp.add_argument(
+        "--shaping",
+        choices=("clip", "arducopter"),
+        default="clip",
+        help="how the velocity vehicle, plant and model alike, shares out its acceleration "
+        "limit: clip (default: the whole correction scaled to it) or arducopter (as "
+        "ArduCopter's position controller, the default for mavlink: vehicles)",
+    )
     camp.add_argument(
         "--loop",
         choices=("closed", "fly"),

@@ -108,6 +108,31 @@ def test_stop_slide_needs_the_velocity_vehicle(capsys: pytest.CaptureFixture[str
     assert "use --vehicle velocity" in capsys.readouterr().err
 
 
+def test_the_campaign_flies_arducopters_shaping_on_plant_and_model(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """--shaping arducopter: the velocity vehicle, plant and filter's model, shares out its
+    acceleration limit as ArduCopter does (VelocityParams.shaping): the same seeds fly other
+    flights, and none collides (200 runs at 2 and 7 m/s in the lab and wedge-30: none)."""
+    from groundstation.campaign import make_vehicle
+
+    model, plant = make_vehicle("velocity", shaping="arducopter")
+    assert model.params.shaping == plant.params.shaping == "arducopter"  # type: ignore[attr-defined]
+    base = ["--vehicle", "velocity", "--runs", "16", "--seed", "7", "--jobs", "2"]
+    base += ["--sweep", "speed=7"]
+    clip = _campaign(capsys, *base)["sweep"]["cases"][0]  # type: ignore[index]
+    shaped = _campaign(capsys, *base, "--shaping", "arducopter")["sweep"]["cases"][0]  # type: ignore[index]
+    assert clip["shaping"] == "clip" and shaped["shaping"] == "arducopter"
+    assert shaped["collisions"] == 0
+    assert shaped["worst_min_clearance_m"] != clip["worst_min_clearance_m"]
+    assert shaped["mean_override"] != clip["mean_override"]
+
+
+def test_the_shaping_is_the_velocity_vehicles(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["campaign", "--runs", "2", "--shaping", "arducopter"]) == 2
+    assert "a shaping is the velocity vehicle's" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("seed", [4082364412, 2643319842, 499980318])
 def test_corner_runs_that_once_collided(seed: int) -> None:
     # found by a 10,000-run lab campaign (seed 2026): in a three-wall corner with latency the
