@@ -87,10 +87,25 @@ SCALED_START_HORIZON_S = 2.5
 FAMILIES_FIRST_SPEED_M_S = 1.0
 # the nearest planes an exit from inside a corner is to leave or not approach (_corner_exits)
 CORNER_PLANES = 6
+# near rest outside the clearance, where even hover's path is not clear (sinking slowly onto
+# the floor's clearance, the vertical loop's time constant carries it in), the scaled start's
+# families start from an input that draws away from the obstacles hover's path enters, and
+# approaches none it could reach (_away_base), instead of from hover: with hover not clear
+# they gave up, the grid's budget ran out on the inputs toward the walls before it reached a
+# clear one, and the vehicle braked (issue 12, point 1: on the velocity vehicle at 7 m/s with
+# ArduCopter's shaping, 2.6 % of a lab campaign's ticks, a clear input on a grid at 88 % of
+# those outside). Where no plane is entered as a plane, those within this of the clearance (m)
+AWAY_NEAR_M = 0.3
 # an infeasible call's exits from inside are tried at this share of their speed, and its
 # square, too (least real violation: the slower ones where the full one runs into the next
 # obstacle)
 EXIT_SLOWER = 0.5
+# and it draws away at these shares of exit_speed_m_s, the slowest whose path is clear
+AWAY_SHARES = (EXIT_SLOWER**2, EXIT_SLOWER, 1.0)
+# and every input of that try is checked with this much more clearance (m): the last clear
+# input of a family, followed late by a vehicle that is not the model, ran into the clearance
+# and the answers from inside jumped
+AWAY_SLACK_M = FIRST_INTERVAL_SLACK_M
 
 
 def _least_velocity(
@@ -1014,6 +1029,7 @@ class SafetyFilter:
         inside: bool,
         constraints: list[Constraint],
         feasible: bool,
+        away: tuple[FloatArray, FloatArray | None] | None = None,
     ) -> tuple[FloatArray, FloatArray, int] | None:
         """A clear answer nearer the operator's input u0 than u0 + du, or None.
 
@@ -1029,8 +1045,12 @@ class SafetyFilter:
         clearance it is a gentle exit (exit_speed_m_s along the overlapped planes' normal) and
         the family slides along them, each checked out of the clearance by the exit step and
         clear after it. Only for an answer farther from u0 than hover is: one worse than
-        stopping."""
+        stopping. Near rest outside, where hover is not clear, the base is an input that draws
+        away from the obstacles near, and the operator's input drawing away the same is a
+        family's target too (_away_base; away: the two, the second try)."""
         dist = self._wdist
+        # (_scaled_start's arguments, for the second try from an input that draws away)
+        retry = (xh, p0, rot, level, xa, u0, du, heading_rad, rho, initial, constraints, feasible)
         current = dist(du) if bool(np.all(np.isfinite(du))) else math.inf
         if feasible and current <= SCALED_START_RATIO**2 * dist(u0 - self._hover):
             # no farther from the operator's input than hover: an answer the halfspaces found
@@ -1057,10 +1077,17 @@ class SafetyFilter:
             # can avoid: the halfspaces' answer (or the brake) stands, tick after tick. The
             # compiled search checks hover as the first family's base (one compiled check
             # instead of one in Python), and hover is checked at the end if none had it
-            if self._bisect_kernel is None and not self._clear(xa, self._hover, heading_rad, rho):
-                return None
-            hover_clear = True if self._bisect_kernel is None else None
+            if (
+                away is None
+                and self._bisect_kernel is None
+                and not self._clear(xa, self._hover, heading_rad, rho)
+            ):
+                return self._scaled_start_away(*retry)
+            hover_clear = True if self._bisect_kernel is None or away is not None else None
+            base0 = self._hover if away is None else away[0]
             targets = [u0]
+            if away is not None and away[1] is not None:
+                targets.append(away[1])
             for n_h in normals if ask is not None else []:
                 push = float(ask @ n_h)
                 if push < 0.0:
@@ -1069,15 +1096,16 @@ class SafetyFilter:
                     targets.append(t)
             for target in targets:
                 t = np.minimum(np.maximum(target, u_lo), u_hi)
-                full = dist(t - self._hover)
+                full = dist(t - base0)
                 far = dist(t - u0)
                 # the s below which the family is no nearer u0 than the answer (|u0 - target|
                 # + |target - point| bounds the point's distance from u0)
                 gap = math.sqrt(current) - math.sqrt(far)
-                if not feasible:  # any clear input beats one that is not
-                    families.append((self._hover, t, 0.0))
+                if not feasible or away is not None:  # any clear input beats one that is not
+                    # (and from away, where that bound's part nearer u0 may not be clear)
+                    families.append((base0, t, 0.0))
                 elif full > 0.0 and gap > 0.0:
-                    families.append((self._hover, t, max(0.0, 1.0 - gap / math.sqrt(full))))
+                    families.append((base0, t, max(0.0, 1.0 - gap / math.sqrt(full))))
 
             def ok(v: FloatArray) -> bool:
                 return self._clear(xa, v, heading_rad, rho)
@@ -1087,10 +1115,13 @@ class SafetyFilter:
         # each outside family's search starts where the same family's answer was the last
         # time (search.family_last_clear): the answer moves little from tick to tick
         guesses, self._family_s = self._family_s, []
+        if away is not None:  # (the guesses are the hover families' s)
+            guesses = []
         # the first interval near rest only (a precaution: braking at speed its inputs are
         # hover's own brake a little eased; the stall it is for is at rest)
         near_rest = (
             not inside
+            and away is None
             and math.hypot(float(xa[3]), float(xa[4]), float(xa[5])) <= FAMILIES_FIRST_SPEED_M_S
         )
         outside_wide: bool | None = None  # (one world query, made where it is needed)
@@ -1102,7 +1133,9 @@ class SafetyFilter:
             base = np.minimum(np.maximum(base, u_lo), u_hi)
             span = np.minimum(np.maximum(target, u_lo), u_hi) - base
             at_hover = not inside and lo_s == 0.0 and base.tolist() == self._hover.tolist()
-            known = at_hover and hover_clear is True
+            known = (at_hover and hover_clear is True) or (
+                away is not None and lo_s == 0.0 and base.tolist() == away[0].tolist()
+            )  # (_scaled_start_away checked its base)
             guess = -1.0 if inside or i >= len(guesses) else guesses[i]
             fine = near_rest and self._first_interval_room(span, lo_s) > FIRST_INTERVAL_MIN_M
             if fine and outside_wide is None:
@@ -1119,7 +1152,7 @@ class SafetyFilter:
                 )
                 if at_hover:
                     if not base_ok:
-                        return None  # hover is not clear
+                        return self._scaled_start_away(*retry)  # hover is not clear
                     hover_clear = True
             else:
                 base_ok = known or ok(base + lo_s * span)
@@ -1131,7 +1164,7 @@ class SafetyFilter:
                         guess,
                         self._slack_check(xa, heading_rad, base, span, rho) if fine else None,
                     )
-            if not inside:
+            if not inside and away is None:
                 self._family_s.append(lo_s if base_ok else -1.0)
             if not base_ok:
                 continue
@@ -1140,7 +1173,7 @@ class SafetyFilter:
                 best_u, best_d = found, dist(found - u0)
         if not inside and hover_clear is None:
             if not self._clear(xa, self._hover, heading_rad, rho):
-                return None
+                return self._scaled_start_away(*retry)
         if best_u is None:
             return None
         start = best_u.tolist()
@@ -1162,6 +1195,96 @@ class SafetyFilter:
             if dist(cand - u0) < best_d and ok(cand):
                 best_u, best_d = cand, dist(cand - u0)
         return best_u - u0, self.predict(xa, best_u, heading_rad).positions, 1 + r.iterations
+
+    def _scaled_start_away(
+        self,
+        xh: FloatArray,
+        p0: FloatArray,
+        rot: FloatArray,
+        level: bool,
+        xa: FloatArray,
+        u0: FloatArray,
+        du: FloatArray,
+        heading_rad: float,
+        rho: float,
+        initial: list[tuple[FloatArray, FloatArray, float]],
+        constraints: list[Constraint],
+        feasible: bool,
+    ) -> tuple[FloatArray, FloatArray, int] | None:
+        """_scaled_start's second try, where hover's path is not clear (outside the clearance,
+        near rest): its families from _away_base's input, or None where there is none or its
+        path is not clear either."""
+        if math.hypot(float(xa[3]), float(xa[4]), float(xa[5])) > FAMILIES_FIRST_SPEED_M_S:
+            return None  # (braking at speed, an edge of the clear set is no answer: see there)
+        hover_path = self.predict(xa, self._hover, heading_rad).positions
+        wide = rho + AWAY_SLACK_M  # (every check of this try: an edge followed late), only
+        # from outside that wider clearance: first_contact cannot see a path start inside it
+        if self.world.distance(xa[0:3], wide + 0.1) > wide + TOUCH_TOLERANCE_M:
+            rho = wide
+        for share in AWAY_SHARES:  # the slowest that is clear: no more than the drift needs
+            away = self._away_base(xa[0:3], u0, rot, rho, hover_path, share)
+            if away is None:
+                return None
+            if self._clear(xa, away[0], heading_rad, rho):
+                break
+        else:
+            return None
+        return self._scaled_start(
+            xh, p0, rot, level, xa, u0, du, heading_rad, rho, initial, False, constraints,
+            feasible, away,
+        )  # fmt: skip
+
+    def _away_base(
+        self,
+        p: FloatArray,
+        u0: FloatArray,
+        rot: FloatArray,
+        rho: float,
+        hover_path: FloatArray,
+        share: float,
+    ) -> tuple[FloatArray, FloatArray | None] | None:
+        """For a model whose input is a velocity, outside the clearance: the least velocity
+        that draws away at share x exit_speed_m_s from every obstacle (plane at its nearest
+        point, the CORNER_PLANES nearest) whose clearance hover's path enters (where none
+        does as a plane, every one within AWAY_NEAR_M of the clearance) and approaches no
+        other within the distance it covers over the horizon, as an input; None for other
+        models, with no obstacle that near, or where no velocity does it (a slot). In a
+        corner of the floor and two walls, drifting down, a climb: not a back-out from
+        the walls the drift does not reach. With it, the velocity nearest the operator's
+        input u0 that draws away the same from the obstacles hover's path enters (its slide
+        along them; None where it is the first)."""
+        if self.model.input_velocity(self._hover) is None:
+            return None
+        cfg = self.config
+        speed = cfg.exit_speed_m_s if math.isfinite(cfg.exit_speed_m_s) else 0.5
+        reach = rho + max(AWAY_NEAR_M, speed * self._n_steps * self._step)
+        planes = self._initial_planes(p, reach)
+        planes.sort(key=lambda plane: float(np.sum((plane[0] - p) ** 2)))
+        planes = planes[:CORNER_PLANES]
+        normals = [rot.T @ n for _, n, _ in planes]
+        entered = [float(np.min(hover_path @ n - n @ q)) < rho for q, n, _ in planes]
+        if not any(entered):
+            entered = [float(n @ (p - q)) < rho + AWAY_NEAR_M for q, n, _ in planes]
+        need = [share * speed if e else 0.0 for e in entered]
+        if not any(c > 0.0 for c in need):
+            return None
+        out: list[FloatArray] = []
+        entered_only = [n for n, c in zip(normals, need, strict=True) if c > 0.0]
+        for origin, rows, needs in (
+            (np.zeros(3), normals, need),
+            # (the slide heeds only the planes it draws away from: the family's checks see
+            # the rest)
+            (self.model.input_velocity(u0), entered_only, [c for c in need if c > 0.0]),
+        ):
+            v = None if origin is None else _least_velocity(rows, needs, origin)
+            u = None if v is None else self.model.velocity_input(v)
+            if u is None:
+                if not out:
+                    return None
+                break
+            out.append(np.minimum(np.maximum(u, self.model.u_min), self.model.u_max))
+        slide = out[1] if len(out) > 1 and out[1].tolist() != out[0].tolist() else None
+        return out[0], slide
 
     def _first_interval_room(self, span: FloatArray, lo_s: float) -> float:
         """How far the first point of a family's grid above its base would fly over the

@@ -217,3 +217,53 @@ def test_the_clutter_flight_that_hovered_under_a_boxs_edge_does_not_collide() ->
 
     r = fly_one("clutter", "best", 3329827014, vehicle="velocity")
     assert not r.collided and r.min_clearance_m > 0.0, r
+
+
+# near rest just outside the floor's clearance of the lab, sinking at 0.15 m/s, full stick down
+# and on: by an edge, in a corner, and a state of a campaign's flight (velocity vehicle, 7 m/s,
+# ArduCopter's shaping, `campaign --vehicle velocity --world lab --seed 11 --sweep speed=7
+# --shaping arducopter`), where hover's own path sinks into the floor's clearance
+_SINKING = [
+    ((2.49, 0.0, 0.44, 0.0, 0.0, -0.15), (3.5, 0.0, -1.0)),
+    ((2.49, -1.48, 0.44, 0.0, 0.0, -0.15), (3.5, -7.0, -1.0)),
+    (
+        (2.493692762044049, -1.479850293482612, 0.4372592575937107, 0.0798, -0.0018, -0.1492),
+        (3.362213226622576, -7.0, -0.9105602666325827),
+    ),
+]
+
+
+@pytest.mark.parametrize(("x", "u"), _SINKING)
+def test_near_rest_where_even_hover_sinks_in_the_answer_is_clear_not_a_brake(
+    x: tuple, u: tuple
+) -> None:
+    # before: INFEASIBLE, hover sent tick after tick (the brake): the scaled start's families
+    # start from hover and gave up where hover is not clear, and the grid's budget ran out on
+    # the inputs toward the walls (2.6 % of that campaign's ticks). Now they start from an
+    # input that draws away from what hover's path enters (a slow climb here)
+    from avoidance import VelocityParams
+    from groundstation.worlds import load_world
+
+    world = load_world("lab")
+    model = VelocityModel(VelocityParams(max_speed_xy_m_s=7.0, shaping="arducopter"))
+    flt = SafetyFilter(model, world, FilterConfig(tau_s=1.0))
+    xs, us = np.array(x), np.array(u)
+    rho = flt.config.clearance_m
+    assert world.distance(xs[:3], 1.0) > rho  # outside the clearance
+    assert not flt._clear(xs, np.zeros(3), 0.0, rho)  # where hover's path is not clear
+    d = flt(xs, us)
+    assert d.status is FilterStatus.CONSTRAINED, d
+    # its path stays out of the clearance (measured here, not by the filter's own check)
+    assert min(world.distance(p, 1.0) for p in d.safe_path) >= rho - 1e-3
+    # and it is as near the operator's input as the nearest clear input of a fine grid, in
+    # the filter's own metric (the bisection's resolution, a 32nd of a family, allowed)
+    best = math.inf
+    for a in np.linspace(-7.0, 7.0, 29):
+        for b in np.linspace(-7.0, 7.0, 29):
+            for c in np.linspace(-1.0, 1.0, 17):
+                v = np.array([a, b, c])
+                dv = flt._wdist(v - us)
+                if dv < best and flt._clear(xs, v, 0.0, rho):
+                    best = dv
+    assert math.isfinite(best)
+    assert math.sqrt(flt._wdist(d.u_safe - us)) <= 1.1 * math.sqrt(best)
