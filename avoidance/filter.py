@@ -1046,8 +1046,8 @@ class SafetyFilter:
         the family slides along them, each checked out of the clearance by the exit step and
         clear after it. Only for an answer farther from u0 than hover is: one worse than
         stopping. Near rest outside, where hover is not clear, the base is an input that draws
-        away from the obstacles near, and the operator's input drawing away the same is a
-        family's target too (_away_base; away: the two, the second try)."""
+        away from the obstacles hover's path enters, and the operator's input drawing away the
+        same is a family's target too (_away_base; away: the two, the second try)."""
         dist = self._wdist
         # (_scaled_start's arguments, for the second try from an input that draws away)
         retry = (xh, p0, rot, level, xa, u0, du, heading_rad, rho, initial, constraints, feasible)
