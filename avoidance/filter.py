@@ -108,6 +108,23 @@ AWAY_SHARES = (EXIT_SLOWER**2, EXIT_SLOWER, 1.0)
 AWAY_SLACK_M = FIRST_INTERVAL_SLACK_M
 
 
+# _scaled_start's arguments, for its second try (_scaled_start_away)
+_Retry = tuple[
+    FloatArray,  # xh
+    FloatArray,  # p0
+    FloatArray,  # rot
+    bool,  # level
+    FloatArray,  # xa
+    FloatArray,  # u0
+    FloatArray,  # du
+    float,  # heading_rad
+    float,  # rho
+    list[tuple[FloatArray, FloatArray, float]],  # initial
+    list[Constraint],  # constraints
+    bool,  # feasible
+]
+
+
 def _least_velocity(
     normals: list[FloatArray], need: list[float], base: FloatArray
 ) -> FloatArray | None:
@@ -1050,7 +1067,9 @@ class SafetyFilter:
         same is a family's target too (_away_base; away: the two, the second try)."""
         dist = self._wdist
         # (_scaled_start's arguments, for the second try from an input that draws away)
-        retry = (xh, p0, rot, level, xa, u0, du, heading_rad, rho, initial, constraints, feasible)
+        retry: _Retry = (
+            xh, p0, rot, level, xa, u0, du, heading_rad, rho, initial, constraints, feasible
+        )  # fmt: skip
         current = dist(du) if bool(np.all(np.isfinite(du))) else math.inf
         if feasible and current <= SCALED_START_RATIO**2 * dist(u0 - self._hover):
             # no farther from the operator's input than hover: an answer the halfspaces found
@@ -1082,7 +1101,7 @@ class SafetyFilter:
                 and self._bisect_kernel is None
                 and not self._clear(xa, self._hover, heading_rad, rho)
             ):
-                return self._scaled_start_away(*retry)
+                return self._scaled_start_away(retry)
             hover_clear = True if self._bisect_kernel is None or away is not None else None
             base0 = self._hover if away is None else away[0]
             targets = [u0]
@@ -1152,7 +1171,7 @@ class SafetyFilter:
                 )
                 if at_hover:
                     if not base_ok:
-                        return self._scaled_start_away(*retry)  # hover is not clear
+                        return self._scaled_start_away(retry)  # hover is not clear
                     hover_clear = True
             else:
                 base_ok = known or ok(base + lo_s * span)
@@ -1173,7 +1192,7 @@ class SafetyFilter:
                 best_u, best_d = found, dist(found - u0)
         if not inside and hover_clear is None:
             if not self._clear(xa, self._hover, heading_rad, rho):
-                return self._scaled_start_away(*retry)
+                return self._scaled_start_away(retry)
         if best_u is None:
             return None
         start = best_u.tolist()
@@ -1196,24 +1215,11 @@ class SafetyFilter:
                 best_u, best_d = cand, dist(cand - u0)
         return best_u - u0, self.predict(xa, best_u, heading_rad).positions, 1 + r.iterations
 
-    def _scaled_start_away(
-        self,
-        xh: FloatArray,
-        p0: FloatArray,
-        rot: FloatArray,
-        level: bool,
-        xa: FloatArray,
-        u0: FloatArray,
-        du: FloatArray,
-        heading_rad: float,
-        rho: float,
-        initial: list[tuple[FloatArray, FloatArray, float]],
-        constraints: list[Constraint],
-        feasible: bool,
-    ) -> tuple[FloatArray, FloatArray, int] | None:
+    def _scaled_start_away(self, retry: _Retry) -> tuple[FloatArray, FloatArray, int] | None:
         """_scaled_start's second try, where hover's path is not clear (outside the clearance,
         near rest): its families from _away_base's input, or None where there is none or its
-        path is not clear either."""
+        path is not clear either. retry: _scaled_start's arguments (inside False)."""
+        xh, p0, rot, level, xa, u0, du, heading_rad, rho, initial, constraints, feasible = retry
         if math.hypot(float(xa[3]), float(xa[4]), float(xa[5])) > FAMILIES_FIRST_SPEED_M_S:
             return None  # (braking at speed, an edge of the clear set is no answer: see there)
         hover_path = self.predict(xa, self._hover, heading_rad).positions
