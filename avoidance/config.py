@@ -25,6 +25,18 @@ PROGRESS_TOLERANCE_M = 1e-6
 # so solving again adds copies of rows already there (with the bounds clipped after the solve,
 # rather than in it, it otherwise ran to max_iterations). Far above the two loops' rounding.
 SAME_ITERATE_TOLERANCE = 1e-6
+# The fallback search's budget of RK4 steps (FilterConfig.fallback_budget_steps None): the
+# model's own. Where the dynamics saturate (the velocity vehicle's acceleration limit) the
+# operator's full stick lies far from the clear inputs, hover among them, and every nearer
+# candidate is a path checked until it collides: in the velocity vehicle's lab campaign at 7 m/s
+# (ArduCopter's shaping, 40 flights) the search ran 1,249 times, and found a clear grid input in
+# 96 of them within 500 steps, in 1,167 within 1,500 (the same input wherever both found one);
+# where it gave up, the brake sent instead could be a full reverse with hover's path clear
+# (issue 12). 3,000 steps flew the same campaign figures as 1,500. The AR.Drone's search answers
+# the same with either in all but 1 of the bench's 1,000 random states, and 1,500 steps cost
+# that case's p99 a third more: it keeps 500 (README: "The search's budget")
+SEARCH_BUDGET_STEPS = 500
+SATURATING_SEARCH_BUDGET_STEPS = 1500
 
 
 @dataclass(frozen=True)
@@ -54,7 +66,9 @@ class FilterConfig:
     fallback_budget_steps: the most RK4 steps the search may integrate in one call (a
     candidate's path is checked as it is integrated and dropped at its first contact, so most
     cost a few steps); when they are spent the search gives up and the least-violating answer
-    stands: this bounds a call's worst case (README, bench);
+    stands: this bounds a call's worst case (README, bench). None: the model's own,
+    SATURATING_SEARCH_BUDGET_STEPS for a model whose dynamics saturate (the velocity
+    vehicle), SEARCH_BUDGET_STEPS otherwise;
     exit_time_s: a vehicle already inside the clearance is to be back out by this time (the
     thesis: by tau);
     exit_speed_m_s: from deeper inside than this speed undoes by exit_time_s, it is to be back
@@ -163,7 +177,7 @@ class FilterConfig:
     path_segments: int | None = None
     collision: str = "swept"
     fallback_grid: int = 5
-    fallback_budget_steps: int = 500
+    fallback_budget_steps: int | None = None
     exit_time_s: float = 0.5
     exit_speed_m_s: float = 0.5
     violation_tolerance_m: float = 0.005
@@ -243,8 +257,14 @@ class FilterConfig:
             raise InvalidInputError("filter config: refine_steps must be >= 0")
         if self.scaled_start_steps < 0:
             raise InvalidInputError("filter config: scaled_start_steps must be >= 0")
-        if self.fallback_budget_steps < 1:
-            raise InvalidInputError("filter config: fallback_budget_steps must be at least 1")
+        budget = self.fallback_budget_steps
+        if budget is not None and (
+            isinstance(budget, bool) or not isinstance(budget, int) or budget < 1
+        ):
+            raise InvalidInputError(
+                "filter config: fallback_budget_steps must be None or an integer >= 1, "
+                f"got {budget!r}"
+            )
         if self.fallback_grid < 0 or self.fallback_grid == 1:
             raise InvalidInputError("filter config: fallback_grid must be 0 or at least 2")
         if self.collision not in ("swept", "offset"):

@@ -30,6 +30,8 @@ from avoidance.config import (
     CONSTRAINT_SLACK_M,
     PROGRESS_TOLERANCE_M,
     SAME_ITERATE_TOLERANCE,
+    SATURATING_SEARCH_BUDGET_STEPS,
+    SEARCH_BUDGET_STEPS,
     TOUCH_TOLERANCE_M,
     FilterConfig,
 )
@@ -174,6 +176,12 @@ class SafetyFilter:
         self._rot_heading = 0.0
         self._rot = _rot_z(0.0)
         self._grid: FloatArray | None = None
+        # the fallback search's budget of RK4 steps (FilterConfig.fallback_budget_steps; None:
+        # the model's own, more where its dynamics saturate: avoidance.config)
+        budget = self.config.fallback_budget_steps
+        if budget is None:
+            budget = SATURATING_SEARCH_BUDGET_STEPS if model.saturating else SEARCH_BUDGET_STEPS
+        self.search_budget_steps = budget
         # the path's points the collision test uses, or None for all of them (_use_steps)
         self._sample: np.ndarray | None = None
         self._sample_steps = np.zeros(0, dtype=np.int64)

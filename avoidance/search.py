@@ -3,7 +3,7 @@
 When the halfspaces allow no input (their linearization is conservative in non-convex corners)
 or the iterations run out, search() tries a grid of bounded inputs nearest the operator's
 first and takes the first whose predicted path is clear (compiled in avoidance.fastloop for
-the RK4 models, within FilterConfig.fallback_budget_steps). refine() bisects toward the
+the RK4 models, within SafetyFilter.search_budget_steps). refine() bisects toward the
 operator's input from a clear answer (FilterConfig.refine_steps, off by default).
 """
 
@@ -208,13 +208,13 @@ def search(
     order = np.argsort(np.einsum("ij,jk,ik->i", d, self.solver.weight, d), kind="stable")
     if self._search_kernel is not None:  # the same search in one compiled call
         cand = np.ascontiguousarray(grid[order])
-        g = first_clear(self, x, heading_rad, cand, rho, self.config.fallback_budget_steps)
+        g = first_clear(self, x, heading_rad, cand, rho, self.search_budget_steps)
         if g < 0:
             return None
         return cand[g].copy(), self.predict(x, cand[g], heading_rad)
     spent = 0
     for i in order:
-        if spent >= self.config.fallback_budget_steps:
+        if spent >= self.search_budget_steps:
             break
         ok, steps = _checked(self, x, grid[i], heading_rad, rho)
         spent += steps

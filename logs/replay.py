@@ -48,6 +48,8 @@ def _value(text: str) -> Any:
     low = text.lower()
     if low in ("true", "false"):
         return low == "true"
+    if low == "none":  # (a setting whose default is None: the model's own, the horizon's)
+        return None
     try:
         return int(text)
     except ValueError:

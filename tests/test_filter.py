@@ -199,6 +199,8 @@ def test_bad_input_is_a_clear_error() -> None:
         {"dt_s": 2.0},
         {"max_iterations": 0},
         {"collision": "bogus"},
+        {"fallback_budget_steps": 0},
+        {"fallback_budget_steps": 1.5},
     ):
         with pytest.raises(InvalidInputError, match="filter config"):
             FilterConfig(**bad)  # type: ignore[arg-type]

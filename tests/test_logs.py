@@ -257,6 +257,13 @@ def test_replay_with_the_same_parameters_gives_the_same_decisions(
     assert json.loads(cli.stdout)["changed"] == {"margin_m": "0.3"}
     bad = _gs("logs", "replay", str(f), "--set", "tau=2", cwd=f.parent)
     assert bad.returncode == 2 and "--set tau: not a filter setting" in bad.stderr
+    # a setting whose default is None (the model's own) is set back to it by "none"
+    from logs.replay import filter_from_log
+
+    flt = filter_from_log(read_log(f), changes={"fallback_budget_steps": "none"})
+    assert flt.config.fallback_budget_steps is None and flt.search_budget_steps > 0
+    flt = filter_from_log(read_log(f), changes={"fallback_budget_steps": "2000"})
+    assert flt.search_budget_steps == 2000
 
 
 @pytest.mark.parametrize("kind", ["overview", "inputs", "position", "clearance"])

@@ -6,6 +6,7 @@ stopped 8.5 m short of a 30 degree apex)."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -185,3 +186,40 @@ def test_at_7_m_s_full_stick_into_the_apex_reaches_it() -> None:
         x = model.advance(x, _world(d.u_safe), 0.05)
         assert apex.world.distance(x[:3], 2.0) > 1.0 - 0.02
     assert REACHABLE_Y - x[1] < 0.12, f"stopped {REACHABLE_Y - x[1]:.3f} m short of the apex"
+
+
+def test_the_velocity_vehicles_search_has_the_budget_to_find_a_clear_input_not_a_reverse() -> None:
+    """A state of the velocity vehicle's lab campaign at 7 m/s (ArduCopter's shaping): 1.8 m/s
+    toward the lab's -x wall, 0.83 m from it, full stick on. The halfspaces leave nothing and
+    the grid's nearest clear input is its 35th: with 500 RK4 steps the search gave up before
+    it, and the brake sent instead was a full sideways reverse (6.5, -7 m/s) where hover's
+    path was clear. The model's own budget reaches it."""
+    from groundstation.campaign import make_filter, make_vehicle
+
+    model, _ = make_vehicle("velocity", None, speed_m_s=7.0, shaping="arducopter")
+    world = load_world("lab")
+    x = np.array([1.3628, 0.7625, 1.6743, -1.7877, -0.2072, 0.5047])
+    u = np.array([-6.56, -0.82, 1.0])
+    flt = make_filter("best", model, world)
+    assert flt.config.fallback_budget_steps is None and flt.search_budget_steps == 1500
+    d = flt(x, u, 0.0)
+    assert d.status is FilterStatus.CONSTRAINED and d.searched, d.status
+    # its path clear of every triangle, measured point by point
+    rho = flt.config.clearance_m
+    assert min(world.distance(p, 2.0) for p in d.safe_path) > rho
+    # and the grid's nearest clear input, each nearer candidate checked on its own path
+    grid = flt._candidates()
+    w = flt.solver.weight
+    order = np.argsort(np.einsum("ij,jk,ik->i", grid - u, w, grid - u), kind="stable")
+    first = next(g for g in order if flt._clear(x, grid[g], 0.0, rho))
+    np.testing.assert_array_equal(d.u_safe, grid[first])
+    # with the old budget: no answer but the brake, far from hover
+    short = SafetyFilter(model, world, replace(flt.config, fallback_budget_steps=500))
+    assert short.search_budget_steps == 500
+    brake = short(x, u, 0.0)
+    assert brake.status is FilterStatus.INFEASIBLE
+    assert np.abs(brake.u_safe[:2]).max() > 5.0
+    # the AR.Drone keeps the budget it had
+    from avoidance import ArDroneModel
+
+    assert SafetyFilter(ArDroneModel(), world).search_budget_steps == 500
