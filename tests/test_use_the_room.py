@@ -190,7 +190,8 @@ def test_at_7_m_s_full_stick_into_the_apex_reaches_it() -> None:
 
 def test_the_velocity_vehicles_search_has_the_budget_to_find_a_clear_input_not_a_reverse() -> None:
     """A state of the velocity vehicle's lab campaign at 7 m/s (ArduCopter's shaping): 1.8 m/s
-    toward the lab's -x wall, 0.83 m from it, full stick on. The halfspaces leave nothing and
+    along -x and climbing at 0.5 m/s, 0.83 m under the lab's ceiling, with the stick at full
+    climb and nearly full toward -x. The halfspaces leave nothing and
     the grid's nearest clear input is its 35th: with 500 RK4 steps the search gave up before
     it, and the brake sent instead was a full sideways reverse (6.5, -7 m/s) where hover's
     path was clear. The model's own budget reaches it."""
