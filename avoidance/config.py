@@ -43,7 +43,9 @@ SATURATING_SEARCH_BUDGET_STEPS = 1500
 class FilterConfig:
     """Parameters of the filter, SI units.
 
-    tau_s: the horizon; dt_s: the RK4 step (the path has round(tau/dt) segments);
+    tau_s: the horizon; dt_s: the RK4 step (the path has round(tau/dt) segments; None, the
+    default: the model's own, VehicleModel.step_s, 25 ms for the AR.Drone and 50 ms for the
+    velocity vehicle's profiles, no longer than tau; SafetyFilter.config holds it resolved);
     radius_m: the vehicle's enclosing sphere; margin_m: the safety margin added to it;
     max_iterations: the thesis's limit of 10 (section 4.8);
     velocity_constraints: also bound the velocity at tau toward each obstacle by the gap left
@@ -166,7 +168,7 @@ class FilterConfig:
     """
 
     tau_s: float = 1.25
-    dt_s: float = 0.025
+    dt_s: float | None = None
     radius_m: float = 0.3
     margin_m: float = 0.1
     max_iterations: int = 10
@@ -197,13 +199,20 @@ class FilterConfig:
     def __post_init__(self) -> None:
         for name in ("tau_s", "dt_s", "radius_m"):
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            if name == "dt_s" and v is None:  # the model's own step (VehicleModel.step_s)
+                continue
+            if not (
+                isinstance(v, int | float)
+                and not isinstance(v, bool)
+                and math.isfinite(v)
+                and v > 0
+            ):
                 raise InvalidInputError(f"filter config: {name} must be > 0, got {v!r}")
         if not (math.isfinite(self.margin_m) and self.margin_m >= 0):
             raise InvalidInputError(f"filter config: margin_m must be >= 0, got {self.margin_m}")
         if self.max_iterations < 1:
             raise InvalidInputError("filter config: max_iterations must be at least 1")
-        if self.dt_s > self.tau_s:
+        if self.dt_s is not None and self.dt_s > self.tau_s:
             raise InvalidInputError("filter config: dt_s must not exceed tau_s")
         if self.path_segments is not None and self.path_segments < 1:
             raise InvalidInputError("filter config: path_segments must be at least 1")

@@ -19,6 +19,7 @@ status).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from typing import Any
@@ -39,7 +40,7 @@ from avoidance.decision import Constraint, Decision, FilterStatus
 from avoidance.errors import InvalidInputError, NonFinitePathError
 from avoidance.finite import all_finite
 from avoidance.iteration import IterationResult
-from avoidance.models import LinearModel, RK4Model, VehicleModel
+from avoidance.models import DEFAULT_STEP_S, LinearModel, RK4Model, VehicleModel
 from avoidance.prediction import WorldPrediction
 from avoidance.qp import MinNormSolver, box_constraints, solve_z
 from avoidance.world import World
@@ -166,7 +167,15 @@ class SafetyFilter:
         loop does not cover raises."""
         self.model = model
         self.world = world
-        self.config = config or FilterConfig()
+        config = config or FilterConfig()
+        # the RK4 step: the configuration's, or the model's own no longer than the horizon;
+        # the configuration then holds it (a log records the step that was flown)
+        self.dt_s: float = (
+            min(float(getattr(model, "step_s", DEFAULT_STEP_S)), config.tau_s)
+            if config.dt_s is None
+            else float(config.dt_s)
+        )
+        self.config = dataclasses.replace(config, dt_s=self.dt_s)
         weight = self.config.weight if self.config.weight is not None else model.default_weight()
         self.solver = MinNormSolver(weight)
         w = self.solver.weight
@@ -212,7 +221,7 @@ class SafetyFilter:
         self._box_rows = box_constraints(model.u_min, model.u_max)[0]
         self._hover = np.minimum(np.maximum(model.hover_input(), model.u_min), model.u_max)
         self._times, _, _ = model.predict_path(
-            np.zeros(model.n_x), model.hover_input(), self.config.tau_s, self.config.dt_s
+            np.zeros(model.n_x), model.hover_input(), self.config.tau_s, self.dt_s
         )
         self._n_steps = len(self._times) - 1
         self._n_tau = self._n_steps  # the steps of tau: the horizon is never shorter
@@ -513,7 +522,7 @@ class SafetyFilter:
     ) -> WorldPrediction:
         """predict() from _heading_state()'s parts; u a fresh float array (it is kept)."""
         model = self.model
-        dt = self.config.dt_s
+        dt = self.dt_s
         tau = self._n_steps * self._step  # this call's horizon (_horizon_for)
         kernel = self._path_kernel
         if kernel is not None:  # the compiled path straight away (the model's own wrapper

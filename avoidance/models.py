@@ -25,6 +25,11 @@ from avoidance.finite import all_finite
 
 FloatArray = np.ndarray
 
+# the RK4 step of a model's predicted paths when the filter's configuration names none
+# (VehicleModel.step_s): the thesis's 25 ms; LONG_STEP_S the longest a model asks for
+DEFAULT_STEP_S = 0.025
+LONG_STEP_S = 0.05
+
 
 @dataclass(frozen=True)
 class Prediction:
@@ -118,6 +123,13 @@ class VehicleModel(ABC):
         """How long after an input is sent the vehicle starts to follow it, as the model
         assumes (VelocityParams.command_delay_s); 0: at once."""
         return 0.0
+
+    @property
+    def step_s(self) -> float:
+        """The RK4 step the filter predicts this model's paths with when its configuration
+        names none (FilterConfig.dt_s None): short enough for the model's fastest response.
+        DEFAULT_STEP_S (the thesis's 25 ms) unless a model says otherwise."""
+        return DEFAULT_STEP_S
 
     def stopping_time_s(self, velocity: FloatArray) -> float:
         """How long the vehicle takes to stop from this velocity (3,) m/s, braking as hard as
@@ -663,6 +675,15 @@ class VelocityModel(RK4Model):
     @property
     def command_delay_s(self) -> float:
         return float(self.params.command_delay_s)
+
+    @property
+    def step_s(self) -> float:
+        """An eighth of the velocity loop's time constant, between DEFAULT_STEP_S and
+        LONG_STEP_S: 50 ms for the profiles' 0.4 s. Its fastest response is that loop (the
+        AR.Drone's is its attitude, which keeps 25 ms), and a path at 7-10 m/s is long
+        (the horizon grows to the stopping time): the step is most of a call's cost
+        (README: "The velocity vehicle's step")."""
+        return min(LONG_STEP_S, max(DEFAULT_STEP_S, self.params.time_constant_s / 8.0))
 
     def velocity_input(self, v: FloatArray) -> FloatArray | None:
         return np.array(v, dtype=float)

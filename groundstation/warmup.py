@@ -137,7 +137,7 @@ def warm_up(flt: SafetyFilter, plant: VehicleModel | None = None) -> WarmUp:
         flt.world.first_contact(np.zeros((2, 3)), 1e-3, method)
     # (the campaign's inside-the-world test of a start)
     geometry.count_crossings(np.zeros(3), np.ones(3), probe.world.triangles)
-    model.predict(states[1], forward, flt.config.tau_s, flt.config.dt_s)
+    model.predict(states[1], forward, flt.config.tau_s, flt.dt_s)
     for m in (model, plant):
         if m is not None:
             m.advance(np.zeros(m.n_x), m.hover_input(), 0.02, 4)
