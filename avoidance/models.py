@@ -26,7 +26,8 @@ from avoidance.finite import all_finite
 FloatArray = np.ndarray
 
 # the RK4 step of a model's predicted paths when the filter's configuration names none
-# (VehicleModel.step_s): the thesis's 25 ms; LONG_STEP_S the longest a model asks for
+# (VehicleModel.step_s): 25 ms, every model's step before 2026-12-25; LONG_STEP_S the
+# longest a model asks for
 DEFAULT_STEP_S = 0.025
 LONG_STEP_S = 0.05
 
@@ -128,7 +129,7 @@ class VehicleModel(ABC):
     def step_s(self) -> float:
         """The RK4 step the filter predicts this model's paths with when its configuration
         names none (FilterConfig.dt_s None): short enough for the model's fastest response.
-        DEFAULT_STEP_S (the thesis's 25 ms) unless a model says otherwise."""
+        DEFAULT_STEP_S (25 ms) unless a model says otherwise."""
         return DEFAULT_STEP_S
 
     def stopping_time_s(self, velocity: FloatArray) -> float:
