@@ -6,6 +6,8 @@ import json
 import os
 import subprocess
 import sys
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +45,16 @@ def json_from_process(
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def side_by_side(*chains: Callable[[], Any]) -> list[Any]:
+    """Run independent chains of processes (each a function that runs its processes in turn,
+    on a numba cache of its own) two at a time, and return their results in order. A chain that
+    compiles on a cold cache is a CPU-bound process of its own: run one after the other, the
+    suite's cold-cache tests left the machine's second core idle for minutes."""
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        futures = [pool.submit(chain) for chain in chains]
+        return [f.result() for f in futures]
 
 
 @pytest.fixture

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from tests.conftest import json_from_process
+from tests.conftest import json_from_process, side_by_side
 
 SCENARIO = ["scenario", "wall", "--seed", "1", "--json"]
 CAMPAIGN = [
@@ -34,8 +34,11 @@ def _without_clocks(value: object) -> object:
 
 def test_scenario_and_campaign_agree_on_cold_mixed_and_warm_caches(tmp_path: Path) -> None:
     a, b = tmp_path / "a", tmp_path / "b"
-    cold_a = (_run(a, SCENARIO), _run(a, CAMPAIGN))
-    cold_b = (_run(b, CAMPAIGN), _run(b, SCENARIO))[::-1]
+    # (the two empty caches are filled at the same time, each by its own processes in turn)
+    cold_a, cold_b = side_by_side(
+        lambda: (_run(a, SCENARIO), _run(a, CAMPAIGN)),
+        lambda: (_run(b, CAMPAIGN), _run(b, SCENARIO))[::-1],
+    )
     warm = (_run(a, SCENARIO), _run(a, CAMPAIGN))
     assert cold_a == cold_b == warm
     report = cold_a[1]

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.conftest import REPO, json_from_process
+from tests.conftest import REPO, json_from_process, side_by_side
 
 PROBE = REPO / "tests" / "cache_probe.py"
 
@@ -83,12 +83,19 @@ def test_every_model_gets_its_own_machine_code_in_every_order(tmp_path: Path) ->
     user_dir.mkdir()
     _write_user_model(user_dir, 0.5)
     everything = ["ardrone", "velocity", "user"]
-    want = _probe(everything, tmp_path / "unused", user_dir, jit=False)
+    cache = tmp_path / "cache"
+    orders = (["velocity"], ["ardrone"], ["user"], everything, everything[::-1])
+
+    def in_turn() -> list[dict[str, dict[str, object]]]:  # one cache, one process after another
+        return [_probe(order, cache, user_dir) for order in orders]
+
+    # (the interpreter's answers, with no cache, come meanwhile)
+    want, runs = side_by_side(
+        lambda: _probe(everything, tmp_path / "unused", user_dir, jit=False), in_turn
+    )
     # the velocity vehicle 0.5 m from the wall at 2.5 m/s must be constrained, not "free"
     assert want["velocity"]["status"] != "free"
-    cache = tmp_path / "cache"
-    for order in (["velocity"], ["ardrone"], ["user"], everything, everything[::-1]):
-        got = _probe(order, cache, user_dir)
+    for order, got in zip(orders, runs, strict=True):
         for name in order:
             _same(got[name], want[name], f"{order}: {name}")
 
