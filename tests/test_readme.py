@@ -15,9 +15,13 @@ def _quick_start_commands() -> list[str]:
     return [line for b in blocks for line in b.splitlines() if line.strip()]
 
 
-def test_quick_start_has_two_commands_and_ci_runs_the_test_one() -> None:
+def test_quick_start_has_three_commands_and_ci_runs_the_test_ones_in_order() -> None:
     commands = _quick_start_commands()
-    assert len(commands) == 2
+    assert len(commands) == 3
     assert "groundstation" in commands[0]
+    assert "ruff" in commands[1] and "mypy" in commands[1]
+    assert commands[2] == "python -m pytest"
     ci = (REPO / ".ci" / "run").read_text().splitlines()
-    assert commands[1] in ci  # verbatim, on a line of its own
+    # verbatim, each on a line of its own, the checks before the suite
+    assert commands[1] in ci and commands[2] in ci
+    assert ci.index(commands[1]) < ci.index(commands[2])
