@@ -8,6 +8,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -350,7 +351,7 @@ def run_bench(quick: bool = False, seed: int = 0) -> dict[str, object]:
         flt_nl.solver.weight, _constraint_sets(flt_nl, decisions), repeat=1 if quick else 5
     )
     by_name = {c.name: c for c in cases}
-    return {
+    result: dict[str, object] = {
         "cases": [c.__dict__ for c in cases],
         "compiled_speedup": by_name["lab-ardrone-python-loop"].median_s
         / by_name["lab-ardrone"].median_s,
@@ -358,22 +359,59 @@ def run_bench(quick: bool = False, seed: int = 0) -> dict[str, object]:
         "scenarios": _scenario_speeds(),
         "estimator": _estimator_speeds(300 if quick else 3000, rng),
         "mesh_build_s": build_s,
-        "targets": {
-            "lab-ardrone_p99_s": 1e-3,
-            "indoor-mesh-ardrone_p99_s": 2e-3,
-            # every call, the fallback search included (issue 11)
-            "lab-ardrone-random-states_p99_s": 1e-3,
-            "lab-ardrone-random-states_max_s": 2e-3,
-            # large geometry and a long horizon (issues 12 point 5, 14)
-            "apex-30-velocity-7_p99_s": 1e-3,
-            "apex-30-velocity-7-flown_p99_s": 1e-3,
-            "apex-30-arducopter_p99_s": 1e-3,
-            "apex-30-arducopter-first-interval_p99_s": 1e-3,
-            "apex-30-arducopter-clearance-2_p99_s": 1e-3,
-            "scenario_realtime_factor": 100.0,
-        },
+        "targets": dict(TARGETS),
         "quick": quick,
     }
+    result["target_results"] = check_targets(result)
+    return result
+
+
+# the bench's targets on a 2-core machine (README, `groundstation bench`): a case's p99 or
+# slowest call (CASE_p99_s, CASE_max_s, seconds, at most), and the slowest scenario's real-time
+# factor (at least)
+TARGETS: dict[str, float] = {
+    "lab-ardrone_p99_s": 1e-3,
+    "indoor-mesh-ardrone_p99_s": 2e-3,
+    # every call, the fallback search included (issue 11)
+    "lab-ardrone-random-states_p99_s": 1e-3,
+    "lab-ardrone-random-states_max_s": 2e-3,
+    # large geometry and a long horizon (issues 12 point 5, 14)
+    "apex-30-velocity-7_p99_s": 1e-3,
+    "apex-30-velocity-7-flown_p99_s": 1e-3,
+    "apex-30-arducopter_p99_s": 1e-3,
+    "apex-30-arducopter-first-interval_p99_s": 1e-3,
+    "apex-30-arducopter-clearance-2_p99_s": 1e-3,
+    "scenario_realtime_factor": 100.0,
+}
+# a case's figure a target names, by the target's suffix
+_CASE_FIGURES = {"_p99_s": "p99_s", "_max_s": "max_s"}
+
+
+def check_targets(result: dict[str, object]) -> list[dict[str, object]]:
+    """Each of result["targets"] against what was measured: {target, value, measured, met,
+    what}, where `what` names the figure (a case's p99 or slowest call, in seconds; the
+    slowest scenario's real-time factor). A target whose case is missing from the result is
+    measured None and not met."""
+    cases = {c["name"]: c for c in result["cases"]}  # type: ignore[attr-defined]
+    out: list[dict[str, object]] = []
+    for name, value in result["targets"].items():  # type: ignore[attr-defined]
+        measured: float | None = None
+        if name == "scenario_realtime_factor":
+            speeds: dict[str, float] = result["scenarios"]  # type: ignore[assignment]
+            slowest = min(speeds, key=lambda k: speeds[k]) if speeds else None
+            measured = speeds[slowest] if slowest is not None else None
+            what = f"the slowest scenario, {slowest}: at least"
+            met = measured is not None and measured >= value
+        else:
+            suffix = next(s for s in _CASE_FIGURES if name.endswith(s))
+            case = name.removesuffix(suffix)
+            figure = _CASE_FIGURES[suffix]
+            if case in cases:
+                measured = float(cases[case][figure])
+            what = f"{case}'s {figure.removesuffix('_s')}: at most"
+            met = measured is not None and measured <= value
+        out.append({"target": name, "value": value, "measured": measured, "met": met, "what": what})
+    return out
 
 
 def _large_geometry(quick: bool, calls: int) -> list[CaseResult]:
@@ -511,6 +549,15 @@ def _scenario_speeds() -> dict[str, float]:
     return out
 
 
+def _target_line(r: dict[str, Any]) -> str:
+    """One checked target as the table shows it: seconds in ms, a factor as it is."""
+    seconds = str(r["target"]).endswith("_s")
+    scale, unit = (1e3, " ms") if seconds else (1.0, "x")
+    m = r["measured"]
+    shown = "not measured" if m is None else f"{m * scale:.3f}{unit}"
+    return f"{r['target']}: {shown}, target {r['value'] * scale:g}{unit} ({r['what']})"
+
+
 def format_table(result: dict[str, object]) -> str:
     lines = [
         f"{'case':28s} {'model':15s} {'tris':>7s} {'median ms':>10s} {'p99 ms':>8s} "
@@ -531,6 +578,11 @@ def format_table(result: dict[str, object]) -> str:
         "state estimation a tick (us): "
         + ", ".join(f"{k.removesuffix('_median_s')} {v * 1e6:.1f}" for k, v in est.items())  # type: ignore[attr-defined]
     )
+    checked: list[dict[str, Any]] = result.get("target_results", [])  # type: ignore[assignment]
+    if checked:
+        missed = [r for r in checked if not r["met"]]
+        lines.append(f"targets met: {len(checked) - len(missed)} of {len(checked)}")
+        lines.extend(f"  missed {_target_line(r)}" for r in missed)
     peers = result["peers"]
     if peers:
         lines.append("")

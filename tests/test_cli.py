@@ -43,6 +43,17 @@ def test_bench_reports_every_case(bench_json: dict[str, object]) -> None:
     assert cases["indoor-mesh-ardrone"]["triangles"] >= 100_000
     assert cases["lab-ardrone"]["model"] == "ardrone"
     assert cases["lab-ardrone-linear"]["model"] == "ardrone-linear"
+    # every target judged on what this run measured (the bench reports; it never fails)
+    checked = {r["target"]: r for r in bench_json["target_results"]}  # type: ignore[attr-defined]
+    assert set(checked) == set(bench_json["targets"])  # type: ignore[arg-type]
+    for name, r in checked.items():
+        if name == "scenario_realtime_factor":
+            want = min(bench_json["scenarios"].values())  # type: ignore[attr-defined]
+            assert r["measured"] == want and r["met"] == (want >= r["value"])
+        else:
+            case, figure = name.rsplit("_", 2)[0], name.rsplit("_", 2)[1] + "_s"
+            assert r["measured"] == cases[case][figure], (name, r)
+            assert r["met"] == (cases[case][figure] <= r["value"])
 
 
 def test_bench_times_a_real_arducopter_flights_states(bench_json: dict[str, object]) -> None:
