@@ -40,7 +40,6 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from scipy.stats import chi2
 
 FloatArray = np.ndarray
 Vec3 = tuple[float, float, float]
@@ -207,6 +206,48 @@ def _update(
     return xn, pn
 
 
+def chi2_sf(x: float, k: int) -> float:
+    """P(X > x) for X chi-squared with k (a whole number >= 1) degrees of freedom, in closed
+    form: Q(k/2, x/2), the regularized upper incomplete gamma function, summed term by term
+    (for odd k from erfc). What the gate needs of scipy.stats.chi2, without importing it: it
+    added 0.6 s to the start of every process that estimates (README, "State estimation")."""
+    if x <= 0.0:
+        return 1.0
+    y = 0.5 * x
+    if k % 2 == 0:
+        term, total = 1.0, 1.0  # y^i / i!, i = 0 .. k/2 - 1
+        for i in range(1, k // 2):
+            term *= y / i
+            total += term
+        return math.exp(-y) * total
+    root = math.sqrt(y)
+    term = root / math.gamma(1.5)  # y^(i - 1/2) / Gamma(i + 1/2), i = 1 .. (k - 1) / 2
+    total = 0.0
+    for i in range(1, (k + 1) // 2):
+        if i > 1:
+            term *= y / (i - 0.5)
+        total += term
+    return math.erfc(root) + math.exp(-y) * total
+
+
+def chi2_isf(p: float, k: int) -> float:
+    """The x with chi2_sf(x, k) = p (0 < p < 1): bisected to adjacent floats (chi2_sf falls
+    strictly in x)."""
+    if not 0.0 < p < 1.0 or k < 1 or int(k) != k:
+        raise ValueError(f"chi2_isf needs 0 < p < 1 and a whole k >= 1, got p={p!r}, k={k!r}")
+    lo, hi = 0.0, float(k)
+    while chi2_sf(hi, k) > p:
+        lo, hi = hi, 2.0 * hi
+    while True:
+        mid = 0.5 * (lo + hi)
+        if mid in (lo, hi):
+            return hi
+        if chi2_sf(mid, k) > p:
+            lo = mid
+        else:
+            hi = mid
+
+
 class KinematicEstimator:
     """Fuses position and velocity measurements into an estimate predicted to any time (see the
     module). `counts` holds what was fused and what was dropped, by reason."""
@@ -215,7 +256,7 @@ class KinematicEstimator:
         self.config = config or EstimatorConfig()
         cfg = self.config
         self._r_p, self._r_v = cfg.position_noise_m**2, cfg.velocity_noise_m_s**2
-        self._gate = {k: float(chi2.isf(cfg.gate_probability, k)) for k in (3, 6)}
+        self._gate = {k: chi2_isf(cfg.gate_probability, k) for k in (3, 6)}
         self.counts: Counter[str] = Counter()
         # the measurements of the last history_s in capture order, and the state after each
         self._times: list[float] = []

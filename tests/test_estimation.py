@@ -476,3 +476,39 @@ def test_the_loops_feed_a_commands_acceleration_only_where_the_model_predicts_it
     assert commanded_acceleration(drone, np.full(12, np.nan), 0.0, send) is None
     cmd = Command(Action.SEND, np.array([2.0, 0.0, 0.0]), "free")
     assert commanded_acceleration(vel, np.zeros(6), 0.0, cmd) is None
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 4, 5, 6, 9, 12])
+def test_the_gates_chi_squared_quantile_is_scipys(k: int) -> None:
+    """The gate's threshold, in closed form (estimation.kinematic.chi2_isf), against
+    scipy.stats.chi2, which the estimator no longer imports (0.6 s of every start)."""
+    from scipy.stats import chi2
+
+    from estimation.kinematic import chi2_isf, chi2_sf
+
+    for p in (1e-12, 1e-9, 1e-6, 1e-3, 0.05, 0.5, 0.95):
+        assert chi2_isf(p, k) == pytest.approx(float(chi2.isf(p, k)), rel=1e-12)
+    for x in (0.0, 1e-3, 0.7, 3.0, 12.0, 40.0, 90.0):
+        assert chi2_sf(x, k) == pytest.approx(float(chi2.sf(x, k)), rel=1e-12)
+    with pytest.raises(ValueError, match="0 < p < 1"):
+        chi2_isf(0.0, k)
+
+
+def test_flying_does_not_import_scipy_stats() -> None:
+    """A flight's estimator starts without scipy.stats (0.6 s of import, for one quantile)."""
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO
+
+    script = (
+        "import sys, groundstation.fly, groundstation.campaign\n"
+        "from estimation import StateAssembler\n"
+        "StateAssembler(12)\n"
+        "print('scipy.stats' in sys.modules)\n"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"
