@@ -12,9 +12,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.optimize import OptimizeResult, least_squares
+
+if TYPE_CHECKING:  # (scipy.optimize is imported where a fit runs: 0.3 s of every start)
+    from scipy.optimize import OptimizeResult
 
 FloatArray = np.ndarray
 STEP_S = 0.005  # the integration step of the model
@@ -103,6 +106,8 @@ def fit_velocity_response(t: object, u: object, v: object) -> VelocityFit:
         raise IdentificationError(
             "the commands never differ from the velocity by 0.5 m/s: fly a step to identify"
         )
+
+    from scipy.optimize import least_squares
 
     def fit_at(delay: float, start: FloatArray) -> OptimizeResult:
         # T and a_max by least squares at a given delay (the cost is a step function of the

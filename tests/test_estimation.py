@@ -494,8 +494,9 @@ def test_the_gates_chi_squared_quantile_is_scipys(k: int) -> None:
         chi2_isf(0.0, k)
 
 
-def test_flying_does_not_import_scipy_stats() -> None:
-    """A flight's estimator starts without scipy.stats (0.6 s of import, for one quantile)."""
+def test_flying_does_not_import_scipy_stats_or_optimize() -> None:
+    """A flight's estimator starts without scipy.stats (0.6 s of import, for one quantile),
+    and without scipy.optimize, which only `groundstation identify`'s fit needs (0.3 s)."""
     import subprocess
     import sys
 
@@ -505,10 +506,10 @@ def test_flying_does_not_import_scipy_stats() -> None:
         "import sys, groundstation.fly, groundstation.campaign\n"
         "from estimation import StateAssembler\n"
         "StateAssembler(12)\n"
-        "print('scipy.stats' in sys.modules)\n"
+        "print([m for m in ('scipy.stats', 'scipy.optimize') if m in sys.modules])\n"
     )
     r = subprocess.run(
         [sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=120
     )
     assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == "False"
+    assert r.stdout.strip() == "[]"
