@@ -2,9 +2,11 @@
 is one of the avoidance models.
 
 ``sim://WORLD[?model=ardrone|velocity&speedup=1&seed=0&x=X&y=Y&noise_m=0&latency_s=0
-&pose_delay_s=0&dropout=0&command_period_s=0&gust=0&mismatch=0&takeoff_m=1]``: WORLD is a
-shipped world's name or a world file (``sim://lab``, ``sim:///home/me/room.toml``); the
-vehicle starts on the floor at (x, y) (default the centre); mismatch scales the plant's gains
+&pose_delay_s=0&dropout=0&command_period_s=0&gust=0&mismatch=0&takeoff_m=1&takeoff_speed=0.5
+&landing_speed=0.4]``: WORLD is a shipped world's name or a world file (``sim://lab``,
+``sim:///home/me/room.toml``); the vehicle starts on the floor at (x, y) (default the
+centre), takes off to takeoff_m at takeoff_speed and lands at landing_speed (m/s, up to its
+vertical bound); mismatch scales the plant's gains
 (AR.Drone) or time constant (velocity) by 1 + mismatch, so the filter's model is wrong by that
 much; the rest are `drivers.sim.SimConfig`'s imperfections (the campaign's
 `draw_disturbances` draws the same ones: one simulator flies both).
@@ -38,6 +40,7 @@ from drivers.errors import DriverError, UriError
 from drivers.registry import register_vehicle, vehicle_driver
 from drivers.sim import SimConfig, SimVehicle
 from drivers.sim.driver import SimDriver
+from drivers.sim.flight import LANDING_DESCENT_M_S, TAKEOFF_CLIMB_M_S
 from groundstation.emulate import ARDUCOPTER_PROFILE, HULL_RADIUS_M, floor_under
 from groundstation.worlds import WorldFileError, load_world
 
@@ -51,6 +54,8 @@ _FLOATS = {
     "gust": 0.0,
     "mismatch": 0.0,
     "takeoff_m": 1.0,
+    "takeoff_speed": TAKEOFF_CLIMB_M_S,
+    "landing_speed": LANDING_DESCENT_M_S,
 }
 
 
@@ -158,7 +163,17 @@ def sim_driver(uri: str) -> SimDriver:
         clearance=lambda q: world.distance(q, 2.0) - HULL_RADIUS_M,
     )
     kind: Literal["ardrone", "velocity"] = "ardrone" if model == "ardrone" else "velocity"
-    return SimDriver(vehicle, kind, speedup=values["speedup"], takeoff_m=values["takeoff_m"])
+    try:
+        return SimDriver(
+            vehicle,
+            kind,
+            speedup=values["speedup"],
+            takeoff_m=values["takeoff_m"],
+            takeoff_speed_m_s=values["takeoff_speed"],
+            landing_speed_m_s=values["landing_speed"],
+        )
+    except DriverError as exc:
+        raise UriError(f"{uri}: {exc}") from None
 
 
 def _mavlink_driver(uri: str) -> VehicleDriver:

@@ -26,6 +26,11 @@ from tests.processes import gs_process, popen_gs, run_gs, wait_for_event
 RUN_DIR = Path(tempfile.mkdtemp(prefix="gs-fly-"))
 
 
+# the simulated AR.Drone with a quicker take-off and landing (1 m/s each, 0.5 and 0.4 by
+# default), for the flights whose subject is neither: about 3 s less of each
+QUICK_SIM = "sim://lab?takeoff_speed=1&landing_speed=1"
+
+
 def _fly(*args: str, timeout: float = 120) -> tuple[int, list[dict[str, Any]], dict[str, Any]]:
     """Run `groundstation fly ARGS --json`: (exit status, events, summary)."""
     r = run_gs("fly", *args, "--json", cwd=RUN_DIR, timeout=timeout)
@@ -217,7 +222,7 @@ def test_fly_the_mavlink_sitl_vehicle(transport: str) -> None:
 def test_a_lost_gamepad_hovers_then_lands() -> None:
     code, events, s = _fly(
         "--vehicle",
-        "sim://lab",
+        QUICK_SIM,
         "--input",
         "virtual://circle?unplug_at=3",
         "--duration",
@@ -257,7 +262,7 @@ def test_a_stale_pose_hovers_then_lands(tick: str) -> None:
         proc = popen_gs(
             "fly",
             "--vehicle",
-            "sim://lab",
+            QUICK_SIM,
             "--pose",
             f"udp://127.0.0.1:{port}",
             "--input",
@@ -290,7 +295,7 @@ def test_sigterm_lands_and_exits_130() -> None:
     proc = popen_gs(
         "fly",
         "--vehicle",
-        "sim://lab",
+        QUICK_SIM,
         "--input",
         "script://circle",
         "--duration",
@@ -592,7 +597,7 @@ def test_watch_shows_a_flight_from_another_process() -> None:
     try:
         code, _events, _s = _fly(
             "--vehicle",
-            "sim://lab",
+            QUICK_SIM,
             "--input",
             "script://forward",
             "--duration",

@@ -142,3 +142,39 @@ def test_sim_uri_builds_a_wrong_noisy_plant_and_names_bad_parts() -> None:
     ):
         with pytest.raises(UriError, match=message):
             sim_driver(uri)
+
+
+@pytest.mark.parametrize("kind", ["ardrone", "velocity"])
+def test_the_take_off_climbs_and_the_landing_descends_at_the_uris_speeds(kind: str) -> None:
+    """takeoff_speed and landing_speed are the vertical speeds of the two manoeuvres (capped
+    at the vehicle's vertical bound): twice as fast, each takes about half as long."""
+    from drivers.errors import UriError
+    from groundstation.vehicles import sim_driver
+
+    def times(query: str) -> tuple[float, float]:
+        flight = sim_driver(f"sim://lab?model={kind}{query}").flight
+        t0 = flight.vehicle.t_s
+        flight.takeoff(t0)
+        t = t0
+        while flight.state != FlightState.HOVERING:
+            t += 0.02
+            flight.advance_to(t)
+            assert t < t0 + 30.0, flight.state
+        up = t - t0
+        flight.land(t)
+        t1 = t
+        while flight.state != FlightState.LANDED:
+            t += 0.02
+            flight.advance_to(t)
+            assert t < t1 + 30.0, flight.state
+        return up, t - t1
+
+    slow_up, slow_down = times("")  # the defaults: 0.5 and 0.4 m/s
+    fast_up, fast_down = times("&takeoff_speed=1&landing_speed=0.8")
+    assert 0.4 < fast_up / slow_up < 0.75, (slow_up, fast_up)
+    assert 0.4 < fast_down / slow_down < 0.75, (slow_down, fast_down)
+    capped = sim_driver(f"sim://lab?model={kind}&takeoff_speed=50").flight
+    assert capped.takeoff_speed_m_s == float(capped.u_max[capped._vz_index])
+    for bad in ("takeoff_speed=0", "landing_speed=-1", "landing_speed=nan"):
+        with pytest.raises(UriError, match=bad.split("=")[0]):
+            sim_driver(f"sim://lab?model={kind}&{bad}")

@@ -15,8 +15,9 @@ import pytest
 from groundstation.arducopter import with_profile
 from groundstation.cli import main
 
-# the vehicle 3 m short of square-20's east wall, facing it (the sim's heading is east)
-SIM = "sim://square-20?model=velocity&speed=3&takeoff_m=3&x=7&y=0"
+# the vehicle 3 m short of square-20's east wall, facing it (the sim's heading is east), up
+# to 3 m and down again at 1 m/s (the defaults' 0.5 and 0.4 took 13 s of each trial)
+SIM = "sim://square-20?model=velocity&speed=3&takeoff_m=3&x=7&y=0&takeoff_speed=1&landing_speed=1"
 
 
 @pytest.mark.parametrize("filtered", [True, False])

@@ -2,9 +2,11 @@
 faster) behind the same interface as the AR.Drone and MAVLink drivers.
 
 URI: ``sim://WORLD[?model=ardrone|velocity&speedup=1&seed=0&x=X&y=Y&noise_m=0&latency_s=0
-&pose_delay_s=0&dropout=0&gust=0&mismatch=0]``; the application builds it (the plant comes from
-the avoidance models, which drivers do not import) and registers the scheme. The vehicle rests
-on the floor until `takeoff()`, climbs to `takeoff_m`, and reports its pose as a mocap system
+&pose_delay_s=0&dropout=0&gust=0&mismatch=0&takeoff_m=1&takeoff_speed=0.5
+&landing_speed=0.4]``; the application builds it (the plant comes from the avoidance models,
+which drivers do not import) and registers the scheme. The vehicle rests on the floor until
+`takeoff()`, climbs to `takeoff_m` at `takeoff_speed`, lands at `landing_speed` (m/s, up to
+its vertical bound), and reports its pose as a mocap system
 would (position, velocity, attitude, with the configured delay, noise and dropouts) at
 `rate_hz`.
 """
@@ -24,7 +26,7 @@ from drivers.aio import sleep_until, stop_task
 from drivers.base import VehicleDriver
 from drivers.errors import CommandRejected, DriverError, LinkLost
 from drivers.sim.core import Sample, SimVehicle
-from drivers.sim.flight import SimFlight
+from drivers.sim.flight import LANDING_DESCENT_M_S, TAKEOFF_CLIMB_M_S, SimFlight
 from drivers.types import FlightState, Telemetry
 
 FloatArray = np.ndarray
@@ -55,6 +57,8 @@ class SimDriver(VehicleDriver):
         command_timeout_s: float = 0.5,
         maneuver_timeout_s: float = 20.0,
         airborne: bool = False,
+        takeoff_speed_m_s: float = TAKEOFF_CLIMB_M_S,
+        landing_speed_m_s: float = LANDING_DESCENT_M_S,
     ) -> None:
         if not speedup > 0 or not rate_hz > 0:
             raise DriverError("sim: speedup and rate_hz must be > 0")
@@ -67,6 +71,8 @@ class SimDriver(VehicleDriver):
             takeoff_m=takeoff_m,
             command_timeout_s=command_timeout_s * speedup,
             airborne=airborne,
+            takeoff_speed_m_s=takeoff_speed_m_s,
+            landing_speed_m_s=landing_speed_m_s,
         )
         self.input_names = self.flight.input_names
         self.u_min = self.flight.u_min.copy()

@@ -41,7 +41,8 @@ class SimFlight:
     (vertical speed, roll, pitch) or "velocity" (forward, left, up). airborne: start flying
     (the closed loop's flights start in the air) rather than landed with the motors off.
     period_s: the onboard tick, which is also the pose rate. command_timeout_s: a flying
-    vehicle that hears nothing for this long hovers."""
+    vehicle that hears nothing for this long hovers. takeoff_speed_m_s, landing_speed_m_s:
+    the vertical speed asked for in a take-off and a landing (up to the vertical bound)."""
 
     def __init__(
         self,
@@ -52,11 +53,19 @@ class SimFlight:
         takeoff_m: float = 1.0,
         command_timeout_s: float = 0.5,
         airborne: bool = False,
+        takeoff_speed_m_s: float = TAKEOFF_CLIMB_M_S,
+        landing_speed_m_s: float = LANDING_DESCENT_M_S,
     ) -> None:
         if kind not in INPUT_NAMES:
             raise DriverError(f"sim: kind must be ardrone or velocity, got {kind!r}")
         if not (math.isfinite(period_s) and period_s > 0):
             raise DriverError(f"sim: period_s must be > 0, got {period_s}")
+        for name, speed in (
+            ("takeoff_speed", takeoff_speed_m_s),
+            ("landing_speed", landing_speed_m_s),
+        ):
+            if not (math.isfinite(speed) and speed > 0):
+                raise DriverError(f"sim: {name} must be > 0 m/s, got {speed}")
         self.vehicle = vehicle
         self.kind = kind
         self.input_names = INPUT_NAMES[kind]
@@ -65,6 +74,9 @@ class SimFlight:
         self._vz_index = 0 if kind == "ardrone" else 2
         self.period_s = period_s
         self.takeoff_m = takeoff_m
+        # the climb of a take-off and the descent of a landing, within the vertical bound
+        self.takeoff_speed_m_s = min(takeoff_speed_m_s, float(self.u_max[self._vz_index]))
+        self.landing_speed_m_s = min(landing_speed_m_s, float(self.u_max[self._vz_index]))
         self.command_timeout_s = command_timeout_s
         self.floor_z_m = vehicle.config.floor_z_m or 0.0
         self.state = FlightState.FLYING if airborne else FlightState.LANDED
@@ -127,9 +139,9 @@ class SimFlight:
             return self._u
         u = self.vehicle.plant.hover_input()
         if self.state == FlightState.TAKING_OFF:
-            u[self._vz_index] = min(TAKEOFF_CLIMB_M_S, float(self.u_max[self._vz_index]))
+            u[self._vz_index] = self.takeoff_speed_m_s
         elif self.state == FlightState.LANDING:
-            u[self._vz_index] = -min(LANDING_DESCENT_M_S, float(self.u_max[self._vz_index]))
+            u[self._vz_index] = -self.landing_speed_m_s
         if self.kind == "ardrone":
             # hover brakes to a stop, as the AR.Drone's own hover mode does
             v_h = rotate_z(self.vehicle.state[3:6], -self.vehicle.yaw_rad)
