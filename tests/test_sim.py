@@ -153,21 +153,20 @@ def test_the_take_off_climbs_and_the_landing_descends_at_the_uris_speeds(kind: s
 
     def times(query: str) -> tuple[float, float]:
         flight = sim_driver(f"sim://lab?model={kind}{query}").flight
+
+        def until(state: FlightState, t0: float) -> float:  # the seconds it took
+            t = t0
+            while flight.state != state:
+                t += 0.02
+                flight.advance_to(t)
+                assert t < t0 + 30.0, flight.state
+            return t - t0
+
         t0 = flight.vehicle.t_s
         flight.takeoff(t0)
-        t = t0
-        while flight.state != FlightState.HOVERING:
-            t += 0.02
-            flight.advance_to(t)
-            assert t < t0 + 30.0, flight.state
-        up = t - t0
-        flight.land(t)
-        t1 = t
-        while flight.state != FlightState.LANDED:
-            t += 0.02
-            flight.advance_to(t)
-            assert t < t1 + 30.0, flight.state
-        return up, t - t1
+        up = until(FlightState.HOVERING, t0)
+        flight.land(t0 + up)
+        return up, until(FlightState.LANDED, t0 + up)
 
     slow_up, slow_down = times("")  # the defaults: 0.5 and 0.4 m/s
     fast_up, fast_down = times("&takeoff_speed=1&landing_speed=0.8")
